@@ -1,0 +1,14 @@
+//! The walking task: the env spec, one walker env, and the threaded pool of envs.
+
+mod pool;
+mod spec;
+mod walker;
+
+pub use pool::{Batch, EnvPool, PoolCounters};
+pub use spec::{EnvConfig, EnvSpec, Preset, ProgressReward};
+pub use walker::{
+    load_model, EnvError, EnvState, Outcome, Step, WalkerEnv, BUILTIN_MODEL_NAME, BUILTIN_MODEL_XML,
+};
+
+#[cfg(test)]
+mod tests;

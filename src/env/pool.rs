@@ -1,0 +1,339 @@
+//! N walker envs sharing one model, stepped by T persistent worker threads.
+//!
+//! Env `i` lives on worker `i * T / N` for the whole run (contiguous chunks), owns its own
+//! random stream `(seed, Env, i)`, and writes into slot `i` of the batch buffers. No result
+//! depends on which thread ran an env or when, so a seed gives the same bits for any T.
+//!
+//! T is clamped to N (a worker with no env would only idle). T above the number of cores is
+//! allowed and correct, just slower: the workers then share cores.
+
+use std::sync::mpsc::{channel, Receiver, Sender};
+use std::thread::Scope;
+
+use crate::mujoco::Model;
+
+use super::spec::EnvSpec;
+use super::walker::{EnvError, EnvState, Outcome, WalkerEnv};
+
+/// The outputs of the last [`EnvPool::step`], env-major: env `i` owns row `i`.
+#[derive(Clone, Debug, Default)]
+pub struct Batch {
+    /// `[N, obs_dim]`: the observation to act on next (a fresh episode's where one ended).
+    pub obs: Vec<f64>,
+    /// `[N, obs_dim]`: the observation the step reached, before any auto-reset. For a
+    /// truncated episode this is the state to bootstrap from.
+    pub final_obs: Vec<f64>,
+    /// `[N]`: raw (unscaled) rewards.
+    pub reward: Vec<f64>,
+    /// `[N]`: how each env's step ended.
+    pub outcome: Vec<Outcome>,
+    /// `[N]`: the return of the episode that ended on this step (where `outcome.done()`).
+    pub episode_return: Vec<f64>,
+    /// `[N]`: the length of the episode that ended on this step (where `outcome.done()`).
+    pub episode_length: Vec<usize>,
+}
+
+impl Batch {
+    fn sized(n: usize, obs_dim: usize) -> Batch {
+        Batch {
+            obs: vec![0.0; n * obs_dim],
+            final_obs: vec![0.0; n * obs_dim],
+            reward: vec![0.0; n],
+            outcome: vec![Outcome::Running; n],
+            episode_return: vec![0.0; n],
+            episode_length: vec![0; n],
+        }
+    }
+}
+
+/// Counters over the pool's lifetime.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PoolCounters {
+    pub steps: u64,
+    pub episodes: u64,
+    pub terminated: u64,
+    pub truncated: u64,
+    pub diverged: u64,
+}
+
+enum Job {
+    Reset,
+    Step,
+    GetState,
+    Restore(Vec<EnvState>),
+}
+
+/// One worker's share of the batch, passed back and forth so nothing is allocated per step.
+struct Chunk {
+    actions: Vec<f64>,
+    out: Batch,
+    states: Vec<EnvState>,
+    error: Option<EnvError>,
+}
+
+struct Worker {
+    first: usize,
+    len: usize,
+    jobs: Sender<(Job, Chunk)>,
+    done: Receiver<Chunk>,
+    chunk: Option<Chunk>,
+}
+
+/// The env pool. Create it inside `std::thread::scope`; its workers stop when it is dropped.
+pub struct EnvPool {
+    workers: Vec<Worker>,
+    batch: Batch,
+    n: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    counters: PoolCounters,
+    memory_per_env: usize,
+}
+
+impl EnvPool {
+    /// Builds `n_envs` envs on `n_threads` workers (clamped to 1..=n_envs) and resets them all.
+    pub fn new<'scope, 'm: 'scope>(
+        scope: &'scope Scope<'scope, '_>,
+        model: &'m Model,
+        spec: &EnvSpec,
+        n_envs: usize,
+        n_threads: usize,
+        seed: u64,
+    ) -> Result<EnvPool, EnvError> {
+        assert!(n_envs > 0, "an env pool needs at least one env");
+        let t = n_threads.clamp(1, n_envs);
+        let mut envs = Vec::with_capacity(n_envs);
+        for i in 0..n_envs {
+            envs.push(WalkerEnv::new(model, spec, seed, i)?);
+        }
+        let (obs_dim, act_dim) = (envs[0].obs_dim(), envs[0].act_dim());
+        let memory_per_env = envs[0].data().memory_bytes();
+        let mut workers = Vec::with_capacity(t);
+        let mut rest = envs;
+        for w in 0..t {
+            let (first, end) = (w * n_envs / t, (w + 1) * n_envs / t);
+            let mine: Vec<WalkerEnv<'m>> = rest.drain(..end - first).collect();
+            let (job_tx, job_rx) = channel::<(Job, Chunk)>();
+            let (done_tx, done_rx) = channel::<Chunk>();
+            scope.spawn(move || serve(mine, first, job_rx, done_tx));
+            workers.push(Worker {
+                first,
+                len: end - first,
+                jobs: job_tx,
+                done: done_rx,
+                chunk: Some(Chunk {
+                    actions: vec![0.0; (end - first) * act_dim],
+                    out: Batch::sized(end - first, obs_dim),
+                    states: Vec::new(),
+                    error: None,
+                }),
+            });
+        }
+        let mut pool = EnvPool {
+            workers,
+            batch: Batch::sized(n_envs, obs_dim),
+            n: n_envs,
+            obs_dim,
+            act_dim,
+            counters: PoolCounters::default(),
+            memory_per_env,
+        };
+        pool.reset_all()?;
+        Ok(pool)
+    }
+
+    pub fn n_envs(&self) -> usize {
+        self.n
+    }
+    pub fn n_threads(&self) -> usize {
+        self.workers.len()
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    pub fn act_dim(&self) -> usize {
+        self.act_dim
+    }
+    pub fn counters(&self) -> PoolCounters {
+        self.counters
+    }
+    /// Bytes of MuJoCo memory each env holds.
+    pub fn memory_per_env(&self) -> usize {
+        self.memory_per_env
+    }
+    /// The last step's outputs; after construction or reset, `obs` holds the first observations.
+    pub fn batch(&self) -> &Batch {
+        &self.batch
+    }
+
+    /// Starts a new episode in every env.
+    pub fn reset_all(&mut self) -> Result<&Batch, EnvError> {
+        self.run(|_| Job::Reset)?;
+        Ok(&self.batch)
+    }
+
+    /// Steps every env with its row of `actions` (`[N, act_dim]`, unclipped), auto-resetting the
+    /// envs whose episode ended.
+    pub fn step(&mut self, actions: &[f64]) -> Result<&Batch, EnvError> {
+        let need = self.n * self.act_dim;
+        if actions.len() != need {
+            return Err(EnvError::ActionSize {
+                got: actions.len(),
+                want: need,
+            });
+        }
+        let a = self.act_dim;
+        for w in &mut self.workers {
+            let chunk = w.chunk.as_mut().expect("chunk is home between jobs");
+            chunk
+                .actions
+                .copy_from_slice(&actions[w.first * a..(w.first + w.len) * a]);
+        }
+        self.run(|_| Job::Step)?;
+        let c = &mut self.counters;
+        c.steps += self.n as u64;
+        for o in &self.batch.outcome {
+            match o {
+                Outcome::Running => {}
+                Outcome::Terminated => c.terminated += 1,
+                Outcome::Truncated => c.truncated += 1,
+                Outcome::Diverged => c.diverged += 1,
+            }
+            if o.done() {
+                c.episodes += 1;
+            }
+        }
+        Ok(&self.batch)
+    }
+
+    /// Every env's state, in env order, for a checkpoint.
+    pub fn states(&mut self) -> Result<Vec<EnvState>, EnvError> {
+        self.run(|_| Job::GetState)?;
+        let mut all = Vec::with_capacity(self.n);
+        for w in &mut self.workers {
+            all.append(&mut w.chunk.as_mut().expect("chunk is home").states);
+        }
+        Ok(all)
+    }
+
+    /// Restores every env from [`EnvPool::states`] (env order); `obs` becomes their observations.
+    pub fn restore(&mut self, states: &[EnvState]) -> Result<&Batch, EnvError> {
+        if states.len() != self.n {
+            return Err(EnvError::UnsuitableModel {
+                model: "checkpoint".into(),
+                reason: format!("it holds {} envs, the pool has {}", states.len(), self.n),
+            });
+        }
+        let slices: Vec<Vec<EnvState>> = self
+            .workers
+            .iter()
+            .map(|w| states[w.first..w.first + w.len].to_vec())
+            .collect();
+        let mut slices = slices.into_iter();
+        self.run(|_| Job::Restore(slices.next().expect("one slice per worker")))?;
+        Ok(&self.batch)
+    }
+
+    /// Sends one job to every worker, waits for all, and gathers their outputs in env order.
+    fn run(&mut self, mut job: impl FnMut(usize) -> Job) -> Result<(), EnvError> {
+        for (i, w) in self.workers.iter_mut().enumerate() {
+            let chunk = w.chunk.take().expect("chunk is home between jobs");
+            w.jobs
+                .send((job(i), chunk))
+                .expect("env worker stopped unexpectedly");
+        }
+        let mut first_error = None;
+        let d = self.obs_dim;
+        for w in &mut self.workers {
+            let mut chunk = w.done.recv().expect("env worker stopped unexpectedly");
+            let (lo, hi) = (w.first, w.first + w.len);
+            let b = &mut self.batch;
+            b.obs[lo * d..hi * d].copy_from_slice(&chunk.out.obs);
+            b.final_obs[lo * d..hi * d].copy_from_slice(&chunk.out.final_obs);
+            b.reward[lo..hi].copy_from_slice(&chunk.out.reward);
+            b.outcome[lo..hi].copy_from_slice(&chunk.out.outcome);
+            b.episode_return[lo..hi].copy_from_slice(&chunk.out.episode_return);
+            b.episode_length[lo..hi].copy_from_slice(&chunk.out.episode_length);
+            if let Some(e) = chunk.error.take() {
+                first_error.get_or_insert(e);
+            }
+            w.chunk = Some(chunk);
+        }
+        first_error.map_or(Ok(()), Err)
+    }
+}
+
+/// A worker's loop: do each job on its envs until the pool hangs up.
+fn serve(
+    mut envs: Vec<WalkerEnv<'_>>,
+    first: usize,
+    jobs: Receiver<(Job, Chunk)>,
+    done: Sender<Chunk>,
+) {
+    while let Ok((job, mut chunk)) = jobs.recv() {
+        chunk.error = run_job(&mut envs, first, job, &mut chunk).err();
+        if done.send(chunk).is_err() {
+            return;
+        }
+    }
+}
+
+fn run_job(
+    envs: &mut [WalkerEnv<'_>],
+    first: usize,
+    job: Job,
+    c: &mut Chunk,
+) -> Result<(), EnvError> {
+    let d = c.out.obs.len() / envs.len().max(1);
+    match job {
+        Job::Reset => {
+            for (k, env) in envs.iter_mut().enumerate() {
+                env.reset(&mut c.out.obs[k * d..(k + 1) * d]);
+                c.out.final_obs[k * d..(k + 1) * d].copy_from_slice(&c.out.obs[k * d..(k + 1) * d]);
+                c.out.reward[k] = 0.0;
+                c.out.outcome[k] = Outcome::Running;
+            }
+        }
+        Job::Step => {
+            let a = c.actions.len() / envs.len().max(1);
+            // Check every action first, so that an error leaves every env untouched.
+            for (k, row) in c.actions.chunks_exact(a).enumerate() {
+                if let Some((index, &value)) = row.iter().enumerate().find(|(_, x)| !x.is_finite())
+                {
+                    return Err(EnvError::NonFiniteAction {
+                        env: first + k,
+                        index,
+                        value,
+                    });
+                }
+            }
+            for (k, env) in envs.iter_mut().enumerate() {
+                let fin = &mut c.out.final_obs[k * d..(k + 1) * d];
+                let s = env.step(&c.actions[k * a..(k + 1) * a], fin, first + k)?;
+                c.out.reward[k] = s.reward;
+                c.out.outcome[k] = s.outcome;
+                let obs = &mut c.out.obs[k * d..(k + 1) * d];
+                if s.outcome.done() {
+                    c.out.episode_return[k] = env.episode_return();
+                    c.out.episode_length[k] = env.episode_steps();
+                    env.reset(obs);
+                } else {
+                    obs.copy_from_slice(fin);
+                }
+            }
+        }
+        Job::GetState => {
+            c.states.clear();
+            c.states.extend(envs.iter().map(|e| e.state()));
+        }
+        Job::Restore(states) => {
+            for (k, (env, s)) in envs.iter_mut().zip(&states).enumerate() {
+                env.restore(s)?;
+                env.observe(&mut c.out.obs[k * d..(k + 1) * d]);
+                c.out.final_obs[k * d..(k + 1) * d].copy_from_slice(&c.out.obs[k * d..(k + 1) * d]);
+                c.out.outcome[k] = Outcome::Running;
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,291 @@
+//! One walker simulation as an RL environment: observation, reward, and how episodes end.
+
+use crate::mujoco::{Data, Model, MujocoError, SimState};
+use crate::rng::{Rng, Stream};
+
+use super::spec::{EnvSpec, ProgressReward};
+
+/// The standard walker, built into the binary so it runs from any directory.
+pub const BUILTIN_MODEL_XML: &str = include_str!("../../models/walker2d.xml");
+/// How the built-in model is named in messages.
+pub const BUILTIN_MODEL_NAME: &str = "<built-in models/walker2d.xml>";
+
+/// Why an env step could not be taken.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    #[error("action {index} of env {env} is not a finite number ({value})")]
+    NonFiniteAction {
+        env: usize,
+        index: usize,
+        value: f64,
+    },
+    #[error("action has {got} numbers, the model has {want} actuators")]
+    ActionSize { got: usize, want: usize },
+    #[error(transparent)]
+    Mujoco(#[from] MujocoError),
+    #[error("model {model}: {reason}")]
+    UnsuitableModel { model: String, reason: String },
+}
+
+/// Loads the spec's model (or the built-in one) and checks it is a planar walker walker can drive.
+pub fn load_model(spec: &EnvSpec) -> Result<Model, EnvError> {
+    let (model, name) = match &spec.model {
+        None => (
+            Model::from_xml_str(BUILTIN_MODEL_XML, BUILTIN_MODEL_NAME)?,
+            BUILTIN_MODEL_NAME.to_string(),
+        ),
+        Some(p) => (Model::from_file(p)?, p.display().to_string()),
+    };
+    check_model(&model, &name)?;
+    Ok(model)
+}
+
+fn check_model(m: &Model, name: &str) -> Result<(), EnvError> {
+    let bad = |reason: String| EnvError::UnsuitableModel {
+        model: name.to_string(),
+        reason,
+    };
+    if m.nq() < 3 || m.nq() != m.nv() {
+        return Err(bad(format!(
+            "walker needs a planar model whose first three joints are rootx, rootz, rooty \
+             (nq = nv ≥ 3); this one has nq = {}, nv = {}",
+            m.nq(),
+            m.nv()
+        )));
+    }
+    if m.nu() == 0 {
+        return Err(bad("it has no actuators".into()));
+    }
+    for i in 0..m.nu() {
+        if m.ctrl_range(i).is_none() {
+            return Err(bad(format!(
+                "actuator {i} has no control range; add ctrllimited=\"true\" ctrlrange=\"-1 1\""
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// How one env step ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Outcome {
+    /// The episode goes on.
+    Running,
+    /// The walker fell: a true terminal state (value 0, no bootstrap).
+    Terminated,
+    /// The step limit cut the episode: bootstrap from the final observation.
+    Truncated,
+    /// MuJoCo's state went numerically bad; the episode ends as a failure (treated as terminal).
+    Diverged,
+}
+
+impl Outcome {
+    /// Whether the episode is over.
+    pub fn done(self) -> bool {
+        self != Outcome::Running
+    }
+    /// Whether the final state is terminal (no bootstrap).
+    pub fn terminal(self) -> bool {
+        matches!(self, Outcome::Terminated | Outcome::Diverged)
+    }
+}
+
+/// The result of one env step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Step {
+    pub reward: f64,
+    pub outcome: Outcome,
+}
+
+/// A walker env: one simulation of a shared model, its episode counters and its random stream.
+pub struct WalkerEnv<'m> {
+    data: Data<'m>,
+    spec: EnvSpec,
+    rng: Rng,
+    ctrl_lo: Vec<f64>,
+    ctrl_hi: Vec<f64>,
+    steps: usize,
+    ret: f64,
+}
+
+/// Everything needed to continue an env exactly: simulation, counters, random stream.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnvState {
+    pub sim: SimState,
+    pub steps: usize,
+    pub episode_return: f64,
+    pub rng: [u64; 4],
+}
+
+impl<'m> WalkerEnv<'m> {
+    /// The env with index `index` of a run seeded `seed`; call [`WalkerEnv::reset`] before use.
+    pub fn new(
+        model: &'m Model,
+        spec: &EnvSpec,
+        seed: u64,
+        index: usize,
+    ) -> Result<Self, EnvError> {
+        let (ctrl_lo, ctrl_hi) = (0..model.nu())
+            .map(|i| {
+                model
+                    .ctrl_range(i)
+                    .unwrap_or((f64::NEG_INFINITY, f64::INFINITY))
+            })
+            .unzip();
+        Ok(WalkerEnv {
+            data: Data::new(model)?,
+            spec: spec.clone(),
+            rng: Rng::new(seed, Stream::Env, index as u64),
+            ctrl_lo,
+            ctrl_hi,
+            steps: 0,
+            ret: 0.0,
+        })
+    }
+
+    /// Observation size: positions without the root's x, then all velocities (17 for Walker2d).
+    pub fn obs_dim(&self) -> usize {
+        self.data.model().nq() - 1 + self.data.model().nv()
+    }
+    /// Action size: one per actuator (6 for Walker2d).
+    pub fn act_dim(&self) -> usize {
+        self.data.model().nu()
+    }
+    /// Env steps taken in the current episode.
+    pub fn episode_steps(&self) -> usize {
+        self.steps
+    }
+    /// Sum of the rewards of the current episode so far.
+    pub fn episode_return(&self) -> f64 {
+        self.ret
+    }
+    /// The simulation, read-only.
+    pub fn data(&self) -> &Data<'m> {
+        &self.data
+    }
+    /// The simulation, for tests that inject faults.
+    pub fn data_mut(&mut self) -> &mut Data<'m> {
+        &mut self.data
+    }
+
+    /// Starts a new episode: qpos0 and zero velocity, each coordinate plus uniform noise.
+    pub fn reset(&mut self, obs: &mut [f64]) {
+        self.data.reset();
+        let s = self.spec.reset_noise_scale;
+        let qpos0 = self.data.model().qpos0().to_vec();
+        for (q, q0) in self.data.qpos_mut().iter_mut().zip(qpos0) {
+            *q = q0 + self.rng.uniform_in(-s, s);
+        }
+        for v in self.data.qvel_mut() {
+            *v = self.rng.uniform_in(-s, s);
+        }
+        self.steps = 0;
+        self.ret = 0.0;
+        self.observe(obs);
+    }
+
+    /// Writes the observation `[obs_dim]`: qpos[1..] then qvel clipped to ±obs_velocity_clip.
+    pub fn observe(&self, obs: &mut [f64]) {
+        let (q, v) = (self.data.qpos(), self.data.qvel());
+        let c = self.spec.obs_velocity_clip;
+        let (head, tail) = obs.split_at_mut(q.len() - 1);
+        head.copy_from_slice(&q[1..]);
+        for (o, &x) in tail.iter_mut().zip(v) {
+            *o = x.clamp(-c, c);
+        }
+    }
+
+    /// Applies `action` (clipped to the control range) for `frame_skip` physics steps, then writes
+    /// the new observation. `env` only labels errors. A non-finite action is an error and leaves
+    /// the simulation untouched.
+    pub fn step(&mut self, action: &[f64], obs: &mut [f64], env: usize) -> Result<Step, EnvError> {
+        if action.len() != self.ctrl_lo.len() {
+            return Err(EnvError::ActionSize {
+                got: action.len(),
+                want: self.ctrl_lo.len(),
+            });
+        }
+        if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
+            return Err(EnvError::NonFiniteAction { env, index, value });
+        }
+        let mut ctrl_cost = 0.0;
+        for (i, c) in self.data.ctrl_mut().iter_mut().enumerate() {
+            let a = action[i].clamp(self.ctrl_lo[i], self.ctrl_hi[i]);
+            ctrl_cost += a * a;
+            *c = a;
+        }
+        let (x0, z0) = (self.data.qpos()[0], self.data.qpos()[1]);
+        let stepped = self.data.step(self.spec.frame_skip);
+        self.steps += 1;
+        let unstable = stepped.is_err()
+            || self.data.instability().diverged()
+            || !self
+                .data
+                .qpos()
+                .iter()
+                .chain(self.data.qvel())
+                .all(|x| x.is_finite());
+        if unstable {
+            // MuJoCo already reset (or we caught its error): the state is not a consequence of the
+            // action, so this is no ordinary transition. Report a failure with no reward.
+            self.observe(obs);
+            return Ok(Step {
+                reward: 0.0,
+                outcome: Outcome::Diverged,
+            });
+        }
+        self.observe(obs);
+        let dt = self.spec.frame_skip as f64 * self.data.model().timestep();
+        let q = self.data.qpos();
+        let progress = match self.spec.progress_reward {
+            ProgressReward::ForwardVelocity => (q[0] - x0) / dt,
+            ProgressReward::LinearSpeed => (q[0] - x0).hypot(q[1] - z0) / dt,
+        };
+        let healthy = self.healthy();
+        let fell = !healthy && self.spec.terminate_when_unhealthy;
+        // v4 pays the healthy reward on the step that falls too (`healthy_reward_on_fall`).
+        let pays_healthy = healthy || (fell && self.spec.healthy_reward_on_fall);
+        let reward = self.spec.forward_reward_weight * progress
+            + if pays_healthy {
+                self.spec.healthy_reward
+            } else {
+                0.0
+            }
+            - self.spec.ctrl_cost_weight * ctrl_cost;
+        let outcome = if fell {
+            Outcome::Terminated
+        } else if self.steps >= self.spec.max_episode_steps {
+            Outcome::Truncated
+        } else {
+            Outcome::Running
+        };
+        self.ret += reward;
+        Ok(Step { reward, outcome })
+    }
+
+    /// Torso height and angle strictly inside their healthy ranges.
+    pub fn healthy(&self) -> bool {
+        let q = self.data.qpos();
+        let ([zl, zh], [al, ah]) = (self.spec.healthy_z_range, self.spec.healthy_angle_range);
+        zl < q[1] && q[1] < zh && al < q[2] && q[2] < ah
+    }
+
+    /// The state to checkpoint.
+    pub fn state(&self) -> EnvState {
+        EnvState {
+            sim: self.data.snapshot(),
+            steps: self.steps,
+            episode_return: self.ret,
+            rng: self.rng.state(),
+        }
+    }
+
+    /// Continues from a checkpointed state.
+    pub fn restore(&mut self, s: &EnvState) -> Result<(), EnvError> {
+        self.data.restore(&s.sim)?;
+        self.steps = s.steps;
+        self.ret = s.episode_return;
+        self.rng = Rng::from_state(s.rng);
+        Ok(())
+    }
+}

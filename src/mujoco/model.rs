@@ -1,0 +1,195 @@
+//! A compiled MuJoCo model: the read-only description that every simulation of it shares.
+
+use std::ffi::{c_char, c_int, CStr, CString};
+use std::path::{Path, PathBuf};
+use std::ptr::NonNull;
+
+use super::error::{catch, install_handlers, MujocoError};
+use super::sys;
+
+/// An `mjModel`, owned, freed on drop. Shared by reference between simulation threads.
+pub struct Model {
+    ptr: NonNull<sys::mjModel>,
+}
+
+// SAFETY: MuJoCo's programming guide ("Multi-threading") states that every top-level API function
+// treats mjModel as const, so one model may be read from many threads at once, each stepping its
+// own mjData. `Model` exposes no way to mutate the model after loading, so sharing it is sound.
+unsafe impl Send for Model {}
+// SAFETY: as above; all access through `&Model` is read-only.
+unsafe impl Sync for Model {}
+
+const ERROR_BUF: usize = 1024;
+
+/// The file name under which an in-memory model is placed in MuJoCo's virtual file system.
+const VFS_NAME: &str = "walker_model.xml";
+
+impl Model {
+    /// Loads and compiles an MJCF file.
+    pub fn from_file(path: &Path) -> Result<Model, MujocoError> {
+        let load_err = |message: String| MujocoError::Load {
+            path: path.to_path_buf(),
+            message,
+        };
+        if !path.is_file() {
+            return Err(load_err(
+                "no such file (check the path, or leave it out to use the built-in walker)".into(),
+            ));
+        }
+        let c_path = CString::new(path.as_os_str().as_encoded_bytes())
+            .map_err(|_| load_err("the path contains a NUL byte".into()))?;
+        Self::load(path.to_path_buf(), &c_path, None)
+    }
+
+    /// Compiles an MJCF document held in memory; `name` is used in error messages.
+    pub fn from_xml_str(xml: &str, name: &str) -> Result<Model, MujocoError> {
+        let shown = PathBuf::from(name);
+        let load_err = |message: String| MujocoError::Load {
+            path: shown.clone(),
+            message,
+        };
+        let len = c_int::try_from(xml.len()).map_err(|_| load_err("document too large".into()))?;
+        install_handlers();
+        let c_name = CString::new(VFS_NAME).expect("constant has no NUL");
+        // mjVFS is about 2 MB (2000 names of 1000 bytes), so it lives on the heap.
+        let mut vfs: Box<std::mem::MaybeUninit<sys::mjVFS>> = Box::new_uninit();
+        let vfs_ptr = vfs.as_mut_ptr();
+        // SAFETY: `vfs_ptr` points to writable, properly aligned memory for one mjVFS, which
+        // mj_defaultVFS initialises without reading it.
+        unsafe { sys::mj_defaultVFS(vfs_ptr) };
+        // SAFETY: the VFS is initialised; the name is NUL-terminated and shorter than mjMAXVFSNAME.
+        let rc = unsafe { sys::mj_makeEmptyFileVFS(vfs_ptr, c_name.as_ptr(), len) };
+        if rc != 0 {
+            // SAFETY: the VFS is initialised; deleting frees whatever it allocated.
+            unsafe { sys::mj_deleteVFS(vfs_ptr) };
+            return Err(load_err(format!(
+                "MuJoCo's VFS refused the file (code {rc})"
+            )));
+        }
+        // SAFETY: mj_makeEmptyFileVFS returned 0, so slot `nfile - 1` holds a buffer of exactly
+        // `len` bytes, into which we copy the document (non-overlapping: ours is a Rust string).
+        unsafe {
+            let slot = ((*vfs_ptr).nfile - 1) as usize;
+            let dst = (*vfs_ptr).filedata[slot] as *mut u8;
+            std::ptr::copy_nonoverlapping(xml.as_ptr(), dst, xml.len());
+        }
+        let result = Self::load(shown, &c_name, Some(vfs_ptr));
+        // SAFETY: the VFS is initialised and no longer used; this frees the file buffer.
+        unsafe { sys::mj_deleteVFS(vfs_ptr) };
+        result
+    }
+
+    fn load(
+        shown: PathBuf,
+        c_path: &CStr,
+        vfs: Option<*mut sys::mjVFS>,
+    ) -> Result<Model, MujocoError> {
+        install_handlers();
+        let mut err = vec![0 as c_char; ERROR_BUF];
+        let vfs_ptr = vfs.map_or(std::ptr::null(), |p| p as *const sys::mjVFS);
+        let raw = catch("mj_loadXML", || {
+            // SAFETY: the path is NUL-terminated, `vfs_ptr` is null or an initialised VFS, and
+            // `err` has ERROR_BUF writable bytes, the length we pass.
+            unsafe {
+                sys::mj_loadXML(
+                    c_path.as_ptr(),
+                    vfs_ptr,
+                    err.as_mut_ptr(),
+                    ERROR_BUF as c_int,
+                )
+            }
+        })
+        .map_err(|e| MujocoError::Load {
+            path: shown.clone(),
+            message: e.to_string(),
+        })?;
+        match NonNull::new(raw) {
+            Some(ptr) => Ok(Model { ptr }),
+            None => {
+                // SAFETY: MuJoCo NUL-terminates the message within the buffer it was given.
+                let message = unsafe { CStr::from_ptr(err.as_ptr()) }
+                    .to_string_lossy()
+                    .trim()
+                    .replace('\n', "; ");
+                Err(MujocoError::Load {
+                    path: shown,
+                    message: if message.is_empty() {
+                        "MuJoCo gave no reason".into()
+                    } else {
+                        message
+                    },
+                })
+            }
+        }
+    }
+
+    pub(crate) fn raw(&self) -> &sys::mjModel {
+        // SAFETY: `ptr` came from a successful mj_loadXML and stays valid until drop.
+        unsafe { self.ptr.as_ref() }
+    }
+
+    pub(crate) fn as_ptr(&self) -> *const sys::mjModel {
+        self.ptr.as_ptr()
+    }
+
+    /// Number of position coordinates.
+    pub fn nq(&self) -> usize {
+        self.raw().nq as usize
+    }
+    /// Number of degrees of freedom.
+    pub fn nv(&self) -> usize {
+        self.raw().nv as usize
+    }
+    /// Number of actuators.
+    pub fn nu(&self) -> usize {
+        self.raw().nu as usize
+    }
+    /// Physics timestep in seconds.
+    pub fn timestep(&self) -> f64 {
+        self.raw().opt.timestep
+    }
+    /// The reference configuration, `[nq]`.
+    pub fn qpos0(&self) -> &[f64] {
+        // SAFETY: qpos0 holds nq numbers for the model's lifetime.
+        unsafe { std::slice::from_raw_parts(self.raw().qpos0, self.nq()) }
+    }
+    /// Control range of actuator `i` as `(lo, hi)`, or `None` if it is not limited.
+    pub fn ctrl_range(&self, i: usize) -> Option<(f64, f64)> {
+        assert!(i < self.nu(), "actuator index out of range");
+        // SAFETY: both arrays hold nu (resp. 2*nu) entries and `i < nu`.
+        unsafe {
+            if *self.raw().actuator_ctrllimited.add(i) == 0 {
+                return None;
+            }
+            let r = self.raw().actuator_ctrlrange.add(2 * i);
+            Some((*r, *r.add(1)))
+        }
+    }
+    /// The integrator's name, as in the MJCF `integrator` attribute.
+    pub fn integrator(&self) -> &'static str {
+        match self.raw().opt.integrator as u32 {
+            sys::mjtIntegrator_::mjINT_EULER => "Euler",
+            sys::mjtIntegrator_::mjINT_RK4 => "RK4",
+            sys::mjtIntegrator_::mjINT_IMPLICIT => "implicit",
+            _ => "unknown",
+        }
+    }
+}
+
+impl Drop for Model {
+    fn drop(&mut self) {
+        // SAFETY: the pointer is valid and owned; every Data borrowing it is gone (lifetimes).
+        unsafe { sys::mj_deleteModel(self.ptr.as_ptr()) }
+    }
+}
+
+impl std::fmt::Debug for Model {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Model")
+            .field("nq", &self.nq())
+            .field("nv", &self.nv())
+            .field("nu", &self.nu())
+            .field("timestep", &self.timestep())
+            .finish()
+    }
+}
