@@ -1,5 +1,6 @@
 //! The walking task: the env spec, one walker env, and the threaded pool of envs.
 
+pub mod normalize;
 mod pool;
 mod spec;
 mod walker;

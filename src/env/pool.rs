@@ -4,10 +4,14 @@
 //! random stream `(seed, Env, i)`, and writes into slot `i` of the batch buffers. No result
 //! depends on which thread ran an env or when, so a seed gives the same bits for any T.
 //!
+//! The calling thread is worker 0: it steps its own chunk while T − 1 spawned threads step
+//! theirs, so one thread means no thread hand-off at all. Hand-offs spin briefly before they
+//! block, because waking a parked thread on a busy machine can cost as much as a physics step.
+//!
 //! T is clamped to N (a worker with no env would only idle). T above the number of cores is
 //! allowed and correct, just slower: the workers then share cores.
 
-use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::mpsc::{channel, Receiver, Sender, TryRecvError};
 use std::thread::Scope;
 
 use crate::mujoco::Model;
@@ -71,6 +75,17 @@ struct Chunk {
     error: Option<EnvError>,
 }
 
+impl Chunk {
+    fn sized(n: usize, obs_dim: usize, act_dim: usize) -> Chunk {
+        Chunk {
+            actions: vec![0.0; n * act_dim],
+            out: Batch::sized(n, obs_dim),
+            states: Vec::new(),
+            error: None,
+        }
+    }
+}
+
 struct Worker {
     first: usize,
     len: usize,
@@ -80,7 +95,9 @@ struct Worker {
 }
 
 /// The env pool. Create it inside `std::thread::scope`; its workers stop when it is dropped.
-pub struct EnvPool {
+pub struct EnvPool<'m> {
+    local: Vec<WalkerEnv<'m>>,
+    local_chunk: Chunk,
     workers: Vec<Worker>,
     batch: Batch,
     n: usize,
@@ -90,16 +107,19 @@ pub struct EnvPool {
     memory_per_env: usize,
 }
 
-impl EnvPool {
+impl<'m> EnvPool<'m> {
     /// Builds `n_envs` envs on `n_threads` workers (clamped to 1..=n_envs) and resets them all.
-    pub fn new<'scope, 'm: 'scope>(
+    pub fn new<'scope>(
         scope: &'scope Scope<'scope, '_>,
         model: &'m Model,
         spec: &EnvSpec,
         n_envs: usize,
         n_threads: usize,
         seed: u64,
-    ) -> Result<EnvPool, EnvError> {
+    ) -> Result<EnvPool<'m>, EnvError>
+    where
+        'm: 'scope,
+    {
         assert!(n_envs > 0, "an env pool needs at least one env");
         let t = n_threads.clamp(1, n_envs);
         let mut envs = Vec::with_capacity(n_envs);
@@ -108,9 +128,12 @@ impl EnvPool {
         }
         let (obs_dim, act_dim) = (envs[0].obs_dim(), envs[0].act_dim());
         let memory_per_env = envs[0].data().memory_bytes();
-        let mut workers = Vec::with_capacity(t);
+        let mut workers = Vec::with_capacity(t - 1);
         let mut rest = envs;
-        for w in 0..t {
+        let local_len = n_envs / t;
+        let local: Vec<WalkerEnv<'m>> = rest.drain(..local_len).collect();
+        let local_chunk = Chunk::sized(local_len, obs_dim, act_dim);
+        for w in 1..t {
             let (first, end) = (w * n_envs / t, (w + 1) * n_envs / t);
             let mine: Vec<WalkerEnv<'m>> = rest.drain(..end - first).collect();
             let (job_tx, job_rx) = channel::<(Job, Chunk)>();
@@ -121,15 +144,12 @@ impl EnvPool {
                 len: end - first,
                 jobs: job_tx,
                 done: done_rx,
-                chunk: Some(Chunk {
-                    actions: vec![0.0; (end - first) * act_dim],
-                    out: Batch::sized(end - first, obs_dim),
-                    states: Vec::new(),
-                    error: None,
-                }),
+                chunk: Some(Chunk::sized(end - first, obs_dim, act_dim)),
             });
         }
         let mut pool = EnvPool {
+            local,
+            local_chunk,
             workers,
             batch: Batch::sized(n_envs, obs_dim),
             n: n_envs,
@@ -146,7 +166,7 @@ impl EnvPool {
         self.n
     }
     pub fn n_threads(&self) -> usize {
-        self.workers.len()
+        self.workers.len() + 1
     }
     pub fn obs_dim(&self) -> usize {
         self.obs_dim
@@ -183,6 +203,8 @@ impl EnvPool {
             });
         }
         let a = self.act_dim;
+        let nl = self.local.len();
+        self.local_chunk.actions.copy_from_slice(&actions[..nl * a]);
         for w in &mut self.workers {
             let chunk = w.chunk.as_mut().expect("chunk is home between jobs");
             chunk
@@ -210,6 +232,7 @@ impl EnvPool {
     pub fn states(&mut self) -> Result<Vec<EnvState>, EnvError> {
         self.run(|_| Job::GetState)?;
         let mut all = Vec::with_capacity(self.n);
+        all.append(&mut self.local_chunk.states);
         for w in &mut self.workers {
             all.append(&mut w.chunk.as_mut().expect("chunk is home").states);
         }
@@ -224,36 +247,35 @@ impl EnvPool {
                 reason: format!("it holds {} envs, the pool has {}", states.len(), self.n),
             });
         }
-        let slices: Vec<Vec<EnvState>> = self
-            .workers
-            .iter()
-            .map(|w| states[w.first..w.first + w.len].to_vec())
+        let nl = self.local.len();
+        let slices: Vec<Vec<EnvState>> = std::iter::once(states[..nl].to_vec())
+            .chain(
+                self.workers
+                    .iter()
+                    .map(|w| states[w.first..w.first + w.len].to_vec()),
+            )
             .collect();
         let mut slices = slices.into_iter();
         self.run(|_| Job::Restore(slices.next().expect("one slice per worker")))?;
         Ok(&self.batch)
     }
 
-    /// Sends one job to every worker, waits for all, and gathers their outputs in env order.
+    /// Sends one job to every worker (job 0 is the calling thread's), waits for all, and
+    /// gathers their outputs in env order.
     fn run(&mut self, mut job: impl FnMut(usize) -> Job) -> Result<(), EnvError> {
+        let local_job = job(0);
         for (i, w) in self.workers.iter_mut().enumerate() {
             let chunk = w.chunk.take().expect("chunk is home between jobs");
             w.jobs
-                .send((job(i), chunk))
+                .send((job(i + 1), chunk))
                 .expect("env worker stopped unexpectedly");
         }
-        let mut first_error = None;
+        let mut first_error = run_job(&mut self.local, 0, local_job, &mut self.local_chunk).err();
         let d = self.obs_dim;
+        gather(&mut self.batch, &self.local_chunk, 0, self.local.len(), d);
         for w in &mut self.workers {
-            let mut chunk = w.done.recv().expect("env worker stopped unexpectedly");
-            let (lo, hi) = (w.first, w.first + w.len);
-            let b = &mut self.batch;
-            b.obs[lo * d..hi * d].copy_from_slice(&chunk.out.obs);
-            b.final_obs[lo * d..hi * d].copy_from_slice(&chunk.out.final_obs);
-            b.reward[lo..hi].copy_from_slice(&chunk.out.reward);
-            b.outcome[lo..hi].copy_from_slice(&chunk.out.outcome);
-            b.episode_return[lo..hi].copy_from_slice(&chunk.out.episode_return);
-            b.episode_length[lo..hi].copy_from_slice(&chunk.out.episode_length);
+            let mut chunk = receive(&w.done);
+            gather(&mut self.batch, &chunk, w.first, w.len, d);
             if let Some(e) = chunk.error.take() {
                 first_error.get_or_insert(e);
             }
@@ -263,6 +285,33 @@ impl EnvPool {
     }
 }
 
+/// Copies one chunk's outputs into rows `first..first + len` of the batch.
+fn gather(b: &mut Batch, c: &Chunk, first: usize, len: usize, d: usize) {
+    let (lo, hi) = (first, first + len);
+    b.obs[lo * d..hi * d].copy_from_slice(&c.out.obs);
+    b.final_obs[lo * d..hi * d].copy_from_slice(&c.out.final_obs);
+    b.reward[lo..hi].copy_from_slice(&c.out.reward);
+    b.outcome[lo..hi].copy_from_slice(&c.out.outcome);
+    b.episode_return[lo..hi].copy_from_slice(&c.out.episode_return);
+    b.episode_length[lo..hi].copy_from_slice(&c.out.episode_length);
+}
+
+/// How many times a hand-off polls before it parks the thread (a few tens of microseconds).
+const SPIN_POLLS: usize = 20_000;
+
+/// Receives from `rx`, spinning briefly before blocking. Panics if the sender is gone, which
+/// only happens if a worker thread panicked (a bug, reported by the scope as well).
+fn receive<T>(rx: &Receiver<T>) -> T {
+    for _ in 0..SPIN_POLLS {
+        match rx.try_recv() {
+            Ok(v) => return v,
+            Err(TryRecvError::Empty) => std::hint::spin_loop(),
+            Err(TryRecvError::Disconnected) => break,
+        }
+    }
+    rx.recv().expect("env worker stopped unexpectedly")
+}
+
 /// A worker's loop: do each job on its envs until the pool hangs up.
 fn serve(
     mut envs: Vec<WalkerEnv<'_>>,
@@ -270,12 +319,27 @@ fn serve(
     jobs: Receiver<(Job, Chunk)>,
     done: Sender<Chunk>,
 ) {
-    while let Ok((job, mut chunk)) = jobs.recv() {
+    loop {
+        let Some((job, mut chunk)) = receive_or_hang_up(&jobs) else {
+            return;
+        };
         chunk.error = run_job(&mut envs, first, job, &mut chunk).err();
         if done.send(chunk).is_err() {
             return;
         }
     }
+}
+
+/// Like [`receive`], but `None` when the pool has hung up (its normal way to stop a worker).
+fn receive_or_hang_up<T>(rx: &Receiver<T>) -> Option<T> {
+    for _ in 0..SPIN_POLLS {
+        match rx.try_recv() {
+            Ok(v) => return Some(v),
+            Err(TryRecvError::Empty) => std::hint::spin_loop(),
+            Err(TryRecvError::Disconnected) => return None,
+        }
+    }
+    rx.recv().ok()
 }
 
 fn run_job(

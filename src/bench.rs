@@ -1,0 +1,283 @@
+//! `walker bench`: how fast walker runs, as ratios to raw MuJoCo measured in the same run.
+//!
+//! Every rate is the median of three timed repetitions, and the measurements interleave so that
+//! a noisy neighbour slows raw MuJoCo and walker alike. The baseline is `mj_step` in a tight loop
+//! with no env logic: the walker under random controls (changed every `frame_skip` steps, as an
+//! agent would) and reset when it falls, so both sides simulate the same mix of standing,
+//! falling and contact.
+
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+
+use crate::env::{load_model, EnvPool, EnvSpec, WalkerEnv};
+use crate::mujoco::{Data, Model};
+use crate::rng::{Rng, Stream};
+
+/// What to measure and for how long.
+#[derive(Clone, Debug)]
+pub struct BenchOptions {
+    /// Total wall-clock budget, split over the measurements.
+    pub seconds: f64,
+    /// Largest thread count measured (rates are reported for 1..=threads).
+    pub threads: usize,
+    /// Envs in the pool.
+    pub envs: usize,
+    pub spec: EnvSpec,
+    pub seed: u64,
+}
+
+/// One row of the thread-scaling table.
+#[derive(Clone, Debug, Serialize)]
+pub struct ThreadRow {
+    pub threads: usize,
+    /// Worker threads the pool really used (clamped to the number of envs).
+    pub pool_threads: usize,
+    /// Raw `mj_step` calls per second, all threads together, each thread owning its data.
+    pub raw_mj_steps_per_s: f64,
+    /// Pool env steps per second (each = `frame_skip` mj_steps).
+    pub pool_env_steps_per_s: f64,
+    /// `pool_env_steps_per_s × frame_skip / raw_mj_steps_per_s`: 1.0 means no overhead.
+    pub pool_ratio: f64,
+}
+
+/// The whole report, as printed and as `--json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchReport {
+    pub mujoco_version: String,
+    pub integrator: String,
+    pub timestep: f64,
+    pub frame_skip: usize,
+    pub envs: usize,
+    pub cores: usize,
+    pub threads: Vec<ThreadRow>,
+    /// One env stepped on one thread, env steps per second.
+    pub env_steps_per_s: f64,
+    /// `env_steps_per_s × frame_skip / raw 1-thread mj_step rate`.
+    pub env_ratio: f64,
+    /// Cost of one env reset, microseconds.
+    pub reset_us: f64,
+    /// MuJoCo memory held by one env, bytes.
+    pub memory_per_env_bytes: usize,
+}
+
+/// A fixed table of random controls in [-1, 1], shared by every measurement.
+fn action_table(seed: u64, nu: usize) -> Vec<f64> {
+    let mut rng = Rng::new(seed, Stream::Action, u64::MAX);
+    (0..4096 * nu).map(|_| rng.uniform_in(-1.0, 1.0)).collect()
+}
+
+/// Median of three timed runs of `f`, each given `budget / 3`; `f` returns work units done.
+fn median_rate(budget: Duration, mut f: impl FnMut(Duration) -> (u64, Duration)) -> f64 {
+    let mut rates: Vec<f64> = (0..3)
+        .map(|_| {
+            let (n, took) = f(budget / 3);
+            n as f64 / took.as_secs_f64()
+        })
+        .collect();
+    rates.sort_by(f64::total_cmp);
+    rates[1]
+}
+
+/// Raw MuJoCo: `threads` threads, each stepping its own data for `dur`.
+fn raw_rate(
+    model: &Model,
+    spec: &EnvSpec,
+    table: &[f64],
+    threads: usize,
+    dur: Duration,
+) -> (u64, Duration) {
+    let nu = model.nu();
+    let start = Instant::now();
+    let total: u64 = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads)
+            .map(|t| {
+                s.spawn(move || {
+                    let mut d = Data::new(model).expect("mjData");
+                    let mut steps = 0u64;
+                    let mut row = t * 97;
+                    let deadline = Instant::now() + dur;
+                    while Instant::now() < deadline {
+                        for _ in 0..64 {
+                            let a = &table[(row % 4096) * nu..(row % 4096 + 1) * nu];
+                            d.ctrl_mut().copy_from_slice(a);
+                            row += 1;
+                            for _ in 0..spec.frame_skip {
+                                // A failing step would be a bug in the model, not a measurement.
+                                d.step(1).expect("mj_step");
+                            }
+                            steps += spec.frame_skip as u64;
+                            let z = d.qpos()[1];
+                            if z < spec.healthy_z_range[0] || d.qpos()[2].abs() > 1.0 {
+                                d.reset();
+                            }
+                        }
+                    }
+                    steps
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("bench thread"))
+            .sum()
+    });
+    (total, start.elapsed())
+}
+
+/// One env on the calling thread.
+fn env_rate(
+    model: &Model,
+    spec: &EnvSpec,
+    table: &[f64],
+    seed: u64,
+    dur: Duration,
+) -> (u64, Duration) {
+    let nu = model.nu();
+    let mut env = WalkerEnv::new(model, spec, seed, 0).expect("env");
+    let mut obs = vec![0.0; env.obs_dim()];
+    env.reset(&mut obs);
+    let (mut steps, mut row) = (0u64, 0usize);
+    let start = Instant::now();
+    let deadline = start + dur;
+    while Instant::now() < deadline {
+        for _ in 0..64 {
+            let a = &table[(row % 4096) * nu..(row % 4096 + 1) * nu];
+            row += 1;
+            let s = env.step(a, &mut obs, 0).expect("finite actions");
+            if s.outcome.done() {
+                env.reset(&mut obs);
+            }
+            steps += 1;
+        }
+    }
+    (steps, start.elapsed())
+}
+
+/// The pool with `threads` workers.
+fn pool_rate(
+    model: &Model,
+    o: &BenchOptions,
+    table: &[f64],
+    threads: usize,
+    dur: Duration,
+) -> (u64, Duration) {
+    let nu = model.nu();
+    std::thread::scope(|s| {
+        let mut pool = EnvPool::new(s, model, &o.spec, o.envs, threads, o.seed).expect("pool");
+        let mut actions = vec![0.0; o.envs * nu];
+        let (mut steps, mut row) = (0u64, 0usize);
+        let start = Instant::now();
+        let deadline = start + dur;
+        while Instant::now() < deadline {
+            for a in actions.chunks_exact_mut(nu) {
+                a.copy_from_slice(&table[(row % 4096) * nu..(row % 4096 + 1) * nu]);
+                row += 1;
+            }
+            pool.step(&actions).expect("finite actions");
+            steps += o.envs as u64;
+        }
+        (steps, start.elapsed())
+    })
+}
+
+fn reset_cost_us(model: &Model, spec: &EnvSpec, seed: u64, dur: Duration) -> f64 {
+    let mut env = WalkerEnv::new(model, spec, seed, 0).expect("env");
+    let mut obs = vec![0.0; env.obs_dim()];
+    1e6 / median_rate(dur, |d| {
+        let (mut n, start) = (0u64, Instant::now());
+        while start.elapsed() < d {
+            for _ in 0..256 {
+                env.reset(&mut obs);
+            }
+            n += 256;
+        }
+        (n, start.elapsed())
+    })
+}
+
+/// Runs every measurement. `progress` hears the name of each one as it starts.
+pub fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::Result<BenchReport> {
+    let model = load_model(&o.spec)?;
+    let table = action_table(o.seed, model.nu());
+    let threads = o.threads.max(1);
+    // Budget: per thread count a raw and a pool measurement, plus the single env and reset.
+    let slots = 2 * threads as u32 + 2;
+    let slot = Duration::from_secs_f64(o.seconds.max(0.3)) / slots;
+    let mut rows = Vec::new();
+    let mut raw1 = 0.0;
+    let mut env_steps = 0.0;
+    for t in 1..=threads {
+        progress(&format!("raw mj_step, {t} thread(s)"));
+        let raw = median_rate(slot, |d| raw_rate(&model, &o.spec, &table, t, d));
+        if t == 1 {
+            raw1 = raw;
+            progress("one env, one thread");
+            env_steps = median_rate(slot, |d| env_rate(&model, &o.spec, &table, o.seed, d));
+        }
+        progress(&format!("pool of {} envs, {t} thread(s)", o.envs));
+        let pool = median_rate(slot, |d| pool_rate(&model, o, &table, t, d));
+        rows.push(ThreadRow {
+            threads: t,
+            pool_threads: t.min(o.envs),
+            raw_mj_steps_per_s: raw,
+            pool_env_steps_per_s: pool,
+            pool_ratio: pool * o.spec.frame_skip as f64 / raw,
+        });
+    }
+    progress("reset");
+    let reset_us = reset_cost_us(&model, &o.spec, o.seed, slot);
+    let memory = Data::new(&model)?.memory_bytes();
+    Ok(BenchReport {
+        mujoco_version: format!("{}", crate::mujoco::library_version()),
+        integrator: model.integrator().to_string(),
+        timestep: model.timestep(),
+        frame_skip: o.spec.frame_skip,
+        envs: o.envs,
+        cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        threads: rows,
+        env_steps_per_s: env_steps,
+        env_ratio: env_steps * o.spec.frame_skip as f64 / raw1,
+        reset_us,
+        memory_per_env_bytes: memory,
+    })
+}
+
+impl std::fmt::Display for BenchReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "walker bench: MuJoCo {}, {} dt={} s, frame_skip {}, {} cores",
+            self.mujoco_version, self.integrator, self.timestep, self.frame_skip, self.cores
+        )?;
+        writeln!(f)?;
+        writeln!(
+            f,
+            "threads  raw mj_step/s  raw/frame_skip  pool env steps/s ({} envs)  pool/raw",
+            self.envs
+        )?;
+        for r in &self.threads {
+            writeln!(
+                f,
+                "{:>7}  {:>13.0}  {:>14.0}  {:>26.0}  {:>8.3}",
+                r.threads,
+                r.raw_mj_steps_per_s,
+                r.raw_mj_steps_per_s / self.frame_skip as f64,
+                r.pool_env_steps_per_s,
+                r.pool_ratio
+            )?;
+        }
+        writeln!(f)?;
+        writeln!(
+            f,
+            "one env, one thread: {:.0} env steps/s = {:.3} x raw/frame_skip",
+            self.env_steps_per_s, self.env_ratio
+        )?;
+        writeln!(f, "reset: {:.1} us per env", self.reset_us)?;
+        write!(
+            f,
+            "memory: {:.2} MB per env",
+            self.memory_per_env_bytes as f64 / 1e6
+        )
+    }
+}

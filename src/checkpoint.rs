@@ -1,0 +1,295 @@
+//! Checkpoint files: named tensors plus string metadata in the safetensors format (readable
+//! from NumPy and PyTorch), written atomically.
+//!
+//! A write goes to a temporary file in the same directory, is fsynced, renamed over the target,
+//! and the directory is fsynced: a kill at any instant leaves either the old file or the new one,
+//! never a torn one.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use safetensors::tensor::{Dtype, TensorView};
+use safetensors::SafeTensors;
+
+/// The `format` metadata value that marks a walker checkpoint.
+pub const FORMAT: &str = "walker-checkpoint";
+/// Bumped whenever the set or meaning of tensors changes.
+pub const FORMAT_VERSION: &str = "1";
+
+/// A checkpoint that cannot be read or used.
+#[derive(Debug, thiserror::Error)]
+#[error("checkpoint {path}: {reason}")]
+pub struct CheckpointError {
+    pub path: PathBuf,
+    pub reason: String,
+}
+
+/// Tensors by name (little-endian bytes, as safetensors stores them) and metadata.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TensorBag {
+    tensors: BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)>,
+    pub meta: HashMap<String, String>,
+    /// Where the bag was read from, for messages.
+    pub origin: PathBuf,
+}
+
+impl TensorBag {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds an f64 tensor; `shape` must multiply out to `data.len()`.
+    pub fn put_f64(&mut self, name: &str, shape: &[usize], data: &[f64]) {
+        assert_eq!(
+            shape.iter().product::<usize>(),
+            data.len(),
+            "tensor {name}: shape"
+        );
+        let bytes = data.iter().flat_map(|x| x.to_le_bytes()).collect();
+        self.tensors
+            .insert(name.to_string(), (Dtype::F64, shape.to_vec(), bytes));
+    }
+
+    /// Adds a u64 tensor; `shape` must multiply out to `data.len()`.
+    pub fn put_u64(&mut self, name: &str, shape: &[usize], data: &[u64]) {
+        assert_eq!(
+            shape.iter().product::<usize>(),
+            data.len(),
+            "tensor {name}: shape"
+        );
+        let bytes = data.iter().flat_map(|x| x.to_le_bytes()).collect();
+        self.tensors
+            .insert(name.to_string(), (Dtype::U64, shape.to_vec(), bytes));
+    }
+
+    pub fn set_meta(&mut self, key: &str, value: impl ToString) {
+        self.meta.insert(key.to_string(), value.to_string());
+    }
+
+    fn error(&self, reason: String) -> CheckpointError {
+        CheckpointError {
+            path: self.origin.clone(),
+            reason,
+        }
+    }
+
+    fn raw(&self, name: &str, dtype: Dtype, shape: &[usize]) -> Result<&[u8], CheckpointError> {
+        let (dt, sh, bytes) = self
+            .tensors
+            .get(name)
+            .ok_or_else(|| self.error(format!("tensor `{name}` is missing")))?;
+        if *dt != dtype || sh != shape {
+            return Err(self.error(format!(
+                "tensor `{name}` is {dt:?} {sh:?}, expected {dtype:?} {shape:?} \
+                 (was it written with a different network or env count?)"
+            )));
+        }
+        Ok(bytes)
+    }
+
+    /// Reads an f64 tensor of exactly `shape`.
+    pub fn f64s(&self, name: &str, shape: &[usize]) -> Result<Vec<f64>, CheckpointError> {
+        let b = self.raw(name, Dtype::F64, shape)?;
+        Ok(b.chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+            .collect())
+    }
+
+    /// Reads a u64 tensor of exactly `shape`.
+    pub fn u64s(&self, name: &str, shape: &[usize]) -> Result<Vec<u64>, CheckpointError> {
+        let b = self.raw(name, Dtype::U64, shape)?;
+        Ok(b.chunks_exact(8)
+            .map(|c| u64::from_le_bytes(c.try_into().expect("8 bytes")))
+            .collect())
+    }
+
+    /// The shape of a tensor, if present.
+    pub fn shape(&self, name: &str) -> Option<&[usize]> {
+        self.tensors.get(name).map(|t| t.1.as_slice())
+    }
+
+    /// A metadata value.
+    pub fn meta_str(&self, key: &str) -> Result<&str, CheckpointError> {
+        self.meta
+            .get(key)
+            .map(String::as_str)
+            .ok_or_else(|| self.error(format!("metadata key `{key}` is missing")))
+    }
+
+    /// A metadata value parsed as a number.
+    pub fn meta_num<T: std::str::FromStr>(&self, key: &str) -> Result<T, CheckpointError> {
+        let s = self.meta_str(key)?;
+        s.parse()
+            .map_err(|_| self.error(format!("metadata `{key}` = {s:?} is not a number")))
+    }
+
+    /// The file's bytes.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let views: Vec<(String, TensorView<'_>)> = self
+            .tensors
+            .iter()
+            .map(|(name, (dt, shape, bytes))| {
+                let view =
+                    TensorView::new(*dt, shape.clone(), bytes).expect("sizes checked on put");
+                (name.clone(), view)
+            })
+            .collect();
+        safetensors::serialize(views, Some(self.meta.clone())).expect("a well-formed tensor bag")
+    }
+
+    /// Parses a file's bytes; `origin` names it in errors.
+    pub fn from_bytes(bytes: &[u8], origin: &Path) -> Result<TensorBag, CheckpointError> {
+        let err = |reason: String| CheckpointError {
+            path: origin.to_path_buf(),
+            reason,
+        };
+        let st = SafeTensors::deserialize(bytes).map_err(|e| {
+            err(format!(
+                "not a readable safetensors file ({e}); it may be truncated or corrupt — \
+                 use another checkpoint from the same run"
+            ))
+        })?;
+        let (_, header) = SafeTensors::read_metadata(bytes)
+            .map_err(|e| err(format!("unreadable safetensors header ({e})")))?;
+        let meta = header.metadata().clone().unwrap_or_default();
+        if meta.get("format").map(String::as_str) != Some(FORMAT) {
+            return Err(err(
+                "a safetensors file, but not a walker checkpoint (no `format = walker-checkpoint` metadata)"
+                    .into(),
+            ));
+        }
+        if meta.get("format_version").map(String::as_str) != Some(FORMAT_VERSION) {
+            return Err(err(format!(
+                "written by a walker with checkpoint format {:?}; this walker reads format {FORMAT_VERSION}",
+                meta.get("format_version")
+            )));
+        }
+        let mut tensors = BTreeMap::new();
+        for (name, view) in st.iter() {
+            tensors.insert(
+                name.to_string(),
+                (view.dtype(), view.shape().to_vec(), view.data().to_vec()),
+            );
+        }
+        Ok(TensorBag {
+            tensors,
+            meta,
+            origin: origin.to_path_buf(),
+        })
+    }
+
+    /// Reads a checkpoint file.
+    pub fn load(path: &Path) -> Result<TensorBag, CheckpointError> {
+        let bytes = std::fs::read(path).map_err(|e| CheckpointError {
+            path: path.to_path_buf(),
+            reason: format!("cannot read it: {e}"),
+        })?;
+        TensorBag::from_bytes(&bytes, path)
+    }
+
+    /// Writes the bag to `path` atomically.
+    pub fn save(&mut self, path: &Path) -> Result<(), CheckpointError> {
+        self.set_meta("format", FORMAT);
+        self.set_meta("format_version", FORMAT_VERSION);
+        write_atomic(path, &self.to_bytes()).map_err(|e| CheckpointError {
+            path: path.to_path_buf(),
+            reason: format!("cannot write it: {e}"),
+        })
+    }
+}
+
+/// Writes `bytes` to `path` so that the file is always either the old or the new content.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
+    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        drop(f);
+        std::fs::rename(&tmp, path)?;
+        // Make the rename itself durable.
+        std::fs::File::open(dir)?.sync_all()
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bag() -> TensorBag {
+        let mut b = TensorBag::new();
+        b.put_f64(
+            "w",
+            &[2, 3],
+            &[1.0, -2.5, 3.25, f64::MIN_POSITIVE, 1e300, -0.0],
+        );
+        b.put_u64("rng", &[4], &[1, u64::MAX, 3, 4]);
+        b.set_meta("algo", "ppo");
+        b
+    }
+
+    #[test]
+    fn round_trip_is_bit_exact() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.safetensors");
+        let mut b = bag();
+        b.save(&p).unwrap();
+        let back = TensorBag::load(&p).unwrap();
+        let w = back.f64s("w", &[2, 3]).unwrap();
+        let orig = [1.0, -2.5, 3.25, f64::MIN_POSITIVE, 1e300, -0.0f64];
+        assert!(w.iter().zip(orig).all(|(a, b)| a.to_bits() == b.to_bits()));
+        assert_eq!(back.u64s("rng", &[4]).unwrap(), vec![1, u64::MAX, 3, 4]);
+        assert_eq!(back.meta_str("algo").unwrap(), "ppo");
+        // No temporary file is left behind.
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn truncated_corrupt_and_foreign_files_are_clear_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.safetensors");
+        let mut b = bag();
+        b.save(&p).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        let cut = dir.path().join("cut.safetensors");
+        std::fs::write(&cut, &bytes[..bytes.len() - 5]).unwrap();
+        let e = TensorBag::load(&cut).unwrap_err().to_string();
+        assert!(
+            e.contains("cut.safetensors") && e.contains("truncated or corrupt"),
+            "{e}"
+        );
+        let junk = dir.path().join("junk.safetensors");
+        std::fs::write(&junk, b"hello, this is not a checkpoint").unwrap();
+        assert!(TensorBag::load(&junk)
+            .unwrap_err()
+            .to_string()
+            .contains("corrupt"));
+        // A valid safetensors file without walker's metadata.
+        let foreign = dir.path().join("foreign.safetensors");
+        let plain = TensorBag {
+            meta: HashMap::new(),
+            ..bag()
+        };
+        std::fs::write(&foreign, plain.to_bytes()).unwrap();
+        let e = TensorBag::load(&foreign).unwrap_err().to_string();
+        assert!(e.contains("not a walker checkpoint"), "{e}");
+        let back = TensorBag::load(&p).unwrap();
+        let e = back.f64s("w", &[3, 2]).unwrap_err().to_string();
+        assert!(e.contains("expected"), "{e}");
+        assert!(back
+            .f64s("nope", &[1])
+            .unwrap_err()
+            .to_string()
+            .contains("missing"));
+    }
+}

@@ -1,0 +1,203 @@
+//! Per-update metrics: the CSV row, the writer, and the reward-curve plot.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+
+/// One row of `metrics.csv`, one per update.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MetricsRow {
+    pub update: u64,
+    pub env_steps: u64,
+    pub wall_seconds: f64,
+    /// Episodes finished so far.
+    pub episodes: u64,
+    /// Over the last `return_window` finished episodes (NaN before the first).
+    pub return_mean: f64,
+    pub return_min: f64,
+    pub return_max: f64,
+    pub length_mean: f64,
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub approx_kl: f64,
+    pub clip_frac: f64,
+    pub explained_variance: f64,
+    pub grad_norm: f64,
+    pub lr: f64,
+    pub log_std_mean: f64,
+    /// Episodes ended by a diverging simulation so far.
+    pub diverged: u64,
+    /// Env steps per second over this update (collection and learning).
+    pub steps_per_s: f64,
+    /// Seconds of this update spent collecting (simulation and acting).
+    pub sim_seconds: f64,
+    /// Seconds of this update spent learning (GAE and the update).
+    pub learn_seconds: f64,
+}
+
+/// The CSV header, in column order.
+pub const HEADER: &str =
+    "update,env_steps,wall_seconds,episodes,return_mean,return_min,return_max,\
+length_mean,policy_loss,value_loss,entropy,approx_kl,clip_frac,explained_variance,grad_norm,lr,\
+log_std_mean,diverged,steps_per_s,sim_seconds,learn_seconds";
+
+impl MetricsRow {
+    pub fn to_csv(&self) -> String {
+        format!(
+            "{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.1},{:.4},{:.4}",
+            self.update,
+            self.env_steps,
+            self.wall_seconds,
+            self.episodes,
+            self.return_mean,
+            self.return_min,
+            self.return_max,
+            self.length_mean,
+            self.policy_loss,
+            self.value_loss,
+            self.entropy,
+            self.approx_kl,
+            self.clip_frac,
+            self.explained_variance,
+            self.grad_norm,
+            self.lr,
+            self.log_std_mean,
+            self.diverged,
+            self.steps_per_s,
+            self.sim_seconds,
+            self.learn_seconds
+        )
+    }
+}
+
+/// Appends rows to `metrics.csv` and keeps `curve.svg` up to date.
+pub struct MetricsWriter {
+    csv: PathBuf,
+    svg: PathBuf,
+    title: String,
+    curve: Vec<(f64, f64)>,
+}
+
+impl MetricsWriter {
+    /// Opens (or creates) the run's metrics. On resume, rows after `keep_through` are dropped:
+    /// they were written after the checkpoint and will be produced again.
+    pub fn open(run_dir: &Path, title: &str, keep_through: Option<u64>) -> std::io::Result<Self> {
+        let csv = run_dir.join("metrics.csv");
+        let mut curve = Vec::new();
+        let mut lines = vec![HEADER.to_string()];
+        if let (Some(keep), Ok(text)) = (keep_through, std::fs::read_to_string(&csv)) {
+            for line in text.lines().skip(1) {
+                let mut cols = line.split(',');
+                let update: u64 = match cols.next().and_then(|u| u.parse().ok()) {
+                    Some(u) => u,
+                    None => continue,
+                };
+                if update > keep {
+                    break;
+                }
+                let cols: Vec<&str> = line.split(',').collect();
+                if let (Some(s), Some(r)) = (cols.get(1), cols.get(4)) {
+                    if let (Ok(s), Ok(r)) = (s.parse::<f64>(), r.parse::<f64>()) {
+                        if r.is_finite() {
+                            curve.push((s, r));
+                        }
+                    }
+                }
+                lines.push(line.to_string());
+            }
+        }
+        let mut text = lines.join("\n");
+        text.push('\n');
+        crate::checkpoint::write_atomic(&csv, text.as_bytes())?;
+        Ok(MetricsWriter {
+            csv,
+            svg: run_dir.join("curve.svg"),
+            title: title.to_string(),
+            curve,
+        })
+    }
+
+    /// Appends a row (flushed at once, so a crash loses nothing) and, every `plot_every` rows
+    /// or when `force`, redraws the curve.
+    pub fn push(&mut self, row: &MetricsRow, force_plot: bool) -> std::io::Result<()> {
+        let mut f = std::fs::OpenOptions::new().append(true).open(&self.csv)?;
+        writeln!(f, "{}", row.to_csv())?;
+        if row.return_mean.is_finite() {
+            self.curve.push((row.env_steps as f64, row.return_mean));
+        }
+        if force_plot || row.update % 10 == 0 {
+            self.plot()?;
+        }
+        Ok(())
+    }
+
+    /// Draws `curve.svg`: recent mean return against env steps.
+    pub fn plot(&self) -> std::io::Result<()> {
+        let series = [(self.title.as_str(), self.curve.as_slice())];
+        let svg = line_plot_svg(
+            &series,
+            "env steps",
+            "mean return (recent episodes)",
+            "training return",
+        )
+        .map_err(std::io::Error::other)?;
+        crate::checkpoint::write_atomic(&self.svg, svg.as_bytes())
+    }
+}
+
+/// An SVG line plot of one or more named series of (x, y) points.
+pub fn line_plot_svg(
+    series: &[(&str, &[(f64, f64)])],
+    x_label: &str,
+    y_label: &str,
+    caption: &str,
+) -> Result<String, String> {
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (800, 500)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let pts = series.iter().flat_map(|s| s.1.iter());
+        let (mut x0, mut x1, mut y0, mut y1) = (0.0f64, 1.0f64, f64::INFINITY, f64::NEG_INFINITY);
+        for &(x, y) in pts {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+        if !y0.is_finite() {
+            (y0, y1) = (0.0, 1.0);
+        }
+        let pad = ((y1 - y0) * 0.05).max(1.0);
+        let mut chart = ChartBuilder::on(&root)
+            .caption(caption, ("sans-serif", 20))
+            .margin(15)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0..x1.max(x0 + 1.0), (y0 - pad)..(y1 + pad))
+            .map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .draw()
+            .map_err(|e| e.to_string())?;
+        for (i, (name, pts)) in series.iter().enumerate() {
+            let color = Palette99::pick(i).to_rgba();
+            chart
+                .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))
+                .map_err(|e| e.to_string())?
+                .label(*name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| e.to_string())?;
+        root.present().map_err(|e| e.to_string())?;
+    }
+    Ok(svg)
+}

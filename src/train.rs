@@ -1,0 +1,207 @@
+//! `walker train`: the training loop — collect, GAE, update, report, checkpoint.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use anyhow::Context;
+
+use crate::algo::agent::Agent;
+use crate::algo::gae::gae;
+use crate::algo::ppo::Ppo;
+use crate::algo::rollout::{Collector, Rollout};
+use crate::checkpoint::TensorBag;
+use crate::config::Plan;
+use crate::env::normalize::{ObsNormalizer, RewardScaler};
+use crate::env::{load_model, EnvPool};
+use crate::error::Interrupted;
+use crate::metrics::{MetricsRow, MetricsWriter};
+use crate::state::{Counters, TrainState};
+
+/// Hears about each finished update (the CLI's progress bar; tests collect rows).
+pub trait Reporter {
+    fn update(&mut self, row: &MetricsRow, plan: &Plan);
+}
+
+/// A reporter that does nothing.
+pub struct Silent;
+impl Reporter for Silent {
+    fn update(&mut self, _: &MetricsRow, _: &Plan) {}
+}
+
+/// How a training run ended.
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    pub run_dir: PathBuf,
+    pub final_checkpoint: PathBuf,
+    pub rows: Vec<MetricsRow>,
+}
+
+/// Paths inside a run directory.
+pub fn checkpoint_dir(run_dir: &Path) -> PathBuf {
+    run_dir.join("checkpoints")
+}
+
+/// Trains according to `plan`, from scratch or from a checkpoint's state. `stop` is polled
+/// between updates: when set, a checkpoint is written and `Interrupted` returned.
+pub fn run(
+    plan: &Plan,
+    resume: Option<&TensorBag>,
+    reporter: &mut dyn Reporter,
+    stop: &AtomicBool,
+) -> anyhow::Result<TrainSummary> {
+    let model = load_model(&plan.env)?;
+    let cfg = &plan.config;
+    let seed = cfg.run.seed;
+    let n = cfg.run.envs;
+    let run_dir = plan.run_dir.clone();
+    let ckpt_dir = checkpoint_dir(&run_dir);
+    std::fs::create_dir_all(&ckpt_dir)
+        .with_context(|| format!("cannot create run directory {}", ckpt_dir.display()))?;
+    crate::checkpoint::write_atomic(&run_dir.join("config.toml"), cfg.to_toml().as_bytes())
+        .with_context(|| format!("cannot write {}", run_dir.join("config.toml").display()))?;
+
+    std::thread::scope(|scope| -> anyhow::Result<TrainSummary> {
+        let mut pool = EnvPool::new(scope, &model, &plan.env, n, plan.threads, seed)?;
+        let (od, ad) = (pool.obs_dim(), pool.act_dim());
+        let agent = Agent::new(&cfg.policy, od, ad, seed);
+        let mut st = TrainState {
+            ppo: Ppo::new(&cfg.ppo, agent.params.len(), seed),
+            agent,
+            obs_norm: ObsNormalizer::new(od),
+            reward_scaler: RewardScaler::new(n, cfg.ppo.gamma),
+            collector: Collector::new(seed, n),
+            counters: Counters::default(),
+            recent: VecDeque::new(),
+        };
+        if let Some(bag) = resume {
+            let envs = st.restore(bag, plan)?;
+            pool.restore(&envs)?;
+        }
+        let mut metrics =
+            MetricsWriter::open(&run_dir, &cfg.run.name, resume.map(|_| st.counters.update))
+                .with_context(|| format!("cannot write metrics in {}", run_dir.display()))?;
+        let mut rows = Vec::new();
+        let mut rollout = Rollout::default();
+        let (mut adv, mut ret, mut scaled) = (Vec::new(), Vec::new(), Vec::new());
+        let wall_base = st.counters.wall_seconds;
+        let started = Instant::now();
+        let steps = cfg.ppo.steps_per_env;
+        while st.counters.update < plan.updates {
+            if stop.load(Ordering::Relaxed) {
+                let path = save(&mut st, &mut pool, plan, &ckpt_dir, "interrupted")?;
+                metrics.plot().ok();
+                return Err(Interrupted(format!(
+                    "checkpoint written to {}; continue with `walker train --resume {}`",
+                    path.display(),
+                    path.display()
+                ))
+                .into());
+            }
+            // collect
+            let t0 = Instant::now();
+            st.collector
+                .collect(&mut pool, &st.agent, &st.obs_norm, steps, &mut rollout)?;
+            if cfg.ppo.normalize_obs {
+                st.obs_norm.update(&rollout.raw_obs);
+            }
+            let sim_seconds = t0.elapsed().as_secs_f64();
+
+            // gae
+            let t1 = Instant::now();
+            let len = rollout.len();
+            scaled.resize(len, 0.0);
+            adv.resize(len, 0.0);
+            ret.resize(len, 0.0);
+            if cfg.ppo.normalize_reward {
+                let dones: Vec<bool> = (0..len)
+                    .map(|k| rollout.terminated[k] || rollout.truncated[k])
+                    .collect();
+                st.reward_scaler
+                    .process(&rollout.rewards, &dones, &mut scaled);
+            } else {
+                scaled.copy_from_slice(&rollout.rewards);
+            }
+            gae(
+                &scaled,
+                &rollout.values,
+                &rollout.next_values,
+                &rollout.terminated,
+                &rollout.truncated,
+                n,
+                cfg.ppo.gamma,
+                cfg.ppo.gae_lambda,
+                &mut adv,
+                &mut ret,
+            );
+
+            // update
+            let frac = if cfg.ppo.anneal_lr {
+                1.0 - st.counters.update as f64 / plan.updates as f64
+            } else {
+                1.0
+            };
+            let stats = st.ppo.update(
+                &mut st.agent,
+                &rollout,
+                &adv,
+                &ret,
+                cfg.ppo.lr * frac,
+                plan.minibatch,
+            );
+            let learn_seconds = t1.elapsed().as_secs_f64();
+
+            // report
+            let c = &mut st.counters;
+            c.update += 1;
+            c.env_steps += len as u64;
+            c.episodes += rollout.episodes.len() as u64;
+            c.diverged += rollout.diverged as u64;
+            c.wall_seconds = wall_base + started.elapsed().as_secs_f64();
+            for &e in &rollout.episodes {
+                st.recent.push_back(e);
+                if st.recent.len() > cfg.run.return_window {
+                    st.recent.pop_front();
+                }
+            }
+            let row = st.metrics_row(&stats, len, sim_seconds, learn_seconds);
+            let done = st.counters.update == plan.updates;
+            metrics.push(&row, done)?;
+            reporter.update(&row, plan);
+            rows.push(row.clone());
+
+            // checkpoint
+            if row.return_mean > st.counters.best_return && st.recent.len() == cfg.run.return_window
+            {
+                st.counters.best_return = row.return_mean;
+                save(&mut st, &mut pool, plan, &ckpt_dir, "best")?;
+            }
+            let every = cfg.run.checkpoint_every;
+            if every > 0 && st.counters.update % every == 0 && !done {
+                let name = format!("step-{:012}", st.counters.env_steps);
+                save(&mut st, &mut pool, plan, &ckpt_dir, &name)?;
+            }
+        }
+        let final_checkpoint = save(&mut st, &mut pool, plan, &ckpt_dir, "final")?;
+        Ok(TrainSummary {
+            run_dir: run_dir.clone(),
+            final_checkpoint,
+            rows,
+        })
+    })
+}
+
+fn save(
+    st: &mut TrainState,
+    pool: &mut EnvPool<'_>,
+    plan: &Plan,
+    dir: &Path,
+    name: &str,
+) -> anyhow::Result<PathBuf> {
+    let envs = pool.states()?;
+    let mut bag = st.to_bag(plan, &envs);
+    let path = dir.join(format!("{name}.safetensors"));
+    bag.save(&path)?;
+    Ok(path)
+}
