@@ -104,6 +104,16 @@ impl TensorBag {
             .collect())
     }
 
+    /// Tensor names, sorted.
+    pub fn names(&self) -> Vec<&str> {
+        self.tensors.keys().map(String::as_str).collect()
+    }
+
+    /// The raw little-endian bytes of a tensor, if present.
+    pub fn bytes(&self, name: &str) -> Option<&[u8]> {
+        self.tensors.get(name).map(|t| t.2.as_slice())
+    }
+
     /// The shape of a tensor, if present.
     pub fn shape(&self, name: &str) -> Option<&[usize]> {
         self.tensors.get(name).map(|t| t.1.as_slice())

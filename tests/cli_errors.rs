@@ -1,0 +1,115 @@
+//! Bad input gives one clear message and a non-zero exit, never a panic.
+
+use crate::support::{Walker, TINY};
+
+/// (config text, exit code, fragments the message must contain)
+const BAD_CONFIGS: &[(&str, i32, &[&str])] = &[
+    (
+        "[run]\nseeed = 3\n",
+        2,
+        &["line 2", "unknown field `seeed`"],
+    ),
+    ("[ppo]\nlr = -0.1\n", 2, &["line 2", "ppo.lr", "> 0"]),
+    ("[ppo]\nlr = 0\n", 2, &["ppo.lr"]),
+    (
+        "[run]\nenvs = 3\n[ppo]\nsteps_per_env = 10\nminibatches = 4\n",
+        2,
+        &["line 5", "ppo.minibatches", "divide the batch of 30"],
+    ),
+    (
+        "[env]\nmodel = \"nope.xml\"\n",
+        2,
+        &["line 2", "env.model", "nope.xml"],
+    ),
+    ("algo = \"sac\"\n", 2, &["line 1", "unknown variant `sac`"]),
+    ("[ppo]\ngamma = 1.5\n", 2, &["ppo.gamma", "[0, 1]"]),
+    (
+        "[env]\nhealthy_z_range = [2.0, 0.8]\n",
+        2,
+        &["env.healthy_z_range", "low < high"],
+    ),
+    ("[env]\nframe_skip = 0\n", 2, &["env.frame_skip"]),
+    ("[run]\nenvs = 0\n", 2, &["run.envs"]),
+    ("[policy]\nhidden = [64, 0]\n", 2, &["policy.hidden"]),
+    ("this is not toml", 2, &["line 1"]),
+];
+
+#[test]
+fn bad_configs_name_the_file_line_key_and_reason() {
+    for (text, code, fragments) in BAD_CONFIGS {
+        let (_, _, stderr) = Walker::new(&["train", "--config", "bad.toml"])
+            .file("bad.toml", text)
+            .status(*code);
+        assert!(
+            stderr.starts_with("error: config bad.toml"),
+            "{text:?}: {stderr}"
+        );
+        for f in *fragments {
+            assert!(stderr.contains(f), "{text:?}: expected {f:?} in {stderr}");
+        }
+        assert!(!stderr.contains("panicked"), "{stderr}");
+    }
+}
+
+#[test]
+fn missing_config_file_is_reported() {
+    let (_, _, stderr) = Walker::new(&["train", "--config", "absent.toml"]).status(2);
+    assert!(
+        stderr.contains("absent.toml") && stderr.contains("cannot read"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn malformed_model_carries_mujocos_message() {
+    let cfg = TINY.replace("[policy]", "[env]\nmodel = \"bad.xml\"\n[policy]");
+    let (w, _, stderr) = Walker::new(&["train", "--config", "c.toml"])
+        .file("c.toml", &cfg)
+        .file("bad.xml", "<mujoco><worldbody><body></mujoco>")
+        .status(1);
+    assert!(
+        stderr.contains("bad.xml") && stderr.contains("XML"),
+        "{stderr}"
+    );
+    assert!(!w.path("MUJOCO_LOG.TXT").exists());
+}
+
+#[test]
+fn corrupt_truncated_and_foreign_checkpoints_are_clear_errors() {
+    let (w, _, _) = Walker::new(&["train", "--config", "tiny.toml"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    let good = std::fs::read(w.path("runs/tiny/checkpoints/final.safetensors")).unwrap();
+    let w = w
+        .file("junk.safetensors", "not a checkpoint at all")
+        .file("empty.safetensors", "");
+    std::fs::write(w.path("cut.safetensors"), &good[..good.len() / 2]).unwrap();
+    for (file, fragment) in [
+        ("junk.safetensors", "truncated or corrupt"),
+        ("empty.safetensors", "truncated or corrupt"),
+        ("cut.safetensors", "truncated or corrupt"),
+        ("absent.safetensors", "cannot read"),
+    ] {
+        let path = w.path(file);
+        let path = path.to_str().unwrap();
+        for cmd in [vec!["eval", path], vec!["train", "--resume", path]] {
+            let (_, _, stderr) = Walker::new(&cmd).status(1);
+            assert!(
+                stderr.contains(file) && stderr.contains(fragment),
+                "{cmd:?}: {stderr}"
+            );
+            assert!(!stderr.contains("panicked"), "{stderr}");
+        }
+    }
+}
+
+#[test]
+fn bad_arguments_exit_2() {
+    let (_, _, stderr) = Walker::new(&["train", "--frobnicate"]).status(2);
+    assert!(stderr.contains("--frobnicate"), "{stderr}");
+    let (_, _, stderr) = Walker::new(&["bench", "--seconds", "0"]).status(2);
+    assert!(stderr.contains("--seconds"), "{stderr}");
+    let (_, _, stderr) =
+        Walker::new(&["train", "--resume", "x.safetensors", "--seed", "3"]).status(2);
+    assert!(stderr.contains("resume"), "{stderr}");
+}

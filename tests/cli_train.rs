@@ -1,0 +1,207 @@
+//! Training, evaluation, resume and determinism through the real binary.
+
+use crate::support::{deterministic_metrics, tensors, Walker, TINY};
+
+#[test]
+fn train_writes_a_complete_run_directory() {
+    let (w, _, stderr) = Walker::new(&["train", "--config", "tiny.toml"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    assert!(stderr.contains("final checkpoint"), "{stderr}");
+    let run = w.path("runs/tiny");
+    for f in [
+        "config.toml",
+        "metrics.csv",
+        "curve.svg",
+        "checkpoints/final.safetensors",
+    ] {
+        assert!(run.join(f).is_file(), "missing {f}");
+    }
+    // 512 steps / 128 per update = 4 updates; periodic checkpoint after update 2.
+    assert!(run
+        .join("checkpoints/step-000000000256.safetensors")
+        .is_file());
+    let rows = deterministic_metrics(&run.join("metrics.csv"));
+    assert_eq!(rows.len(), 4);
+    // The resolved config is a valid config that names every section.
+    let cfg = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(cfg.contains("[ppo]") && cfg.contains("[env]") && cfg.contains("seed = 3"));
+    // A second run with the same name gets its own directory.
+    let (w, _, _) = w.status(0);
+    assert!(w
+        .path("runs/tiny-2/checkpoints/final.safetensors")
+        .is_file());
+}
+
+#[test]
+fn eval_reports_returns_and_draws_a_box_plot_for_several_checkpoints() {
+    let (w, _, _) = Walker::new(&["train", "--config", "tiny.toml"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    let (w, out, _) = w
+        .again(&["eval", "runs/tiny/checkpoints/final.safetensors", "-n", "3"])
+        .status(0);
+    assert!(
+        out.contains("deterministic") && out.contains("final.safetensors"),
+        "{out}"
+    );
+    let (w, out, _) = w
+        .again(&[
+            "eval",
+            "runs/tiny/checkpoints/step-000000000256.safetensors",
+            "runs/tiny/checkpoints/final.safetensors",
+            "-n",
+            "3",
+            "--json",
+            "--stochastic",
+        ])
+        .status(0);
+    let v: serde_json::Value = serde_json::from_str(&out).expect("json");
+    let runs = v.as_array().unwrap();
+    assert_eq!(runs.len(), 2);
+    assert_eq!(runs[0]["returns"].as_array().unwrap().len(), 3);
+    assert_eq!(runs[0]["env_steps"], 256);
+    let svg = std::fs::read_to_string(w.path("eval-boxplot.svg")).unwrap();
+    assert!(svg.starts_with("<svg") || svg.contains("<svg"));
+}
+
+#[test]
+fn eval_is_reproducible_for_a_seed() {
+    let (w, _, _) = Walker::new(&["train", "--config", "tiny.toml"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    let args = [
+        "eval",
+        "runs/tiny/checkpoints/final.safetensors",
+        "-n",
+        "4",
+        "--json",
+        "--seed",
+        "5",
+    ];
+    let (w, a, _) = w.again(&args).status(0);
+    let (_, b, _) = w.again(&args).status(0);
+    assert_eq!(a, b);
+}
+
+#[test]
+fn one_and_two_threads_train_identical_bits() {
+    let (a, _, _) = Walker::new(&["train", "--config", "tiny.toml", "--threads", "1"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    let (b, _, _) = Walker::new(&["train", "--config", "tiny.toml", "--threads", "2"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    let ma = deterministic_metrics(&a.path("runs/tiny/metrics.csv"));
+    let mb = deterministic_metrics(&b.path("runs/tiny/metrics.csv"));
+    assert_eq!(ma, mb);
+    let ta = tensors(&a.path("runs/tiny/checkpoints/final.safetensors"));
+    let tb = tensors(&b.path("runs/tiny/checkpoints/final.safetensors"));
+    assert_eq!(ta, tb);
+}
+
+/// N steps, resume, N more steps equals 2N steps in one go (learning rate not annealed, so the
+/// two schedules agree).
+#[test]
+fn resume_continues_exactly() {
+    let cfg = TINY.replace("[ppo]", "[ppo]\nanneal_lr = false");
+    let (once, _, _) = Walker::new(&["train", "--config", "c.toml", "--steps", "512"])
+        .file("c.toml", &cfg)
+        .status(0);
+    let (split, _, _) = Walker::new(&["train", "--config", "c.toml", "--steps", "256"])
+        .file("c.toml", &cfg)
+        .status(0);
+    let (split, _, _) = split
+        .again(&[
+            "train",
+            "--resume",
+            "runs/tiny/checkpoints/final.safetensors",
+            "--steps",
+            "512",
+        ])
+        .status(0);
+    assert_eq!(
+        deterministic_metrics(&once.path("runs/tiny/metrics.csv")),
+        deterministic_metrics(&split.path("runs/tiny/metrics.csv"))
+    );
+    assert_eq!(
+        tensors(&once.path("runs/tiny/checkpoints/final.safetensors")),
+        tensors(&split.path("runs/tiny/checkpoints/final.safetensors"))
+    );
+}
+
+/// Resuming from a periodic checkpoint of an annealed run reproduces the rest of that run.
+#[test]
+fn resume_from_a_periodic_checkpoint_reproduces_the_run() {
+    let (w, _, _) = Walker::new(&["train", "--config", "tiny.toml"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    let full = tensors(&w.path("runs/tiny/checkpoints/final.safetensors"));
+    let full_metrics = deterministic_metrics(&w.path("runs/tiny/metrics.csv"));
+    std::fs::remove_file(w.path("runs/tiny/checkpoints/final.safetensors")).unwrap();
+    let (w, _, _) = w
+        .again(&[
+            "train",
+            "--resume",
+            "runs/tiny/checkpoints/step-000000000256.safetensors",
+        ])
+        .status(0);
+    assert_eq!(
+        full,
+        tensors(&w.path("runs/tiny/checkpoints/final.safetensors"))
+    );
+    assert_eq!(
+        full_metrics,
+        deterministic_metrics(&w.path("runs/tiny/metrics.csv"))
+    );
+}
+
+#[test]
+fn ctrl_c_writes_a_checkpoint_and_exits_130() {
+    let cfg = TINY.replace("total_steps = 512", "total_steps = 100000000");
+    let w = Walker::new(&["train", "--config", "c.toml"]).file("c.toml", &cfg);
+    let child = w
+        .command()
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn walker");
+    // Wait until training is under way (the first metrics row exists).
+    let metrics = w.path("runs/tiny/metrics.csv");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) < 2 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "training never started"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let status = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("interrupted") && stderr.contains("--resume"),
+        "{stderr}"
+    );
+    let ckpt = w.path("runs/tiny/checkpoints/interrupted.safetensors");
+    assert!(!tensors(&ckpt).is_empty());
+    // And it resumes.
+    let bag = walker::checkpoint::TensorBag::load(&ckpt).unwrap();
+    let done: u64 = bag.meta_num("env_steps").unwrap();
+    let more = (done + 256).to_string();
+    let (w, _, _) = w
+        .again(&[
+            "train",
+            "--resume",
+            "runs/tiny/checkpoints/interrupted.safetensors",
+            "--steps",
+            &more,
+        ])
+        .status(0);
+    assert!(w.path("runs/tiny/checkpoints/final.safetensors").is_file());
+}

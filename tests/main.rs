@@ -1,0 +1,5 @@
+//! Integration tests: run the real `walker` binary in a temporary directory.
+
+mod cli_errors;
+mod cli_train;
+mod support;

@@ -1,0 +1,112 @@
+//! `Walker`: a builder that runs the binary in a temp dir and checks its status and output.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// A small, fast config: 2 envs × 64 steps per update, 2 epochs of 4 minibatches.
+pub const TINY: &str = r#"
+algo = "ppo"
+[run]
+name = "tiny"
+seed = 3
+total_steps = 512
+envs = 2
+threads = 1
+checkpoint_every = 2
+return_window = 5
+[policy]
+hidden = [16, 16]
+value_hidden = [16, 16]
+[ppo]
+steps_per_env = 64
+epochs = 2
+minibatches = 4
+"#;
+
+pub struct Walker {
+    pub dir: tempfile::TempDir,
+    args: Vec<String>,
+}
+
+impl Walker {
+    /// A fresh temp dir; `args` follow the binary name.
+    pub fn new(args: &[&str]) -> Walker {
+        Walker {
+            dir: tempfile::tempdir().expect("temp dir"),
+            args: args.iter().map(|s| s.to_string()).collect(),
+        }
+    }
+
+    /// The same temp dir with other arguments.
+    pub fn again(mut self, args: &[&str]) -> Walker {
+        self.args = args.iter().map(|s| s.to_string()).collect();
+        self
+    }
+
+    /// Writes a file in the temp dir.
+    pub fn file(self, name: &str, text: &str) -> Walker {
+        std::fs::write(self.dir.path().join(name), text).expect("write test file");
+        self
+    }
+
+    pub fn path(&self, rel: &str) -> PathBuf {
+        self.dir.path().join(rel)
+    }
+
+    pub fn command(&self) -> Command {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_walker"));
+        c.args(&self.args).current_dir(self.dir.path());
+        c
+    }
+
+    /// Runs and returns the output.
+    pub fn output(&self) -> Output {
+        self.command().output().expect("run walker")
+    }
+
+    /// Runs, asserts the exit code, returns (stdout, stderr).
+    pub fn status(self, code: i32) -> (Walker, String, String) {
+        let out = self.output();
+        let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+        let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+        assert_eq!(
+            out.status.code(),
+            Some(code),
+            "walker {:?}\nstdout:\n{stdout}\nstderr:\n{stderr}",
+            self.args
+        );
+        (self, stdout, stderr)
+    }
+}
+
+/// The deterministic columns of metrics.csv (everything but wall time and speeds).
+pub fn deterministic_metrics(path: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(path).expect("metrics.csv");
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let timing = [
+        "wall_seconds",
+        "steps_per_s",
+        "sim_seconds",
+        "learn_seconds",
+    ];
+    text.lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .zip(&header)
+                .filter(|(_, h)| !timing.contains(h))
+                .map(|(v, _)| v)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect()
+}
+
+/// Every tensor of a checkpoint as (name, bytes).
+pub fn tensors(path: &Path) -> Vec<(String, Vec<u8>)> {
+    let bag = walker::checkpoint::TensorBag::load(path).expect("checkpoint loads");
+    bag.names()
+        .into_iter()
+        .map(|n| (n.to_string(), bag.bytes(n).unwrap().to_vec()))
+        .collect()
+}
