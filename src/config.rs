@@ -372,7 +372,7 @@ impl Config {
             return Err(fail("ppo", "epochs", "must be at least 1".into()));
         }
         let batch = r.envs * q.steps_per_env;
-        if q.minibatches == 0 || batch % q.minibatches != 0 {
+        if q.minibatches == 0 || !batch.is_multiple_of(q.minibatches) {
             return Err(fail(
                 "ppo",
                 "minibatches",
@@ -406,7 +406,7 @@ impl Config {
 
 fn nearest_divisor(n: usize, want: usize) -> usize {
     (1..=n)
-        .filter(|d| n % d == 0)
+        .filter(|d| n.is_multiple_of(*d))
         .min_by_key(|&d| d.abs_diff(want))
         .unwrap_or(1)
 }

@@ -12,6 +12,7 @@ pub mod config;
 pub mod env;
 pub mod error;
 pub mod eval;
+pub mod handoff;
 pub mod metrics;
 pub mod mujoco;
 pub mod nn;

@@ -127,7 +127,7 @@ impl MetricsWriter {
         if row.return_mean.is_finite() {
             self.curve.push((row.env_steps as f64, row.return_mean));
         }
-        if force_plot || row.update % 10 == 0 {
+        if force_plot || row.update.is_multiple_of(10) {
             self.plot()?;
         }
         Ok(())

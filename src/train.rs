@@ -67,7 +67,7 @@ pub fn run(
         let (od, ad) = (pool.obs_dim(), pool.act_dim());
         let agent = Agent::new(&cfg.policy, od, ad, seed);
         let mut st = TrainState {
-            ppo: Ppo::new(&cfg.ppo, agent.params.len(), seed),
+            ppo: Ppo::new(&cfg.ppo, agent.params.len(), seed, plan.threads),
             agent,
             obs_norm: ObsNormalizer::new(od),
             reward_scaler: RewardScaler::new(n, cfg.ppo.gamma),
@@ -178,7 +178,7 @@ pub fn run(
                 save(&mut st, &mut pool, plan, &ckpt_dir, "best")?;
             }
             let every = cfg.run.checkpoint_every;
-            if every > 0 && st.counters.update % every == 0 && !done {
+            if every > 0 && st.counters.update.is_multiple_of(every) && !done {
                 let name = format!("step-{:012}", st.counters.env_steps);
                 save(&mut st, &mut pool, plan, &ckpt_dir, &name)?;
             }

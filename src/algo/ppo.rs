@@ -1,11 +1,21 @@
 //! The PPO update (Schulman et al. 2017, "Proximal Policy Optimization Algorithms", eq. 7 and 9)
 //! with the MuJoCo details of Huang et al. 2022: per-minibatch advantage normalisation, clipped
 //! value loss, global gradient-norm clipping, Adam with eps 1e-5 and a linearly annealed rate.
+//!
+//! Two threads without changing a bit: the policy and value networks are separate, so their
+//! gradients and Adam steps are independent but for the global gradient norm. With two or more
+//! threads the value side runs on a second thread, and per minibatch the two sides swap only
+//! their squared gradient norms, which each adds in the same order (policy + value). With one
+//! thread the same arithmetic runs in sequence.
 
-use faer::{Mat, MatRef};
+use std::ops::Range;
+use std::sync::mpsc::{channel, Receiver, Sender};
+
+use faer::{MatMut, MatRef};
 
 use crate::config::PpoConfig;
-use crate::nn::{self, gaussian, AdamConfig, AdamState, MlpWorkspace};
+use crate::handoff::{receive, receive_or_hang_up};
+use crate::nn::{self, adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace, ParamLayout};
 use crate::rng::{Rng, Stream};
 
 use super::agent::Agent;
@@ -20,34 +30,78 @@ pub struct Ppo {
     pub cfg: PpoConfig,
     pub adam: AdamState,
     pub shuffle: Rng,
-    scratch: Scratch,
+    threads: usize,
+    order: Vec<usize>,
 }
 
-#[derive(Default)]
-struct Scratch {
-    order: Vec<usize>,
+/// What the policy side reports per minibatch.
+#[derive(Clone, Copy, Default)]
+struct PolicyOut {
+    sum_sq: f64,
+    loss: f64,
+    approx_kl: f64,
+    clip_frac: f64,
+}
+
+/// What the value side reports per minibatch.
+#[derive(Clone, Copy, Default)]
+struct ValueOut {
+    sum_sq: f64,
+    loss: f64,
+}
+
+/// The value network with ranges local to its own slice of the parameter vector.
+struct ValueSide<'a> {
+    mlp: Mlp,
+    params: &'a mut [f64],
+    m: &'a mut [f64],
+    v: &'a mut [f64],
+    grads: Vec<f64>,
+    ws: MlpWorkspace,
+    obs: Vec<f64>,
+    ret: Vec<f64>,
+    old_v: Vec<f64>,
+    pred: Vec<f64>,
+    d_v: Vec<f64>,
+    d_out: Vec<f64>,
+}
+
+/// The policy network (mean MLP and log-std), which starts the parameter vector.
+struct PolicySide<'a> {
+    mlp: Mlp,
+    log_std: Range<usize>,
+    params: &'a mut [f64],
+    m: &'a mut [f64],
+    v: &'a mut [f64],
+    grads: Vec<f64>,
+    ws: MlpWorkspace,
     obs: Vec<f64>,
     actions: Vec<f64>,
     old_logp: Vec<f64>,
     adv: Vec<f64>,
-    ret: Vec<f64>,
-    old_v: Vec<f64>,
     new_logp: Vec<f64>,
     d_logp: Vec<f64>,
-    d_v: Vec<f64>,
-    v: Vec<f64>,
-    grads: Vec<f64>,
-    policy_ws: MlpWorkspace,
-    value_ws: MlpWorkspace,
+    d_mean: Vec<f64>,
+}
+
+/// Messages from the policy side (the calling thread) to a value-side thread.
+enum ToValue {
+    /// Run an epoch over these minibatch indices (the shuffled order).
+    Epoch(Vec<usize>),
+    /// The policy side's squared gradient norm for the current minibatch.
+    PolicyNorm(f64),
 }
 
 impl Ppo {
-    pub fn new(cfg: &PpoConfig, n_params: usize, seed: u64) -> Ppo {
+    /// `threads` only decides whether the value network trains on a second thread; results do
+    /// not depend on it.
+    pub fn new(cfg: &PpoConfig, n_params: usize, seed: u64, threads: usize) -> Ppo {
         Ppo {
             cfg: cfg.clone(),
             adam: AdamState::new(n_params),
             shuffle: Rng::new(seed, Stream::Shuffle, 0),
-            scratch: Scratch::default(),
+            threads: threads.max(1),
+            order: Vec::new(),
         }
     }
 
@@ -67,128 +121,290 @@ impl Ppo {
             eps: c.adam_eps,
             ..AdamConfig::new(lr)
         };
-        let (od, ad, len) = (agent.obs_dim(), agent.act_dim(), r.len());
-        let s = &mut self.scratch;
-        s.order.clear();
-        s.order.extend(0..len);
-        s.grads.resize(agent.params.len(), 0.0);
-        for v in [
-            &mut s.old_logp,
-            &mut s.adv,
-            &mut s.ret,
-            &mut s.old_v,
-            &mut s.new_logp,
-            &mut s.d_logp,
-            &mut s.d_v,
-            &mut s.v,
-        ] {
-            v.resize(minibatch, 0.0);
-        }
-        s.obs.resize(od * minibatch, 0.0);
-        s.actions.resize(ad * minibatch, 0.0);
-        let mut d_mean = Mat::<f64>::zeros(ad, minibatch);
-        let mut d_out_v = Mat::<f64>::zeros(1, minibatch);
+        let split = agent.value.param_range().start;
+        assert_eq!(
+            agent.policy_range(),
+            0..split,
+            "policy parameters come first"
+        );
+        let value_mlp = Mlp::new(
+            "value",
+            agent.value.sizes(),
+            agent.value.activation(),
+            &mut ParamLayout::new(),
+        );
+        let (pp, vp) = agent.params.split_at_mut(split);
+        let (pm, vm) = self.adam.m.split_at_mut(split);
+        let (pv, vv) = self.adam.v.split_at_mut(split);
+        let mut policy = PolicySide::new(agent.policy.clone(), agent.log_std.clone(), pp, pm, pv);
+        let value = ValueSide::new(value_mlp, vp, vm, vv);
+        let len = r.len();
+        self.order.clear();
+        self.order.extend(0..len);
+        let t0 = self.adam.t;
         let mut sums = Sums::default();
         let mut epochs_run = 0;
-        'epochs: for _ in 0..c.epochs {
-            epochs_run += 1;
-            self.shuffle.shuffle(&mut s.order);
-            let mut epoch_kl = 0.0;
-            let mut epoch_batches = 0.0;
-            for mb in s.order.chunks_exact(minibatch) {
-                for (j, &k) in mb.iter().enumerate() {
-                    s.obs[j * od..(j + 1) * od].copy_from_slice(&r.obs[k * od..(k + 1) * od]);
-                    s.actions[j * ad..(j + 1) * ad]
-                        .copy_from_slice(&r.actions[k * ad..(k + 1) * ad]);
-                    s.old_logp[j] = r.logp[k];
-                    s.adv[j] = adv[k];
-                    s.ret[j] = ret[k];
-                    s.old_v[j] = r.values[k];
-                }
-                if c.norm_adv {
-                    normalize_advantages(&mut s.adv);
-                }
-                s.grads.fill(0.0);
-                let obs = MatRef::from_column_major_slice(&s.obs, od, minibatch);
-                let acts = MatRef::from_column_major_slice(&s.actions, ad, minibatch);
+        let two_threads = self.threads >= 2;
+        let max_norm = c.max_grad_norm;
 
-                // Policy: clipped surrogate and entropy bonus.
-                let log_std = agent.params[agent.log_std.clone()].to_vec();
-                let mean = agent.policy.forward(&agent.params, obs, &mut s.policy_ws);
-                gaussian::log_prob_into(mean, &log_std, acts, &mut s.new_logp);
-                let sur =
-                    clipped_surrogate(&s.new_logp, &s.old_logp, &s.adv, c.clip, &mut s.d_logp);
-                d_mean.fill(0.0);
-                let mut d_log_std = vec![0.0; ad];
-                gaussian::log_prob_grad(
-                    mean,
-                    &log_std,
-                    acts,
-                    &s.d_logp,
-                    d_mean.as_mut(),
-                    &mut d_log_std,
-                );
-                let entropy = gaussian::entropy(&log_std);
-                gaussian::entropy_grad(&log_std, -c.ent_coef, &mut d_log_std);
-                agent.policy.backward(
-                    &agent.params,
-                    &mut s.policy_ws,
-                    d_mean.as_ref(),
-                    &mut s.grads,
-                );
-                for (g, d) in s.grads[agent.log_std.clone()].iter_mut().zip(&d_log_std) {
-                    *g += d;
-                }
-
-                // Value: (clipped) squared error.
-                let v = agent.value.forward(&agent.params, obs, &mut s.value_ws);
-                for j in 0..minibatch {
-                    s.v[j] = v[(0, j)];
-                }
-                let vloss = if c.clip_value {
-                    clipped_value_loss(&s.v, &s.old_v, &s.ret, c.clip, &mut s.d_v)
-                } else {
-                    value_loss(&s.v, &s.ret, &mut s.d_v)
-                };
-                for j in 0..minibatch {
-                    d_out_v[(0, j)] = c.vf_coef * s.d_v[j];
-                }
-                agent.value.backward(
-                    &agent.params,
-                    &mut s.value_ws,
-                    d_out_v.as_ref(),
-                    &mut s.grads,
-                );
-
-                let grad_norm = if c.max_grad_norm > 0.0 {
-                    nn::clip_grad_norm(&mut s.grads, c.max_grad_norm)
-                } else {
-                    nn::clip_grad_norm(&mut s.grads, f64::INFINITY)
-                };
-                nn::adam::step(&adam_cfg, &mut self.adam, &mut agent.params, &s.grads, lr);
-                nn::clear_upper_simd_state();
-
-                sums.add(
-                    sur.loss,
-                    vloss,
-                    entropy,
-                    sur.approx_kl,
-                    sur.clip_frac,
-                    grad_norm,
-                );
-                epoch_kl += sur.approx_kl;
-                epoch_batches += 1.0;
+        std::thread::scope(|s| {
+            let (to_value, from_policy) = channel::<ToValue>();
+            let (to_policy, from_value) = channel::<ValueOut>();
+            let mut value_thread = None;
+            let mut local_value = None;
+            if two_threads {
+                let c = &c;
+                value_thread = Some(s.spawn(move || {
+                    value_worker(
+                        value,
+                        r,
+                        ret,
+                        c,
+                        &adam_cfg,
+                        t0,
+                        lr,
+                        minibatch,
+                        from_policy,
+                        to_policy,
+                    )
+                }));
+            } else {
+                local_value = Some(value);
             }
-            if c.target_kl > 0.0 && epoch_kl / epoch_batches > c.target_kl {
-                break 'epochs;
+            let mut t = t0;
+            for _ in 0..c.epochs {
+                epochs_run += 1;
+                self.shuffle.shuffle(&mut self.order);
+                if two_threads {
+                    to_value
+                        .send(ToValue::Epoch(self.order.clone()))
+                        .expect("value worker stopped unexpectedly");
+                }
+                let (mut epoch_kl, mut batches) = (0.0, 0.0);
+                for mb in self.order.chunks_exact(minibatch) {
+                    t += 1;
+                    let p = policy.gradient(r, mb, adv, &c);
+                    let v = match &mut local_value {
+                        Some(value) => value.gradient(r, mb, ret, &c),
+                        None => {
+                            to_value
+                                .send(ToValue::PolicyNorm(p.sum_sq))
+                                .expect("value worker stopped unexpectedly");
+                            receive(&from_value)
+                        }
+                    };
+                    let norm = (p.sum_sq + v.sum_sq).sqrt();
+                    policy.apply(norm, max_norm, &adam_cfg, t, lr);
+                    if let Some(value) = &mut local_value {
+                        value.apply(norm, max_norm, &adam_cfg, t, lr);
+                    }
+                    let entropy = gaussian::entropy(&policy.params[policy.log_std.clone()]);
+                    sums.add(p.loss, v.loss, entropy, p.approx_kl, p.clip_frac, norm);
+                    epoch_kl += p.approx_kl;
+                    batches += 1.0;
+                }
+                if c.target_kl > 0.0 && epoch_kl / batches > c.target_kl {
+                    break;
+                }
             }
-        }
+            drop(to_value);
+            if let Some(h) = value_thread {
+                h.join().expect("value worker panicked");
+            }
+            self.adam.t = t;
+        });
+        nn::clear_upper_simd_state();
         let mut stats = sums.mean();
         stats.explained_variance = explained_variance(&r.values, ret);
         stats.epochs = epochs_run;
         stats.lr = lr;
-        stats.log_std_mean = agent.log_std().iter().sum::<f64>() / ad as f64;
+        stats.log_std_mean = agent.log_std().iter().sum::<f64>() / agent.act_dim() as f64;
         stats
+    }
+}
+
+/// The value side's loop on its own thread: per epoch an order, per minibatch a gradient, a
+/// norm swap and an Adam step.
+#[allow(clippy::too_many_arguments)]
+fn value_worker(
+    mut value: ValueSide<'_>,
+    r: &Rollout,
+    ret: &[f64],
+    c: &PpoConfig,
+    adam_cfg: &AdamConfig,
+    mut t: u64,
+    lr: f64,
+    minibatch: usize,
+    from_policy: Receiver<ToValue>,
+    to_policy: Sender<ValueOut>,
+) {
+    while let Some(msg) = receive_or_hang_up(&from_policy) {
+        let ToValue::Epoch(order) = msg else {
+            panic!("value worker expected an epoch");
+        };
+        for mb in order.chunks_exact(minibatch) {
+            t += 1;
+            let v = value.gradient(r, mb, ret, c);
+            if to_policy.send(v).is_err() {
+                return;
+            }
+            let Some(ToValue::PolicyNorm(p)) = receive_or_hang_up(&from_policy) else {
+                return;
+            };
+            value.apply((p + v.sum_sq).sqrt(), c.max_grad_norm, adam_cfg, t, lr);
+        }
+    }
+}
+
+impl<'a> PolicySide<'a> {
+    fn new(
+        mlp: Mlp,
+        log_std: Range<usize>,
+        params: &'a mut [f64],
+        m: &'a mut [f64],
+        v: &'a mut [f64],
+    ) -> Self {
+        PolicySide {
+            grads: vec![0.0; params.len()],
+            mlp,
+            log_std,
+            params,
+            m,
+            v,
+            ws: MlpWorkspace::new(),
+            obs: Vec::new(),
+            actions: Vec::new(),
+            old_logp: Vec::new(),
+            adv: Vec::new(),
+            new_logp: Vec::new(),
+            d_logp: Vec::new(),
+            d_mean: Vec::new(),
+        }
+    }
+
+    /// Gradient of `surrogate − ent_coef·entropy` over the minibatch `idx`.
+    fn gradient(&mut self, r: &Rollout, idx: &[usize], adv: &[f64], c: &PpoConfig) -> PolicyOut {
+        let (od, ad, n) = (self.mlp.n_in(), self.mlp.n_out(), idx.len());
+        self.obs.resize(od * n, 0.0);
+        self.actions.resize(ad * n, 0.0);
+        for v in [
+            &mut self.old_logp,
+            &mut self.adv,
+            &mut self.new_logp,
+            &mut self.d_logp,
+        ] {
+            v.resize(n, 0.0);
+        }
+        for (j, &k) in idx.iter().enumerate() {
+            self.obs[j * od..(j + 1) * od].copy_from_slice(&r.obs[k * od..(k + 1) * od]);
+            self.actions[j * ad..(j + 1) * ad].copy_from_slice(&r.actions[k * ad..(k + 1) * ad]);
+            self.old_logp[j] = r.logp[k];
+            self.adv[j] = adv[k];
+        }
+        if c.norm_adv {
+            normalize_advantages(&mut self.adv);
+        }
+        self.grads.fill(0.0);
+        let obs = MatRef::from_column_major_slice(&self.obs, od, n);
+        let acts = MatRef::from_column_major_slice(&self.actions, ad, n);
+        let log_std = &self.params[self.log_std.clone()];
+        let mean = self.mlp.forward(self.params, obs, &mut self.ws);
+        gaussian::log_prob_into(mean, log_std, acts, &mut self.new_logp);
+        let sur = clipped_surrogate(
+            &self.new_logp,
+            &self.old_logp,
+            &self.adv,
+            c.clip,
+            &mut self.d_logp,
+        );
+        self.d_mean.clear();
+        self.d_mean.resize(ad * n, 0.0);
+        let mut d_log_std = vec![0.0; ad];
+        let d_mean = MatMut::from_column_major_slice_mut(&mut self.d_mean, ad, n);
+        gaussian::log_prob_grad(mean, log_std, acts, &self.d_logp, d_mean, &mut d_log_std);
+        gaussian::entropy_grad(log_std, -c.ent_coef, &mut d_log_std);
+        let d_mean = MatRef::from_column_major_slice(&self.d_mean, ad, n);
+        self.mlp
+            .backward(self.params, &mut self.ws, d_mean, &mut self.grads);
+        for (g, d) in self.grads[self.log_std.clone()].iter_mut().zip(&d_log_std) {
+            *g += d;
+        }
+        PolicyOut {
+            sum_sq: adam::sum_of_squares(&self.grads),
+            loss: sur.loss,
+            approx_kl: sur.approx_kl,
+            clip_frac: sur.clip_frac,
+        }
+    }
+
+    fn apply(&mut self, norm: f64, max_norm: f64, cfg: &AdamConfig, t: u64, lr: f64) {
+        adam::scale_to_norm(&mut self.grads, norm, max_norm);
+        adam::step_part(cfg, t, self.params, &self.grads, self.m, self.v, lr);
+    }
+}
+
+impl<'a> ValueSide<'a> {
+    fn new(mlp: Mlp, params: &'a mut [f64], m: &'a mut [f64], v: &'a mut [f64]) -> Self {
+        ValueSide {
+            grads: vec![0.0; params.len()],
+            mlp,
+            params,
+            m,
+            v,
+            ws: MlpWorkspace::new(),
+            obs: Vec::new(),
+            ret: Vec::new(),
+            old_v: Vec::new(),
+            pred: Vec::new(),
+            d_v: Vec::new(),
+            d_out: Vec::new(),
+        }
+    }
+
+    /// Gradient of `vf_coef · value_loss` over the minibatch `idx`.
+    fn gradient(&mut self, r: &Rollout, idx: &[usize], ret: &[f64], c: &PpoConfig) -> ValueOut {
+        let (od, n) = (self.mlp.n_in(), idx.len());
+        self.obs.resize(od * n, 0.0);
+        for v in [
+            &mut self.ret,
+            &mut self.old_v,
+            &mut self.pred,
+            &mut self.d_v,
+            &mut self.d_out,
+        ] {
+            v.resize(n, 0.0);
+        }
+        for (j, &k) in idx.iter().enumerate() {
+            self.obs[j * od..(j + 1) * od].copy_from_slice(&r.obs[k * od..(k + 1) * od]);
+            self.ret[j] = ret[k];
+            self.old_v[j] = r.values[k];
+        }
+        self.grads.fill(0.0);
+        let obs = MatRef::from_column_major_slice(&self.obs, od, n);
+        let pred = self.mlp.forward(self.params, obs, &mut self.ws);
+        for j in 0..n {
+            self.pred[j] = pred[(0, j)];
+        }
+        let loss = if c.clip_value {
+            clipped_value_loss(&self.pred, &self.old_v, &self.ret, c.clip, &mut self.d_v)
+        } else {
+            value_loss(&self.pred, &self.ret, &mut self.d_v)
+        };
+        for j in 0..n {
+            self.d_out[j] = c.vf_coef * self.d_v[j];
+        }
+        let d_out = MatRef::from_column_major_slice(&self.d_out, 1, n);
+        self.mlp
+            .backward(self.params, &mut self.ws, d_out, &mut self.grads);
+        ValueOut {
+            sum_sq: adam::sum_of_squares(&self.grads),
+            loss,
+        }
+    }
+
+    fn apply(&mut self, norm: f64, max_norm: f64, cfg: &AdamConfig, t: u64, lr: f64) {
+        adam::scale_to_norm(&mut self.grads, norm, max_norm);
+        adam::step_part(cfg, t, self.params, &self.grads, self.m, self.v, lr);
     }
 }
 

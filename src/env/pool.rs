@@ -11,7 +11,9 @@
 //! T is clamped to N (a worker with no env would only idle). T above the number of cores is
 //! allowed and correct, just slower: the workers then share cores.
 
-use std::sync::mpsc::{channel, Receiver, Sender, TryRecvError};
+use std::sync::mpsc::{channel, Receiver, Sender};
+
+use crate::handoff::{receive, receive_or_hang_up};
 use std::thread::Scope;
 
 use crate::mujoco::Model;
@@ -296,22 +298,6 @@ fn gather(b: &mut Batch, c: &Chunk, first: usize, len: usize, d: usize) {
     b.episode_length[lo..hi].copy_from_slice(&c.out.episode_length);
 }
 
-/// How many times a hand-off polls before it parks the thread (a few tens of microseconds).
-const SPIN_POLLS: usize = 20_000;
-
-/// Receives from `rx`, spinning briefly before blocking. Panics if the sender is gone, which
-/// only happens if a worker thread panicked (a bug, reported by the scope as well).
-fn receive<T>(rx: &Receiver<T>) -> T {
-    for _ in 0..SPIN_POLLS {
-        match rx.try_recv() {
-            Ok(v) => return v,
-            Err(TryRecvError::Empty) => std::hint::spin_loop(),
-            Err(TryRecvError::Disconnected) => break,
-        }
-    }
-    rx.recv().expect("env worker stopped unexpectedly")
-}
-
 /// A worker's loop: do each job on its envs until the pool hangs up.
 fn serve(
     mut envs: Vec<WalkerEnv<'_>>,
@@ -328,18 +314,6 @@ fn serve(
             return;
         }
     }
-}
-
-/// Like [`receive`], but `None` when the pool has hung up (its normal way to stop a worker).
-fn receive_or_hang_up<T>(rx: &Receiver<T>) -> Option<T> {
-    for _ in 0..SPIN_POLLS {
-        match rx.try_recv() {
-            Ok(v) => return Some(v),
-            Err(TryRecvError::Empty) => std::hint::spin_loop(),
-            Err(TryRecvError::Disconnected) => return None,
-        }
-    }
-    rx.recv().ok()
 }
 
 fn run_job(

@@ -65,25 +65,69 @@ impl AdamState {
 /// p -= lr / (1 - beta1^t) * m / (sqrt(v) / sqrt(1 - beta2^t) + eps)
 /// ```
 pub fn step(cfg: &AdamConfig, state: &mut AdamState, params: &mut [f64], grads: &[f64], lr: f64) {
+    state.t += 1;
+    step_part(cfg, state.t, params, grads, &mut state.m, &mut state.v, lr);
+}
+
+/// The element-wise part of [`step`] for one slice of the parameters and their moments, with
+/// the step count `t` already incremented: lets two threads update disjoint parts of one vector.
+pub fn step_part(
+    cfg: &AdamConfig,
+    t: u64,
+    params: &mut [f64],
+    grads: &[f64],
+    m: &mut [f64],
+    v: &mut [f64],
+    lr: f64,
+) {
     let n = params.len();
     assert!(
-        grads.len() == n && state.m.len() == n && state.v.len() == n,
+        grads.len() == n && m.len() == n && v.len() == n,
         "adam::step: length mismatch"
     );
-    state.t += 1;
-    let t = state.t as f64;
-    let step_size = lr / (1.0 - cfg.beta1.powf(t));
-    let bc2_sqrt = (1.0 - cfg.beta2.powf(t)).sqrt();
-    let (b1, b2) = (cfg.beta1, cfg.beta2);
-    for (((p, &g), m), v) in params
-        .iter_mut()
-        .zip(grads)
-        .zip(&mut state.m)
-        .zip(&mut state.v)
-    {
-        *m = b1 * *m + (1.0 - b1) * g;
-        *v = b2 * *v + (1.0 - b2) * g * g;
-        *p -= step_size * *m / (v.sqrt() / bc2_sqrt + cfg.eps);
+    let t = t as f64;
+    let op = AdamStep {
+        step_size: lr / (1.0 - cfg.beta1.powf(t)),
+        bc2_sqrt: (1.0 - cfg.beta2.powf(t)).sqrt(),
+        cfg: *cfg,
+        params,
+        grads,
+        m,
+        v,
+    };
+    super::mlp::clear_upper_simd_state();
+    faer::traits::pulp::Arch::new().dispatch(op);
+}
+
+/// Adam's element-wise loop as a pulp operation, so that it is compiled for AVX2 where the CPU
+/// has it (4-wide square roots and divisions). Element-wise: the result is the same either way.
+struct AdamStep<'a> {
+    step_size: f64,
+    bc2_sqrt: f64,
+    cfg: AdamConfig,
+    params: &'a mut [f64],
+    grads: &'a [f64],
+    m: &'a mut [f64],
+    v: &'a mut [f64],
+}
+
+impl faer::traits::pulp::WithSimd for AdamStep<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: faer::traits::pulp::Simd>(self, _: S) {
+        let (b1, b2, eps) = (self.cfg.beta1, self.cfg.beta2, self.cfg.eps);
+        let (step_size, bc2_sqrt) = (self.step_size, self.bc2_sqrt);
+        for (((p, &g), m), v) in self
+            .params
+            .iter_mut()
+            .zip(self.grads)
+            .zip(self.m.iter_mut())
+            .zip(self.v.iter_mut())
+        {
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *p -= step_size * *m / (v.sqrt() / bc2_sqrt + eps);
+        }
     }
 }
 
@@ -91,14 +135,19 @@ pub fn step(cfg: &AdamConfig, state: &mut AdamState, params: &mut [f64], grads: 
 /// `torch.nn.utils.clip_grad_norm_` (factor `max_norm / (norm + 1e-6)` when that is < 1).
 /// Returns the norm before clipping. With `max_norm <= 0`, infinite or NaN, nothing is clipped.
 pub fn clip_grad_norm(grads: &mut [f64], max_norm: f64) -> f64 {
-    let norm = grads.iter().map(|g| g * g).sum::<f64>().sqrt();
+    let norm = sum_of_squares(grads).sqrt();
+    scale_to_norm(grads, norm, max_norm);
+    norm
+}
+
+/// The scaling step of [`clip_grad_norm`] given the global norm, for gradients kept in parts.
+pub fn scale_to_norm(grads: &mut [f64], norm: f64, max_norm: f64) {
     if max_norm > 0.0 && max_norm.is_finite() {
         let coef = max_norm / (norm + 1e-6);
         if coef < 1.0 {
             grads.iter_mut().for_each(|g| *g *= coef);
         }
     }
-    norm
 }
 
 #[cfg(test)]
@@ -165,5 +214,46 @@ mod tests {
             assert_eq!(clip_grad_norm(&mut g, max_norm), 5.0);
             assert_eq!(g, [3.0, 4.0]);
         }
+    }
+}
+
+/// Σ g², accumulated in 8 interleaved partial sums (element i goes to sum i mod 8, the sums are
+/// added pairwise at the end): a fixed order, so deterministic, and one the compiler vectorises.
+pub fn sum_of_squares(g: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let chunks = g.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for (a, x) in acc.iter_mut().zip(c) {
+            *a += x * x;
+        }
+    }
+    for (a, x) in acc.iter_mut().zip(rest) {
+        *a += x * x;
+    }
+    ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
+}
+
+#[cfg(test)]
+mod timing {
+    #[test]
+    #[ignore]
+    fn bench_adam_step() {
+        let n = 11_400;
+        let cfg = super::AdamConfig::new(3e-4);
+        let mut st = super::AdamState::new(n);
+        let mut p = vec![0.1; n];
+        let mut g: Vec<f64> = (0..n).map(|i| (i as f64).sin()).collect();
+        let t = std::time::Instant::now();
+        for _ in 0..2000 {
+            super::step(&cfg, &mut st, &mut p, &g, 3e-4);
+        }
+        let a = t.elapsed().as_secs_f64() / 2000.0 * 1e6;
+        let t = std::time::Instant::now();
+        for _ in 0..2000 {
+            super::clip_grad_norm(&mut g, 1e9);
+        }
+        let b = t.elapsed().as_secs_f64() / 2000.0 * 1e6;
+        println!("adam step {a:.1} us, clip_grad_norm {b:.1} us");
     }
 }

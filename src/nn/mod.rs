@@ -16,5 +16,5 @@ pub mod mlp;
 pub mod params;
 
 pub use adam::{clip_grad_norm, AdamConfig, AdamState};
-pub use mlp::{clear_upper_simd_state, Activation, Mlp, MlpScratch, MlpWorkspace};
+pub use mlp::{clear_upper_simd_state, kernels_use_fma, Activation, Mlp, MlpScratch, MlpWorkspace};
 pub use params::{ParamLayout, Segment};
