@@ -112,6 +112,9 @@ pub struct PolicyConfig {
     pub activation: Activation,
     /// Initial log standard deviation of the Gaussian policy. Default 0.0.
     pub log_std_init: f64,
+    /// Running mean/std observation normalisation (clipped to ±10), saved with the policy.
+    /// Default true.
+    pub normalize_obs: bool,
 }
 
 impl Default for PolicyConfig {
@@ -121,6 +124,7 @@ impl Default for PolicyConfig {
             value_hidden: vec![64, 64],
             activation: Activation::Tanh,
             log_std_init: 0.0,
+            normalize_obs: true,
         }
     }
 }
@@ -165,8 +169,6 @@ pub struct PpoConfig {
     pub max_grad_norm: f64,
     /// Normalise advantages within each minibatch. Default true.
     pub norm_adv: bool,
-    /// Running mean/std observation normalisation, clipped to ±10. Default true.
-    pub normalize_obs: bool,
     /// Scale rewards by the running std of the discounted return, clipped to ±10. Default true.
     pub normalize_reward: bool,
     /// Stop an update's epochs early once approx-KL exceeds this (0 disables). Default 0.
@@ -190,7 +192,6 @@ impl Default for PpoConfig {
             vf_coef: 0.5,
             max_grad_norm: 0.5,
             norm_adv: true,
-            normalize_obs: true,
             normalize_reward: true,
             target_kl: 0.0,
         }
@@ -214,8 +215,14 @@ pub struct Plan {
     pub config: Config,
     pub env: EnvSpec,
     pub threads: usize,
+    /// Steps each env takes per update (the learner's `steps_per_env`).
+    pub steps_per_env: usize,
     /// Env steps per update: `envs × steps_per_env`.
     pub batch: usize,
+    /// The learner's discount (also used by the reward scaler).
+    pub gamma: f64,
+    /// Whether rewards are scaled by the running std of the discounted return.
+    pub normalize_reward: bool,
     pub minibatch: usize,
     pub updates: u64,
     pub run_dir: PathBuf,
@@ -394,6 +401,9 @@ impl Config {
         let run_dir = r.out.join(&r.name);
         Ok(Plan {
             minibatch: batch / q.minibatches,
+            steps_per_env: q.steps_per_env,
+            gamma: q.gamma,
+            normalize_reward: q.normalize_reward,
             batch,
             updates,
             threads,

@@ -21,8 +21,8 @@
 use std::collections::VecDeque;
 
 use crate::algo::agent::Agent;
-use crate::algo::ppo::Ppo;
 use crate::algo::rollout::Collector;
+use crate::algo::Learner;
 use crate::algo::UpdateStats;
 use crate::checkpoint::{CheckpointError, TensorBag};
 use crate::config::Plan;
@@ -59,7 +59,7 @@ impl Default for Counters {
 /// The learner's whole state.
 pub struct TrainState {
     pub agent: Agent,
-    pub ppo: Ppo,
+    pub learner: Learner,
     pub obs_norm: ObsNormalizer,
     pub reward_scaler: RewardScaler,
     pub collector: Collector,
@@ -94,7 +94,7 @@ fn rngs_from(flat: &[u64]) -> Vec<Rng> {
 
 /// A segment's shape as stored in the file: 2-D weights `[out, in]` column-major are the same
 /// bytes as `[in, out]` row-major, which is how safetensors readers see them.
-fn file_shape(shape: &[usize]) -> Vec<usize> {
+pub fn file_shape(shape: &[usize]) -> Vec<usize> {
     shape.iter().rev().copied().collect()
 }
 
@@ -130,24 +130,11 @@ impl TrainState {
     pub fn to_bag(&self, plan: &Plan, envs: &[EnvState]) -> TensorBag {
         let mut bag = TensorBag::new();
         put_params(&mut bag, &self.agent);
-        for seg in self.agent.layout.segments() {
-            let shape = file_shape(&seg.shape);
-            bag.put_f64(
-                &format!("adam.m.{}", seg.name),
-                &shape,
-                &self.ppo.adam.m[seg.range()],
-            );
-            bag.put_f64(
-                &format!("adam.v.{}", seg.name),
-                &shape,
-                &self.ppo.adam.v[seg.range()],
-            );
-        }
+        self.learner.save(&mut bag, &self.agent);
         put_rms(&mut bag, "obs_norm", &self.obs_norm.rms);
         let rs = &self.reward_scaler;
         bag.put_f64("reward_scale.returns", &[rs.returns.len()], &rs.returns);
         put_rms(&mut bag, "reward_scale", &rs.rms);
-        bag.put_u64("rng.shuffle", &[4], &self.ppo.shuffle.state());
         let n = envs.len();
         bag.put_u64(
             "rng.action",
@@ -182,7 +169,7 @@ impl TrainState {
         bag.put_u64("recent.lengths", &[rl.len()], &rl);
 
         let c = &self.counters;
-        bag.set_meta("algo", "ppo");
+        bag.set_meta("algo", self.learner.name());
         bag.set_meta("config", plan.config.to_toml());
         bag.set_meta("walker_version", env!("CARGO_PKG_VERSION"));
         bag.set_meta("mujoco_version", crate::mujoco::library_version());
@@ -192,7 +179,6 @@ impl TrainState {
         bag.set_meta("diverged", c.diverged);
         bag.set_meta("wall_seconds", c.wall_seconds);
         bag.set_meta("best_return", c.best_return);
-        bag.set_meta("adam_t", self.ppo.adam.t);
         bag.set_meta("obs_dim", self.agent.obs_dim());
         bag.set_meta("act_dim", self.agent.act_dim());
         bag.set_meta("envs", n);
@@ -206,21 +192,12 @@ impl TrainState {
         plan: &Plan,
     ) -> Result<Vec<EnvState>, CheckpointError> {
         get_params(bag, &mut self.agent)?;
-        for seg in self.agent.layout.segments() {
-            let shape = file_shape(&seg.shape);
-            let m = bag.f64s(&format!("adam.m.{}", seg.name), &shape)?;
-            let v = bag.f64s(&format!("adam.v.{}", seg.name), &shape)?;
-            self.ppo.adam.m[seg.range()].copy_from_slice(&m);
-            self.ppo.adam.v[seg.range()].copy_from_slice(&v);
-        }
-        self.ppo.adam.t = bag.meta_num("adam_t")?;
+        self.learner.restore(bag, &self.agent)?;
         let od = self.agent.obs_dim();
         self.obs_norm.rms = get_rms(bag, "obs_norm", od)?;
         let n = plan.config.run.envs;
         self.reward_scaler.returns = bag.f64s("reward_scale.returns", &[n])?;
         self.reward_scaler.rms = get_rms(bag, "reward_scale", 1)?;
-        let s = bag.u64s("rng.shuffle", &[4])?;
-        self.ppo.shuffle = Rng::from_state([s[0], s[1], s[2], s[3]]);
         self.collector.action_rngs = rngs_from(&bag.u64s("rng.action", &[n, 4])?);
         let nq = bag
             .shape("env.qpos")

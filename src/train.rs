@@ -8,9 +8,8 @@ use std::time::Instant;
 use anyhow::Context;
 
 use crate::algo::agent::Agent;
-use crate::algo::gae::gae;
-use crate::algo::ppo::Ppo;
 use crate::algo::rollout::{Collector, Rollout};
+use crate::algo::Learner;
 use crate::checkpoint::TensorBag;
 use crate::config::Plan;
 use crate::env::normalize::{ObsNormalizer, RewardScaler};
@@ -67,10 +66,10 @@ pub fn run(
         let (od, ad) = (pool.obs_dim(), pool.act_dim());
         let agent = Agent::new(&cfg.policy, od, ad, seed);
         let mut st = TrainState {
-            ppo: Ppo::new(&cfg.ppo, agent.params.len(), seed, plan.threads),
+            learner: Learner::new(plan, agent.params.len()),
             agent,
             obs_norm: ObsNormalizer::new(od),
-            reward_scaler: RewardScaler::new(n, cfg.ppo.gamma),
+            reward_scaler: RewardScaler::new(n, plan.gamma),
             collector: Collector::new(seed, n),
             counters: Counters::default(),
             recent: VecDeque::new(),
@@ -84,10 +83,10 @@ pub fn run(
                 .with_context(|| format!("cannot write metrics in {}", run_dir.display()))?;
         let mut rows = Vec::new();
         let mut rollout = Rollout::default();
-        let (mut adv, mut ret, mut scaled) = (Vec::new(), Vec::new(), Vec::new());
+        let mut scaled = Vec::new();
         let wall_base = st.counters.wall_seconds;
         let started = Instant::now();
-        let steps = cfg.ppo.steps_per_env;
+        let steps = plan.steps_per_env;
         while st.counters.update < plan.updates {
             if stop.load(Ordering::Relaxed) {
                 let path = save(&mut st, &mut pool, plan, &ckpt_dir, "interrupted")?;
@@ -103,18 +102,16 @@ pub fn run(
             let t0 = Instant::now();
             st.collector
                 .collect(&mut pool, &st.agent, &st.obs_norm, steps, &mut rollout)?;
-            if cfg.ppo.normalize_obs {
+            if cfg.policy.normalize_obs {
                 st.obs_norm.update(&rollout.raw_obs);
             }
             let sim_seconds = t0.elapsed().as_secs_f64();
 
-            // gae
+            // update (GAE inside: each learner estimates advantages its own way)
             let t1 = Instant::now();
             let len = rollout.len();
             scaled.resize(len, 0.0);
-            adv.resize(len, 0.0);
-            ret.resize(len, 0.0);
-            if cfg.ppo.normalize_reward {
+            if plan.normalize_reward {
                 let dones: Vec<bool> = (0..len)
                     .map(|k| rollout.terminated[k] || rollout.truncated[k])
                     .collect();
@@ -123,33 +120,10 @@ pub fn run(
             } else {
                 scaled.copy_from_slice(&rollout.rewards);
             }
-            gae(
-                &scaled,
-                &rollout.values,
-                &rollout.next_values,
-                &rollout.terminated,
-                &rollout.truncated,
-                n,
-                cfg.ppo.gamma,
-                cfg.ppo.gae_lambda,
-                &mut adv,
-                &mut ret,
-            );
-
-            // update
-            let frac = if cfg.ppo.anneal_lr {
-                1.0 - st.counters.update as f64 / plan.updates as f64
-            } else {
-                1.0
-            };
-            let stats = st.ppo.update(
-                &mut st.agent,
-                &rollout,
-                &adv,
-                &ret,
-                cfg.ppo.lr * frac,
-                plan.minibatch,
-            );
+            let progress = st.counters.update as f64 / plan.updates as f64;
+            let stats = st
+                .learner
+                .update(&mut st.agent, &rollout, &scaled, progress, plan);
             let learn_seconds = t1.elapsed().as_secs_f64();
 
             // report

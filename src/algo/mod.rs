@@ -1,10 +1,68 @@
-//! Learning: the actor-critic, rollouts, GAE, and the PPO update.
+//! Learning: the actor-critic, rollouts, GAE, and the learners that turn a rollout into an
+//! update. The training loop knows only [`Learner`]; each algorithm is one variant.
 
 pub mod agent;
 pub mod gae;
 pub mod ppo;
 pub mod ppo_loss;
 pub mod rollout;
+
+use crate::checkpoint::{CheckpointError, TensorBag};
+use crate::config::{Algo, Plan};
+use agent::Agent;
+use ppo::Ppo;
+use rollout::Rollout;
+
+/// The pluggable update step of the one training loop.
+pub enum Learner {
+    Ppo(Ppo),
+}
+
+impl Learner {
+    /// The learner the plan asks for, for an agent with `n_params` parameters.
+    pub fn new(plan: &Plan, n_params: usize) -> Learner {
+        let cfg = &plan.config;
+        match cfg.algo {
+            Algo::Ppo => Learner::Ppo(Ppo::new(&cfg.ppo, n_params, cfg.run.seed, plan.threads)),
+        }
+    }
+
+    /// The name written to checkpoints' `algo` metadata.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Learner::Ppo(_) => "ppo",
+        }
+    }
+
+    /// One update from a rollout. `rewards` `[T·N]` are the (possibly scaled) rewards to learn
+    /// from; `progress` is the fraction of the run's updates already done.
+    pub fn update(
+        &mut self,
+        agent: &mut Agent,
+        r: &Rollout,
+        rewards: &[f64],
+        progress: f64,
+        plan: &Plan,
+    ) -> UpdateStats {
+        match self {
+            Learner::Ppo(p) => p.learn(agent, r, rewards, progress, plan.minibatch),
+        }
+    }
+
+    /// Adds the learner's own state (optimiser, random streams) to a checkpoint.
+    pub fn save(&self, bag: &mut TensorBag, agent: &Agent) {
+        match self {
+            Learner::Ppo(p) => p.save(bag, agent),
+        }
+    }
+
+    /// Restores what [`Learner::save`] wrote.
+    pub fn restore(&mut self, bag: &TensorBag, agent: &Agent) -> Result<(), CheckpointError> {
+        match self {
+            Learner::Ppo(p) => p.restore(bag, agent),
+        }
+    }
+}
 
 /// What one update reports. Fields that an algorithm does not compute are NaN.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -18,7 +18,11 @@ use crate::handoff::{receive, receive_or_hang_up};
 use crate::nn::{self, adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace, ParamLayout};
 use crate::rng::{Rng, Stream};
 
+use crate::checkpoint::{CheckpointError, TensorBag};
+use crate::state::file_shape;
+
 use super::agent::Agent;
+use super::gae::gae;
 use super::ppo_loss::{
     clipped_surrogate, clipped_value_loss, explained_variance, normalize_advantages, value_loss,
 };
@@ -32,6 +36,8 @@ pub struct Ppo {
     pub shuffle: Rng,
     threads: usize,
     order: Vec<usize>,
+    adv: Vec<f64>,
+    ret: Vec<f64>,
 }
 
 /// What the policy side reports per minibatch.
@@ -102,7 +108,78 @@ impl Ppo {
             shuffle: Rng::new(seed, Stream::Shuffle, 0),
             threads: threads.max(1),
             order: Vec::new(),
+            adv: Vec::new(),
+            ret: Vec::new(),
         }
+    }
+
+    /// GAE on `rewards`, then [`Ppo::update`] at the annealed learning rate.
+    pub fn learn(
+        &mut self,
+        agent: &mut Agent,
+        r: &Rollout,
+        rewards: &[f64],
+        progress: f64,
+        minibatch: usize,
+    ) -> UpdateStats {
+        let (mut adv, mut ret) = (std::mem::take(&mut self.adv), std::mem::take(&mut self.ret));
+        adv.resize(r.len(), 0.0);
+        ret.resize(r.len(), 0.0);
+        gae(
+            rewards,
+            &r.values,
+            &r.next_values,
+            &r.terminated,
+            &r.truncated,
+            r.envs,
+            self.cfg.gamma,
+            self.cfg.gae_lambda,
+            &mut adv,
+            &mut ret,
+        );
+        let frac = if self.cfg.anneal_lr {
+            1.0 - progress
+        } else {
+            1.0
+        };
+        let stats = self.update(agent, r, &adv, &ret, self.cfg.lr * frac, minibatch);
+        (self.adv, self.ret) = (adv, ret);
+        stats
+    }
+
+    /// Writes Adam's moments (`adam.m.<segment>`, `adam.v.<segment>`, shapes as the segments),
+    /// its step count (`adam_t`) and the shuffle stream (`rng.shuffle`).
+    pub fn save(&self, bag: &mut TensorBag, agent: &Agent) {
+        for seg in agent.layout.segments() {
+            let shape = file_shape(&seg.shape);
+            bag.put_f64(
+                &format!("adam.m.{}", seg.name),
+                &shape,
+                &self.adam.m[seg.range()],
+            );
+            bag.put_f64(
+                &format!("adam.v.{}", seg.name),
+                &shape,
+                &self.adam.v[seg.range()],
+            );
+        }
+        bag.set_meta("adam_t", self.adam.t);
+        bag.put_u64("rng.shuffle", &[4], &self.shuffle.state());
+    }
+
+    /// Reads what [`Ppo::save`] wrote.
+    pub fn restore(&mut self, bag: &TensorBag, agent: &Agent) -> Result<(), CheckpointError> {
+        for seg in agent.layout.segments() {
+            let shape = file_shape(&seg.shape);
+            let m = bag.f64s(&format!("adam.m.{}", seg.name), &shape)?;
+            let v = bag.f64s(&format!("adam.v.{}", seg.name), &shape)?;
+            self.adam.m[seg.range()].copy_from_slice(&m);
+            self.adam.v[seg.range()].copy_from_slice(&v);
+        }
+        self.adam.t = bag.meta_num("adam_t")?;
+        let s = bag.u64s("rng.shuffle", &[4])?;
+        self.shuffle = Rng::from_state([s[0], s[1], s[2], s[3]]);
+        Ok(())
     }
 
     /// One update: `epochs` passes of shuffled minibatches over the rollout, at learning rate `lr`.
