@@ -25,6 +25,8 @@ pub struct BenchOptions {
     pub envs: usize,
     pub spec: EnvSpec,
     pub seed: u64,
+    /// Also measure acting, the PPO update and a short training run.
+    pub learning: bool,
 }
 
 /// One row of the thread-scaling table.
@@ -59,12 +61,23 @@ pub struct BenchReport {
     pub reset_us: f64,
     /// MuJoCo memory held by one env, bytes.
     pub memory_per_env_bytes: usize,
+    /// Learning throughput (absent with `--no-learning`).
+    pub learning: Option<crate::bench_learning::LearningReport>,
 }
 
 /// A fixed table of random controls in [-1, 1], shared by every measurement.
 fn action_table(seed: u64, nu: usize) -> Vec<f64> {
     let mut rng = Rng::new(seed, Stream::Action, u64::MAX);
     (0..4096 * nu).map(|_| rng.uniform_in(-1.0, 1.0)).collect()
+}
+
+fn rate((n, took): (u64, Duration)) -> f64 {
+    n as f64 / took.as_secs_f64()
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
 }
 
 /// Median of three timed runs of `f`, each given `budget / 3`; `f` returns work units done.
@@ -85,6 +98,7 @@ fn raw_rate(
     spec: &EnvSpec,
     table: &[f64],
     threads: usize,
+    seed: u64,
     dur: Duration,
 ) -> (u64, Duration) {
     let nu = model.nu();
@@ -94,6 +108,9 @@ fn raw_rate(
             .map(|t| {
                 s.spawn(move || {
                     let mut d = Data::new(model).expect("mjData");
+                    let mut rng = Rng::new(seed, Stream::Env, t as u64);
+                    let qpos0 = model.qpos0().to_vec();
+                    let noise = spec.reset_noise_scale;
                     let mut steps = 0u64;
                     let mut row = t * 97;
                     let deadline = Instant::now() + dur;
@@ -107,9 +124,19 @@ fn raw_rate(
                                 d.step(1).expect("mj_step");
                             }
                             steps += spec.frame_skip as u64;
-                            let z = d.qpos()[1];
-                            if z < spec.healthy_z_range[0] || d.qpos()[2].abs() > 1.0 {
+                            // The env's reset rule and noise, written out, so both sides
+                            // simulate the same mix of standing, falling and lying.
+                            let (z, a) = (d.qpos()[1], d.qpos()[2]);
+                            let [zl, zh] = spec.healthy_z_range;
+                            let [al, ah] = spec.healthy_angle_range;
+                            if !(zl < z && z < zh && al < a && a < ah) {
                                 d.reset();
+                                for (q, q0) in d.qpos_mut().iter_mut().zip(&qpos0) {
+                                    *q = q0 + rng.uniform_in(-noise, noise);
+                                }
+                                for v in d.qvel_mut() {
+                                    *v = rng.uniform_in(-noise, noise);
+                                }
                             }
                         }
                     }
@@ -201,22 +228,31 @@ pub fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::Result<B
     let model = load_model(&o.spec)?;
     let table = action_table(o.seed, model.nu());
     let threads = o.threads.max(1);
-    // Budget: per thread count a raw and a pool measurement, plus the single env and reset.
+    // Budget: per thread count a raw and a pool measurement, the single env and reset, and
+    // (with learning) as much again for the learning half.
     let slots = 2 * threads as u32 + 2;
-    let slot = Duration::from_secs_f64(o.seconds.max(0.3)) / slots;
+    let total = Duration::from_secs_f64(o.seconds.max(0.3));
+    let sim_budget = if o.learning { total / 2 } else { total };
+    let slot = sim_budget / slots;
     let mut rows = Vec::new();
     let mut raw1 = 0.0;
     let mut env_steps = 0.0;
     for t in 1..=threads {
-        progress(&format!("raw mj_step, {t} thread(s)"));
-        let raw = median_rate(slot, |d| raw_rate(&model, &o.spec, &table, t, d));
+        progress(&format!("raw mj_step and the pool, {t} thread(s)"));
+        // Alternate the two so that a noisy neighbour slows both alike; median of three each.
+        let (mut raw, mut pool, mut env) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..3 {
+            raw.push(rate(raw_rate(&model, &o.spec, &table, t, o.seed, slot / 3)));
+            if t == 1 {
+                env.push(rate(env_rate(&model, &o.spec, &table, o.seed, slot / 3)));
+            }
+            pool.push(rate(pool_rate(&model, o, &table, t, slot / 3)));
+        }
+        let (raw, pool) = (median(raw), median(pool));
         if t == 1 {
             raw1 = raw;
-            progress("one env, one thread");
-            env_steps = median_rate(slot, |d| env_rate(&model, &o.spec, &table, o.seed, d));
+            env_steps = median(env);
         }
-        progress(&format!("pool of {} envs, {t} thread(s)", o.envs));
-        let pool = median_rate(slot, |d| pool_rate(&model, o, &table, t, d));
         rows.push(ThreadRow {
             threads: t,
             pool_threads: t.min(o.envs),
@@ -228,6 +264,18 @@ pub fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::Result<B
     progress("reset");
     let reset_us = reset_cost_us(&model, &o.spec, o.seed, slot);
     let memory = Data::new(&model)?.memory_bytes();
+    let learning = if o.learning {
+        progress("learning: acting, one PPO update, a short training run");
+        let pool_rate = rows.last().map_or(1.0, |r| r.pool_env_steps_per_s);
+        Some(crate::bench_learning::run(
+            &o.spec,
+            threads,
+            total - sim_budget,
+            pool_rate,
+        )?)
+    } else {
+        None
+    };
     Ok(BenchReport {
         mujoco_version: format!("{}", crate::mujoco::library_version()),
         integrator: model.integrator().to_string(),
@@ -240,6 +288,7 @@ pub fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::Result<B
         env_ratio: env_steps * o.spec.frame_skip as f64 / raw1,
         reset_us,
         memory_per_env_bytes: memory,
+        learning,
     })
 }
 
@@ -278,6 +327,30 @@ impl std::fmt::Display for BenchReport {
             f,
             "memory: {:.2} MB per env",
             self.memory_per_env_bytes as f64 / 1e6
-        )
+        )?;
+        if let Some(l) = &self.learning {
+            writeln!(f)?;
+            writeln!(f)?;
+            writeln!(f, "learning (configs/ppo.toml, {} threads):", l.threads)?;
+            writeln!(f, "  acting forward:  {:.0} samples/s", l.act_samples_per_s)?;
+            writeln!(
+                f,
+                "  PPO update:      {:.3} s per 2048-step batch ({:.0} samples/s through forward+backward)",
+                l.ppo_update_s, l.ppo_samples_per_s
+            )?;
+            writeln!(
+                f,
+                "  training:        {:.0} env steps/s end to end ({:.0}% simulation, {:.0}% learning)",
+                l.train_steps_per_s,
+                100.0 * l.train_sim_share,
+                100.0 * l.train_learn_share
+            )?;
+            write!(
+                f,
+                "  training time / simulation-only time for the same steps: {:.2}",
+                l.train_time_over_pool_time
+            )?;
+        }
+        Ok(())
     }
 }

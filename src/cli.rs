@@ -42,6 +42,9 @@ pub struct BenchArgs {
     /// Print the report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Measure simulation only (skip acting, the PPO update and the short training run).
+    #[arg(long)]
+    pub no_learning: bool,
 }
 
 #[derive(Debug, Args)]

@@ -6,6 +6,7 @@
 
 pub mod algo;
 pub mod bench;
+pub mod bench_learning;
 pub mod checkpoint;
 pub mod cli;
 pub mod config;
@@ -57,6 +58,7 @@ fn bench_command(a: BenchArgs) -> anyhow::Result<()> {
         envs: a.envs,
         spec,
         seed: a.seed,
+        learning: !a.no_learning,
     };
     let quiet = a.json;
     let report = bench::run(&opts, |what| {
