@@ -3,6 +3,7 @@
 
 pub mod agent;
 pub mod gae;
+pub mod nac;
 pub mod ppo;
 pub mod ppo_loss;
 pub mod rollout;
