@@ -2,4 +2,5 @@
 
 mod cli_errors;
 mod cli_train;
+mod learning;
 mod support;
