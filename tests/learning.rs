@@ -35,7 +35,13 @@ fn short_ppo_run_beats_the_random_policy_by_a_clear_margin() {
         .file("learn.toml", cfg)
         .status(0);
     let (_, out, _) = w
-        .again(&["eval", "runs/learn/checkpoints/final.safetensors", "-n", "5", "--json"])
+        .again(&[
+            "eval",
+            "runs/learn/checkpoints/final.safetensors",
+            "-n",
+            "5",
+            "--json",
+        ])
         .status(0);
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     let trained = v[0]["mean"].as_f64().unwrap();
@@ -43,5 +49,8 @@ fn short_ppo_run_beats_the_random_policy_by_a_clear_margin() {
     // Random actions fall within ~20 steps for a return near 0-20; 32k steps of PPO walk
     // several hundred. The margin is far above either's spread (random std < 15).
     assert!(random < 50.0, "random policy return {random}");
-    assert!(trained > random + 150.0, "trained {trained} vs random {random}");
+    assert!(
+        trained > random + 150.0,
+        "trained {trained} vs random {random}"
+    );
 }
