@@ -230,6 +230,7 @@ pub fn box_plot_svg(results: &[EvalResult]) -> Result<String, String> {
                     String::new()
                 }
             })
+            .y_label_formatter(&|y| format!("{y:.0}"))
             .x_desc("checkpoint (env steps)")
             .y_desc("episode return")
             .draw()

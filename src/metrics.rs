@@ -147,6 +147,17 @@ impl MetricsWriter {
     }
 }
 
+/// A step count for an axis: 250000 → "250k", 1500000 → "1.5M".
+fn steps_label(x: f64) -> String {
+    if x.abs() >= 1e6 {
+        format!("{}M", (x / 1e6 * 100.0).round() / 100.0)
+    } else if x.abs() >= 1e3 {
+        format!("{}k", (x / 1e3).round())
+    } else {
+        format!("{x:.0}")
+    }
+}
+
 /// An SVG line plot of one or more named series of (x, y) points.
 pub fn line_plot_svg(
     series: &[(&str, &[(f64, f64)])],
@@ -179,6 +190,8 @@ pub fn line_plot_svg(
             .map_err(|e| e.to_string())?;
         chart
             .configure_mesh()
+            .x_label_formatter(&|x| steps_label(*x))
+            .y_label_formatter(&|y| format!("{y:.0}"))
             .x_desc(x_label)
             .y_desc(y_label)
             .draw()
