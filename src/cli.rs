@@ -18,6 +18,8 @@ pub enum Command {
     Train(TrainArgs),
     /// Evaluate one or more checkpoints: return statistics and, for several, a box plot.
     Eval(EvalArgs),
+    /// Draw the reward curves of several runs in one plot (from their metrics.csv).
+    Plot(PlotArgs),
     /// Measure simulation and learning speed against raw MuJoCo on this machine.
     Bench(BenchArgs),
 }
@@ -98,4 +100,17 @@ pub struct EvalArgs {
     /// Print the results as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// Run directories (each holding a metrics.csv).
+    #[arg(required = true)]
+    pub runs: Vec<PathBuf>,
+    /// Output SVG file.
+    #[arg(long, short, default_value = "curves.svg")]
+    pub out: PathBuf,
+    /// Plot title.
+    #[arg(long, default_value = "training return")]
+    pub title: String,
 }

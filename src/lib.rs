@@ -34,6 +34,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Train(a) => train_command(a),
         Command::Eval(a) => eval::command(a),
+        Command::Plot(a) => metrics::plot_command(a),
         Command::Bench(a) => bench_command(a),
     }
 }

@@ -214,3 +214,62 @@ pub fn line_plot_svg(
     }
     Ok(svg)
 }
+
+/// Reads the (env steps, mean return) curve of a run's `metrics.csv`.
+pub fn read_curve(run_dir: &Path) -> anyhow::Result<Vec<(f64, f64)>> {
+    let path = run_dir.join("metrics.csv");
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        anyhow::anyhow!(
+            "cannot read {}: {e} (is it a walker run directory?)",
+            path.display()
+        )
+    })?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |name: &str| {
+        header.iter().position(|h| *h == name).ok_or_else(|| {
+            anyhow::anyhow!(
+                "{}: no `{name}` column; not a walker metrics file",
+                path.display()
+            )
+        })
+    };
+    let (steps, ret) = (col("env_steps")?, col("return_mean")?);
+    let mut curve = Vec::new();
+    for (i, line) in lines.enumerate() {
+        let cols: Vec<&str> = line.split(',').collect();
+        let parse = |c: usize| cols.get(c).and_then(|v| v.parse::<f64>().ok());
+        match (parse(steps), parse(ret)) {
+            (Some(s), Some(r)) if r.is_finite() => curve.push((s, r)),
+            (Some(_), Some(_)) => {}
+            _ => anyhow::bail!("{}, line {}: malformed row", path.display(), i + 2),
+        }
+    }
+    Ok(curve)
+}
+
+/// `walker plot`: several runs' reward curves in one SVG.
+pub fn plot_command(a: crate::cli::PlotArgs) -> anyhow::Result<()> {
+    let mut named = Vec::new();
+    for run in &a.runs {
+        let name = run.file_name().map_or_else(
+            || run.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        );
+        named.push((name, read_curve(run)?));
+    }
+    let series: Vec<(&str, &[(f64, f64)])> = named
+        .iter()
+        .map(|(n, c)| (n.as_str(), c.as_slice()))
+        .collect();
+    let svg = line_plot_svg(
+        &series,
+        "env steps",
+        "mean return (recent episodes)",
+        &a.title,
+    )
+    .map_err(anyhow::Error::msg)?;
+    crate::checkpoint::write_atomic(&a.out, svg.as_bytes())?;
+    println!("wrote {}", a.out.display());
+    Ok(())
+}

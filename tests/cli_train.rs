@@ -205,3 +205,19 @@ fn ctrl_c_writes_a_checkpoint_and_exits_130() {
         .status(0);
     assert!(w.path("runs/tiny/checkpoints/final.safetensors").is_file());
 }
+
+#[test]
+fn plot_draws_several_runs_and_rejects_a_non_run() {
+    let (w, _, _) = Walker::new(&["train", "--config", "tiny.toml"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    let (w, _, _) = w.status(0);
+    let (w, out, _) = w
+        .again(&["plot", "runs/tiny", "runs/tiny-2", "-o", "both.svg"])
+        .status(0);
+    assert!(out.contains("both.svg"));
+    let svg = std::fs::read_to_string(w.path("both.svg")).unwrap();
+    assert!(svg.contains("tiny-2") && svg.contains("<svg"));
+    let (_, _, stderr) = w.again(&["plot", "nowhere"]).status(1);
+    assert!(stderr.contains("nowhere/metrics.csv"), "{stderr}");
+}
