@@ -25,6 +25,12 @@ pub struct Rollout {
     pub obs: Vec<f64>,
     /// `[obs_dim, T·N]`: the same observations, raw (for the normaliser's update).
     pub raw_obs: Vec<f64>,
+    /// `[obs_dim, T·N]`: the normalised true next observation `s_{t+1}` of each step: the next
+    /// row's observation where the episode goes on, the final observation where it was
+    /// truncated or terminated, the observation the next rollout starts from in the last row.
+    pub next_obs: Vec<f64>,
+    /// `[T·N]`: steps the episode had taken before `obs` (0 at a reset), for time features.
+    pub time: Vec<usize>,
     /// `[act_dim, T·N]`: sampled actions before clipping.
     pub actions: Vec<f64>,
     /// `[T·N]`: log π(a|s) under the acting policy.
@@ -106,6 +112,8 @@ impl Collector {
         }
         out.obs.resize(len * od, 0.0);
         out.raw_obs.resize(len * od, 0.0);
+        out.next_obs.resize(len * od, 0.0);
+        out.time.resize(len, 0);
         out.actions.resize(len * ad, 0.0);
         out.terminated.resize(len, false);
         out.truncated.resize(len, false);
@@ -118,6 +126,7 @@ impl Collector {
             let rows = t * n..(t + 1) * n;
             let raw = &pool.batch().obs;
             out.raw_obs[rows.start * od..rows.end * od].copy_from_slice(raw);
+            out.time[rows.clone()].copy_from_slice(&pool.batch().episode_steps);
             let obs = &mut out.obs[rows.start * od..rows.end * od];
             norm.normalize(raw, obs);
             let obs_m = MatRef::from_column_major_slice(obs, od, n);
@@ -131,6 +140,10 @@ impl Collector {
                     gaussian::log_prob_one(&self.mean[e * ad..(e + 1) * ad], &log_std, a);
             }
             let b = pool.step(acts)?;
+            norm.normalize(
+                &b.final_obs,
+                &mut out.next_obs[rows.start * od..rows.end * od],
+            );
             for e in 0..n {
                 let k = rows.start + e;
                 out.rewards[k] = b.reward[e];

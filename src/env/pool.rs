@@ -37,6 +37,8 @@ pub struct Batch {
     pub episode_return: Vec<f64>,
     /// `[N]`: the length of the episode that ended on this step (where `outcome.done()`).
     pub episode_length: Vec<usize>,
+    /// `[N]`: steps already taken in the episode that `obs` belongs to (0 for a fresh one).
+    pub episode_steps: Vec<usize>,
 }
 
 impl Batch {
@@ -48,6 +50,7 @@ impl Batch {
             outcome: vec![Outcome::Running; n],
             episode_return: vec![0.0; n],
             episode_length: vec![0; n],
+            episode_steps: vec![0; n],
         }
     }
 }
@@ -296,6 +299,7 @@ fn gather(b: &mut Batch, c: &Chunk, first: usize, len: usize, d: usize) {
     b.outcome[lo..hi].copy_from_slice(&c.out.outcome);
     b.episode_return[lo..hi].copy_from_slice(&c.out.episode_return);
     b.episode_length[lo..hi].copy_from_slice(&c.out.episode_length);
+    b.episode_steps[lo..hi].copy_from_slice(&c.out.episode_steps);
 }
 
 /// A worker's loop: do each job on its envs until the pool hangs up.
@@ -330,6 +334,7 @@ fn run_job(
                 c.out.final_obs[k * d..(k + 1) * d].copy_from_slice(&c.out.obs[k * d..(k + 1) * d]);
                 c.out.reward[k] = 0.0;
                 c.out.outcome[k] = Outcome::Running;
+                c.out.episode_steps[k] = 0;
             }
         }
         Job::Step => {
@@ -358,6 +363,7 @@ fn run_job(
                 } else {
                     obs.copy_from_slice(fin);
                 }
+                c.out.episode_steps[k] = env.episode_steps();
             }
         }
         Job::GetState => {
@@ -370,6 +376,7 @@ fn run_job(
                 env.observe(&mut c.out.obs[k * d..(k + 1) * d]);
                 c.out.final_obs[k * d..(k + 1) * d].copy_from_slice(&c.out.obs[k * d..(k + 1) * d]);
                 c.out.outcome[k] = Outcome::Running;
+                c.out.episode_steps[k] = env.episode_steps();
             }
         }
     }
