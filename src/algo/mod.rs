@@ -7,6 +7,7 @@ pub mod nac;
 pub mod ppo;
 pub mod ppo_loss;
 pub mod rollout;
+pub mod value;
 
 use crate::checkpoint::{CheckpointError, TensorBag};
 use crate::config::{Algo, Plan};

@@ -23,10 +23,9 @@ use crate::state::file_shape;
 
 use super::agent::Agent;
 use super::gae::gae;
-use super::ppo_loss::{
-    clipped_surrogate, clipped_value_loss, explained_variance, normalize_advantages, value_loss,
-};
+use super::ppo_loss::{clipped_surrogate, explained_variance, normalize_advantages};
 use super::rollout::Rollout;
+use super::value::{ValueLoss, ValueOut, ValueSide};
 use super::UpdateStats;
 
 /// PPO's state between updates: the optimiser and the minibatch shuffle stream.
@@ -47,29 +46,6 @@ struct PolicyOut {
     loss: f64,
     approx_kl: f64,
     clip_frac: f64,
-}
-
-/// What the value side reports per minibatch.
-#[derive(Clone, Copy, Default)]
-struct ValueOut {
-    sum_sq: f64,
-    loss: f64,
-}
-
-/// The value network with ranges local to its own slice of the parameter vector.
-struct ValueSide<'a> {
-    mlp: Mlp,
-    params: &'a mut [f64],
-    m: &'a mut [f64],
-    v: &'a mut [f64],
-    grads: Vec<f64>,
-    ws: MlpWorkspace,
-    obs: Vec<f64>,
-    ret: Vec<f64>,
-    old_v: Vec<f64>,
-    pred: Vec<f64>,
-    d_v: Vec<f64>,
-    d_out: Vec<f64>,
 }
 
 /// The policy network (mean MLP and log-std), which starts the parameter vector.
@@ -262,7 +238,7 @@ impl Ppo {
                     t += 1;
                     let p = policy.gradient(r, mb, adv, &c);
                     let v = match &mut local_value {
-                        Some(value) => value.gradient(r, mb, ret, &c),
+                        Some(value) => value.gradient(r, mb, ret, ValueLoss::of_ppo(&c)),
                         None => {
                             to_value
                                 .send(ToValue::PolicyNorm(p.sum_sq))
@@ -321,7 +297,7 @@ fn value_worker(
         };
         for mb in order.chunks_exact(minibatch) {
             t += 1;
-            let v = value.gradient(r, mb, ret, c);
+            let v = value.gradient(r, mb, ret, ValueLoss::of_ppo(c));
             if to_policy.send(v).is_err() {
                 return;
             }
@@ -411,71 +387,6 @@ impl<'a> PolicySide<'a> {
             loss: sur.loss,
             approx_kl: sur.approx_kl,
             clip_frac: sur.clip_frac,
-        }
-    }
-
-    fn apply(&mut self, norm: f64, max_norm: f64, cfg: &AdamConfig, t: u64, lr: f64) {
-        adam::scale_to_norm(&mut self.grads, norm, max_norm);
-        adam::step_part(cfg, t, self.params, &self.grads, self.m, self.v, lr);
-    }
-}
-
-impl<'a> ValueSide<'a> {
-    fn new(mlp: Mlp, params: &'a mut [f64], m: &'a mut [f64], v: &'a mut [f64]) -> Self {
-        ValueSide {
-            grads: vec![0.0; params.len()],
-            mlp,
-            params,
-            m,
-            v,
-            ws: MlpWorkspace::new(),
-            obs: Vec::new(),
-            ret: Vec::new(),
-            old_v: Vec::new(),
-            pred: Vec::new(),
-            d_v: Vec::new(),
-            d_out: Vec::new(),
-        }
-    }
-
-    /// Gradient of `vf_coef · value_loss` over the minibatch `idx`.
-    fn gradient(&mut self, r: &Rollout, idx: &[usize], ret: &[f64], c: &PpoConfig) -> ValueOut {
-        let (od, n) = (self.mlp.n_in(), idx.len());
-        self.obs.resize(od * n, 0.0);
-        for v in [
-            &mut self.ret,
-            &mut self.old_v,
-            &mut self.pred,
-            &mut self.d_v,
-            &mut self.d_out,
-        ] {
-            v.resize(n, 0.0);
-        }
-        for (j, &k) in idx.iter().enumerate() {
-            self.obs[j * od..(j + 1) * od].copy_from_slice(&r.obs[k * od..(k + 1) * od]);
-            self.ret[j] = ret[k];
-            self.old_v[j] = r.values[k];
-        }
-        self.grads.fill(0.0);
-        let obs = MatRef::from_column_major_slice(&self.obs, od, n);
-        let pred = self.mlp.forward(self.params, obs, &mut self.ws);
-        for j in 0..n {
-            self.pred[j] = pred[(0, j)];
-        }
-        let loss = if c.clip_value {
-            clipped_value_loss(&self.pred, &self.old_v, &self.ret, c.clip, &mut self.d_v)
-        } else {
-            value_loss(&self.pred, &self.ret, &mut self.d_v)
-        };
-        for j in 0..n {
-            self.d_out[j] = c.vf_coef * self.d_v[j];
-        }
-        let d_out = MatRef::from_column_major_slice(&self.d_out, 1, n);
-        self.mlp
-            .backward(self.params, &mut self.ws, d_out, &mut self.grads);
-        ValueOut {
-            sum_sq: adam::sum_of_squares(&self.grads),
-            loss,
         }
     }
 

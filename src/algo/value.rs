@@ -1,0 +1,172 @@
+//! Fitting the value network to λ-returns by minibatch Adam: the value half of PPO's update
+//! (Schulman et al. 2017, eq. 9, with the clipped loss of the reference implementations), and
+//! NAC-CG's critic (`notes/nac.md` §6: "shared with PPO").
+//!
+//! [`ValueSide`] owns nothing: it borrows the value network's slice of the flat parameter vector
+//! and the matching slices of Adam's moments, so PPO can run it on a second thread next to the
+//! policy side, and NAC next to its natural-gradient solve.
+
+use faer::MatRef;
+
+use crate::config::PpoConfig;
+use crate::nn::{adam, AdamConfig, Mlp, MlpWorkspace};
+use crate::rng::Rng;
+
+use super::ppo_loss::{clipped_value_loss, value_loss};
+use super::rollout::Rollout;
+
+/// Which loss the value side minimises, times what.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ValueLoss {
+    /// `Some(ε)`: PPO2's clipped loss around the rollout's values; `None`: `0.5·mean((v − R)²)`.
+    pub clip: Option<f64>,
+    /// Coefficient of the loss (PPO's `vf_coef`).
+    pub coef: f64,
+}
+
+impl ValueLoss {
+    /// PPO's value loss: clipped with the surrogate's ε when `clip_value`, times `vf_coef`.
+    pub fn of_ppo(c: &PpoConfig) -> ValueLoss {
+        ValueLoss {
+            clip: c.clip_value.then_some(c.clip),
+            coef: c.vf_coef,
+        }
+    }
+}
+
+/// What the value side reports per minibatch.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ValueOut {
+    /// Squared norm of the minibatch gradient.
+    pub sum_sq: f64,
+    pub loss: f64,
+}
+
+/// The value network with ranges local to its own slice of the parameter vector.
+pub struct ValueSide<'a> {
+    mlp: Mlp,
+    params: &'a mut [f64],
+    m: &'a mut [f64],
+    v: &'a mut [f64],
+    grads: Vec<f64>,
+    ws: MlpWorkspace,
+    obs: Vec<f64>,
+    ret: Vec<f64>,
+    old_v: Vec<f64>,
+    pred: Vec<f64>,
+    d_v: Vec<f64>,
+    d_out: Vec<f64>,
+}
+
+impl<'a> ValueSide<'a> {
+    /// `mlp` must be laid out from 0 (its own layout); `params`, `m`, `v` are its parameters and
+    /// Adam's moments for them.
+    pub fn new(mlp: Mlp, params: &'a mut [f64], m: &'a mut [f64], v: &'a mut [f64]) -> Self {
+        ValueSide {
+            grads: vec![0.0; params.len()],
+            mlp,
+            params,
+            m,
+            v,
+            ws: MlpWorkspace::new(),
+            obs: Vec::new(),
+            ret: Vec::new(),
+            old_v: Vec::new(),
+            pred: Vec::new(),
+            d_v: Vec::new(),
+            d_out: Vec::new(),
+        }
+    }
+
+    /// Gradient of `loss.coef · loss` over the minibatch `idx` of the rollout, for targets
+    /// `ret` `[T·N]`.
+    pub fn gradient(
+        &mut self,
+        r: &Rollout,
+        idx: &[usize],
+        ret: &[f64],
+        loss: ValueLoss,
+    ) -> ValueOut {
+        let (od, n) = (self.mlp.n_in(), idx.len());
+        self.obs.resize(od * n, 0.0);
+        for v in [
+            &mut self.ret,
+            &mut self.old_v,
+            &mut self.pred,
+            &mut self.d_v,
+            &mut self.d_out,
+        ] {
+            v.resize(n, 0.0);
+        }
+        for (j, &k) in idx.iter().enumerate() {
+            self.obs[j * od..(j + 1) * od].copy_from_slice(&r.obs[k * od..(k + 1) * od]);
+            self.ret[j] = ret[k];
+            self.old_v[j] = r.values[k];
+        }
+        self.grads.fill(0.0);
+        let obs = MatRef::from_column_major_slice(&self.obs, od, n);
+        let pred = self.mlp.forward(self.params, obs, &mut self.ws);
+        for j in 0..n {
+            self.pred[j] = pred[(0, j)];
+        }
+        let value = match loss.clip {
+            Some(eps) => clipped_value_loss(&self.pred, &self.old_v, &self.ret, eps, &mut self.d_v),
+            None => value_loss(&self.pred, &self.ret, &mut self.d_v),
+        };
+        for j in 0..n {
+            self.d_out[j] = loss.coef * self.d_v[j];
+        }
+        let d_out = MatRef::from_column_major_slice(&self.d_out, 1, n);
+        self.mlp
+            .backward(self.params, &mut self.ws, d_out, &mut self.grads);
+        ValueOut {
+            sum_sq: adam::sum_of_squares(&self.grads),
+            loss: value,
+        }
+    }
+
+    /// Scales the last gradient to at most `max_norm` given its (global) `norm`, then takes Adam
+    /// step `t` at rate `lr`.
+    pub fn apply(&mut self, norm: f64, max_norm: f64, cfg: &AdamConfig, t: u64, lr: f64) {
+        adam::scale_to_norm(&mut self.grads, norm, max_norm);
+        adam::step_part(cfg, t, self.params, &self.grads, self.m, self.v, lr);
+    }
+}
+
+/// How [`fit`] runs.
+#[derive(Clone, Copy, Debug)]
+pub struct FitOptions {
+    pub loss: ValueLoss,
+    pub epochs: usize,
+    /// Samples per minibatch (must divide the batch).
+    pub minibatch: usize,
+    pub adam: AdamConfig,
+    pub lr: f64,
+    /// Gradient-norm clip per minibatch (0 disables).
+    pub max_grad_norm: f64,
+}
+
+/// The value network on its own: `epochs` passes of minibatches shuffled by `shuffle`, one Adam
+/// step each (numbered from `*t + 1`; `*t` is advanced). Returns the mean minibatch loss.
+pub fn fit(
+    value: &mut ValueSide<'_>,
+    r: &Rollout,
+    ret: &[f64],
+    o: &FitOptions,
+    shuffle: &mut Rng,
+    t: &mut u64,
+) -> f64 {
+    let mut order: Vec<usize> = (0..r.len()).collect();
+    let (mut sum, mut count) = (0.0, 0.0);
+    for _ in 0..o.epochs {
+        shuffle.shuffle(&mut order);
+        for mb in order.chunks_exact(o.minibatch) {
+            *t += 1;
+            let out = value.gradient(r, mb, ret, o.loss);
+            value.apply(out.sum_sq.sqrt(), o.max_grad_norm, &o.adam, *t, o.lr);
+            sum += out.loss;
+            count += 1.0;
+        }
+    }
+    sum / f64::max(count, 1.0)
+}
