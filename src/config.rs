@@ -10,10 +10,20 @@ use serde::{Deserialize, Serialize};
 
 use crate::env::{EnvConfig, EnvSpec};
 
+mod nac;
+pub use nac::{
+    BasisKindConfig, CriticKind, FisherKind, LstdUpdate, NacBasisConfig, NacCgConfig, NacConfig,
+    NacEpisodicConfig, NacLstdqConfig, NacVariant, RffBandwidth, StepRuleKind, MAX_LSTD_DIM,
+};
+
 /// The built-in default config: the same text as `configs/ppo.toml`.
 pub const DEFAULT_CONFIG: &str = include_str!("../configs/ppo.toml");
 /// How the built-in config is named in messages.
 pub const DEFAULT_CONFIG_NAME: &str = "<built-in configs/ppo.toml>";
+/// The NAC-CG config for the MLP policy: the same text as `configs/nac.toml`.
+pub const NAC_CONFIG: &str = include_str!("../configs/nac.toml");
+/// How [`NAC_CONFIG`] is named in messages.
+pub const NAC_CONFIG_NAME: &str = "<built-in configs/nac.toml>";
 
 /// A config that cannot be used, with where and why.
 #[derive(Debug, thiserror::Error)]
@@ -44,13 +54,15 @@ pub enum Algo {
     /// Proximal policy optimisation (Schulman et al. 2017).
     #[default]
     Ppo,
+    /// The Natural Actor-Critic (Peters, Vijayakumar & Schaal 2003; Peters & Schaal 2008).
+    Nac,
 }
 
 /// The whole file.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
-    /// The learner: "ppo".
+    /// The learner: "ppo" or "nac".
     #[serde(default)]
     pub algo: Algo,
     #[serde(default)]
@@ -59,8 +71,12 @@ pub struct Config {
     pub env: EnvConfig,
     #[serde(default)]
     pub policy: PolicyConfig,
+    /// The PPO learner's section (only with `algo = "ppo"`).
     #[serde(default)]
     pub ppo: PpoConfig,
+    /// The NAC learner's section (only with `algo = "nac"`).
+    #[serde(default)]
+    pub nac: NacConfig,
 }
 
 /// `[run]`: how long, how wide, where to write.
@@ -100,10 +116,23 @@ impl Default for RunConfig {
     }
 }
 
+/// The policy's mean function.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PolicyKind {
+    /// An MLP with the `hidden` layers.
+    #[default]
+    Mlp,
+    /// `μ = W x̄ + b` on the normalised observation (an MLP with no hidden layer).
+    Linear,
+}
+
 /// `[policy]`: the networks.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PolicyConfig {
+    /// The mean function: "mlp" (default) or "linear" (which ignores `hidden`).
+    pub kind: PolicyKind,
     /// Hidden layer widths of the policy mean network. Default [64, 64].
     pub hidden: Vec<usize>,
     /// Hidden layer widths of the value network. Default [64, 64].
@@ -120,12 +149,32 @@ pub struct PolicyConfig {
 impl Default for PolicyConfig {
     fn default() -> Self {
         PolicyConfig {
+            kind: PolicyKind::Mlp,
             hidden: vec![64, 64],
             value_hidden: vec![64, 64],
             activation: Activation::Tanh,
             log_std_init: 0.0,
             normalize_obs: true,
         }
+    }
+}
+
+impl PolicyConfig {
+    /// Hidden widths of the mean network as built: none for the linear policy.
+    pub fn mean_hidden(&self) -> &[usize] {
+        match self.kind {
+            PolicyKind::Mlp => &self.hidden,
+            PolicyKind::Linear => &[],
+        }
+    }
+
+    /// Policy parameters `n_θ` (mean network and log-std) for these observation and action sizes.
+    pub fn policy_params(&self, obs_dim: usize, act_dim: usize) -> usize {
+        let sizes: Vec<usize> = std::iter::once(obs_dim)
+            .chain(self.mean_hidden().iter().copied())
+            .chain(std::iter::once(act_dim))
+            .collect();
+        sizes.windows(2).map(|w| (w[0] + 1) * w[1]).sum::<usize>() + act_dim
     }
 }
 
@@ -258,12 +307,34 @@ impl Config {
     pub fn algo_name(&self) -> &'static str {
         match self.algo {
             Algo::Ppo => "ppo",
+            Algo::Nac => "nac",
         }
     }
 
-    /// The config as TOML, every key written out (the run directory's `config.toml`).
+    /// The config as TOML, every key of the selected learner written out, the other learner's
+    /// section left out (the run directory's `config.toml`).
     pub fn to_toml(&self) -> String {
-        toml::to_string(self).expect("a config always serialises")
+        /// The config in field order with only the selected learner's section.
+        #[derive(Serialize)]
+        struct Resolved<'a> {
+            algo: Algo,
+            run: &'a RunConfig,
+            env: &'a EnvConfig,
+            policy: &'a PolicyConfig,
+            #[serde(skip_serializing_if = "Option::is_none")]
+            ppo: Option<&'a PpoConfig>,
+            #[serde(skip_serializing_if = "Option::is_none")]
+            nac: Option<&'a NacConfig>,
+        }
+        let r = Resolved {
+            algo: self.algo,
+            run: &self.run,
+            env: &self.env,
+            policy: &self.policy,
+            ppo: (self.algo == Algo::Ppo).then_some(&self.ppo),
+            nac: (self.algo == Algo::Nac).then_some(&self.nac),
+        };
+        toml::to_string(&r).expect("a config always serialises")
     }
 
     /// Applies overrides, checks every value and derives the sizes.
@@ -338,60 +409,109 @@ impl Config {
         if !p.log_std_init.is_finite() {
             return Err(fail("policy", "log_std_init", "must be finite".into()));
         }
-        let q = &self.ppo;
-        let positive = |key: &str, v: f64| {
-            if v > 0.0 && v.is_finite() {
-                Ok(())
-            } else {
-                Err(fail(
+        // Each learner's section belongs to that learner only.
+        let table: toml::Table = text.parse().unwrap_or_default();
+        let (own, other) = match self.algo {
+            Algo::Ppo => ("ppo", "nac"),
+            Algo::Nac => ("nac", "ppo"),
+        };
+        if table.contains_key(other) {
+            return Err(ConfigError {
+                file: file.to_string(),
+                line: locate_section(text, other),
+                key: Some(other.to_string()),
+                reason: format!(
+                    "a [{other}] section configures algo = \"{other}\", but algo is \"{own}\": \
+                     set algo = \"{other}\" or remove the section"
+                ),
+            });
+        }
+        let (steps_per_env, gamma, normalize_reward, minibatches) = match self.algo {
+            Algo::Ppo => {
+                let q = &self.ppo;
+                let positive = |key: &str, v: f64| {
+                    if v > 0.0 && v.is_finite() {
+                        Ok(())
+                    } else {
+                        Err(fail(
+                            "ppo",
+                            key,
+                            format!("must be a finite number > 0, got {v}"),
+                        ))
+                    }
+                };
+                positive("lr", q.lr)?;
+                positive("adam_eps", q.adam_eps)?;
+                positive("clip", q.clip)?;
+                for (key, v) in [("gamma", q.gamma), ("gae_lambda", q.gae_lambda)] {
+                    if !(0.0..=1.0).contains(&v) {
+                        return Err(fail("ppo", key, format!("must be in [0, 1], got {v}")));
+                    }
+                }
+                for (key, v) in [
+                    ("ent_coef", q.ent_coef),
+                    ("vf_coef", q.vf_coef),
+                    ("max_grad_norm", q.max_grad_norm),
+                    ("target_kl", q.target_kl),
+                ] {
+                    if !(v >= 0.0 && v.is_finite()) {
+                        return Err(fail(
+                            "ppo",
+                            key,
+                            format!("must be a finite number ≥ 0, got {v}"),
+                        ));
+                    }
+                }
+                if q.steps_per_env == 0 {
+                    return Err(fail("ppo", "steps_per_env", "must be at least 1".into()));
+                }
+                if q.epochs == 0 {
+                    return Err(fail("ppo", "epochs", "must be at least 1".into()));
+                }
+                let batch = r.envs * q.steps_per_env;
+                if q.minibatches == 0 || !batch.is_multiple_of(q.minibatches) {
+                    return Err(fail(
                     "ppo",
-                    key,
-                    format!("must be a finite number > 0, got {v}"),
-                ))
+                    "minibatches",
+                    format!(
+                        "must divide the batch of {batch} steps (run.envs {} × ppo.steps_per_env {}); \
+                         try a divisor such as {}",
+                        r.envs,
+                        q.steps_per_env,
+                        nearest_divisor(batch, q.minibatches)
+                    ),
+                ));
+                }
+                (q.steps_per_env, q.gamma, q.normalize_reward, q.minibatches)
+            }
+            Algo::Nac => {
+                let q = &self.nac;
+                // Sizes that depend on the env (the parameter count) come from its model; if it
+                // does not load, training reports why.
+                let dims = match q.variant {
+                    NacVariant::Cg => None,
+                    _ => crate::env::load_model(&env)
+                        .ok()
+                        .map(|m| (m.nq() - 1 + m.nv(), m.nu())),
+                };
+                let cx = nac::NacContext {
+                    envs: r.envs,
+                    policy_params: dims.map(|(o, a)| p.policy_params(o, a)),
+                    obs_dim: dims.map(|d| d.0),
+                    log_std_init: p.log_std_init,
+                    linear: p.kind == PolicyKind::Linear,
+                };
+                q.check(&cx)
+                    .map_err(|(section, key, why)| fail(section, key, why))?;
+                (
+                    q.steps_per_env,
+                    q.gamma,
+                    q.normalize_reward,
+                    q.cg.value_minibatches,
+                )
             }
         };
-        positive("lr", q.lr)?;
-        positive("adam_eps", q.adam_eps)?;
-        positive("clip", q.clip)?;
-        for (key, v) in [("gamma", q.gamma), ("gae_lambda", q.gae_lambda)] {
-            if !(0.0..=1.0).contains(&v) {
-                return Err(fail("ppo", key, format!("must be in [0, 1], got {v}")));
-            }
-        }
-        for (key, v) in [
-            ("ent_coef", q.ent_coef),
-            ("vf_coef", q.vf_coef),
-            ("max_grad_norm", q.max_grad_norm),
-            ("target_kl", q.target_kl),
-        ] {
-            if !(v >= 0.0 && v.is_finite()) {
-                return Err(fail(
-                    "ppo",
-                    key,
-                    format!("must be a finite number ≥ 0, got {v}"),
-                ));
-            }
-        }
-        if q.steps_per_env == 0 {
-            return Err(fail("ppo", "steps_per_env", "must be at least 1".into()));
-        }
-        if q.epochs == 0 {
-            return Err(fail("ppo", "epochs", "must be at least 1".into()));
-        }
-        let batch = r.envs * q.steps_per_env;
-        if q.minibatches == 0 || !batch.is_multiple_of(q.minibatches) {
-            return Err(fail(
-                "ppo",
-                "minibatches",
-                format!(
-                    "must divide the batch of {batch} steps (run.envs {} × ppo.steps_per_env {}); \
-                     try a divisor such as {}",
-                    r.envs,
-                    q.steps_per_env,
-                    nearest_divisor(batch, q.minibatches)
-                ),
-            ));
-        }
+        let batch = r.envs * steps_per_env;
         let threads = if r.threads == 0 {
             std::thread::available_parallelism().map_or(1, |n| n.get())
         } else {
@@ -400,10 +520,10 @@ impl Config {
         let updates = r.total_steps.div_ceil(batch as u64);
         let run_dir = r.out.join(&r.name);
         Ok(Plan {
-            minibatch: batch / q.minibatches,
-            steps_per_env: q.steps_per_env,
-            gamma: q.gamma,
-            normalize_reward: q.normalize_reward,
+            minibatch: (batch / minibatches).max(1),
+            steps_per_env,
+            gamma,
+            normalize_reward,
             batch,
             updates,
             threads,
@@ -419,6 +539,22 @@ fn nearest_divisor(n: usize, want: usize) -> usize {
         .filter(|d| n.is_multiple_of(*d))
         .min_by_key(|&d| d.abs_diff(want))
         .unwrap_or(1)
+}
+
+/// The line of the first header of `[section]` or of one of its subsections (`[section.sub]`).
+fn locate_section(text: &str, section: &str) -> Option<usize> {
+    text.lines()
+        .position(|raw| {
+            let line = raw.trim();
+            line.strip_prefix('[').is_some_and(|h| {
+                let name = h.trim_end_matches(']').trim();
+                name == section || name.starts_with(&format!("{section}."))
+            }) || line.split_once('=').is_some_and(|(k, _)| {
+                let k = k.trim();
+                k == section || k.starts_with(&format!("{section}."))
+            })
+        })
+        .map(|i| i + 1)
 }
 
 /// 1-based line of byte offset `at`.

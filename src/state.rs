@@ -5,18 +5,32 @@
 //!   NumPy reads it: a layer computes `x @ W + b`; walker stores `[out, in]` column-major, the
 //!   same bytes), `policy.l{i}.bias` `[out]`, `policy.log_std` `[act_dim]`, `value.l{i}.weight`,
 //!   `value.l{i}.bias`;
-//! - `adam.m.<segment>`, `adam.v.<segment>`: Adam's moments, same shapes;
+//! - `adam.m.<segment>`, `adam.v.<segment>`: Adam's moments, same shapes (PPO: every segment;
+//!   NAC: the value network's segments only, the policy moves by natural-gradient steps);
 //! - `obs_norm.mean`, `obs_norm.var` `[obs_dim]`, `obs_norm.count` `[1]`;
 //! - `reward_scale.returns` `[envs]`, `reward_scale.mean`, `reward_scale.var`, `reward_scale.count` `[1]`;
 //! - `rng.shuffle` U64 `[4]`, `rng.action` U64 `[envs, 4]`;
 //! - `env.qpos` `[envs, nq]`, `env.qvel`, `env.qacc_warmstart` `[envs, nv]`, `env.ctrl`
 //!   `[envs, nu]`, `env.time`, `env.episode_return` `[envs]`, `env.steps` U64 `[envs]`,
 //!   `env.rng` U64 `[envs, 4]`;
-//! - `recent.returns` `[k]`, `recent.lengths` U64 `[k]`: the episodes in the return window.
+//! - `recent.returns` `[k]`, `recent.lengths` U64 `[k]`: the episodes in the return window;
+//! - NAC only: `rng.subsample` U64 `[4]` (the Fisher-vector products' subsample stream;
+//!   `rng.shuffle` is the value network's minibatch stream); once a random-feature basis exists,
+//!   `nac.basis.projections` `[k, obs_dim]` (row `i` = pᵢ), `nac.basis.phases` `[k]`,
+//!   `nac.basis.bandwidth` `[1]`;
+//! - NAC-LSTD-Q, while its statistics hold data (forget β > 0, or an angle test waiting):
+//!   `nac.lstdq.a` `[d, d]` (A column-major, so NumPy reads Aᵀ; d = m + n_θ, `[v; w]` order),
+//!   `nac.lstdq.b` `[d]`, `nac.lstdq.z` `[envs, d]` (each env's open trace), `nac.lstdq.rows`
+//!   U64 `[1]`, `nac.lstdq.since_update` U64 `[1]` (env steps since the actor moved),
+//!   `nac.lstdq.angle_history` `[h, n_θ]` (the previous estimates of w, oldest first);
+//! - eNAC: `nac.enac.psi_sums` `[M, n_θ]`, `nac.enac.returns` `[M]`, `nac.enac.extra` `[M, k]`
+//!   (the M finished episodes not yet used), `nac.enac.open_valid` U64 `[envs]`,
+//!   `nac.enac.open_psi` `[envs, n_θ]`, `nac.enac.open_return`, `nac.enac.open_discount`
+//!   `[envs]`, `nac.enac.open_extra` `[envs, k]` (each env's episode in progress).
 //!
 //! Metadata: `format`, `format_version`, `algo`, `config` (the resolved TOML), `walker_version`,
 //! `mujoco_version`, `update`, `env_steps`, `episodes`, `diverged`, `wall_seconds`,
-//! `best_return`, `adam_t`, `obs_dim`, `act_dim`, `envs`.
+//! `best_return`, `adam_t` (NAC: the value network's Adam steps), `obs_dim`, `act_dim`, `envs`.
 
 use std::collections::VecDeque;
 

@@ -32,6 +32,91 @@ const BAD_CONFIGS: &[(&str, i32, &[&str])] = &[
     ("[run]\nenvs = 0\n", 2, &["run.envs"]),
     ("[policy]\nhidden = [64, 0]\n", 2, &["policy.hidden"]),
     ("this is not toml", 2, &["line 1"]),
+    (
+        "algo = \"nac\"\n[ppo]\nlr = 0.1\n",
+        2,
+        &[
+            "line 2",
+            "key `ppo`",
+            "algo is \"nac\"",
+            "remove the section",
+        ],
+    ),
+    (
+        "[run]\nseed = 2\n[nac.cg]\niters = 5\n",
+        2,
+        &["line 3", "key `nac`", "set algo = \"nac\""],
+    ),
+    (
+        "algo = \"nac\"\n[nac]\nvariant = \"lstd\"\n",
+        2,
+        &[
+            "line 3",
+            "nac.variant",
+            "5708 + 277",
+            "use variant = \"cg\"",
+        ],
+    ),
+    (
+        "algo = \"nac\"\n[policy]\nkind = \"linear\"\n[nac]\nvariant = \"episodic\"\n\
+         [nac.episodic]\nepisodes = 50\n",
+        2,
+        &["line 7", "nac.episodic.episodes", "115", "variant = \"cg\""],
+    ),
+    (
+        "algo = \"nac\"\n[nac]\nkl_target = 0\n",
+        2,
+        &["line 3", "nac.kl_target", "> 0"],
+    ),
+    (
+        "algo = \"nac\"\n[nac.lstdq]\ntrace_decay = 1.5\n",
+        2,
+        &["line 3", "nac.lstdq.trace_decay", "[0, 1]"],
+    ),
+    (
+        "algo = \"nac\"\n[nac.basis]\nrff_bandwidth = \"wide\"\n",
+        2,
+        &["line 3", "\"auto\" or a number"],
+    ),
+    (
+        "algo = \"nac\"\n[nac.basis]\nrff_bandwidth = -1.0\n",
+        2,
+        &["line 3", "nac.basis.rff_bandwidth", "> 0"],
+    ),
+    (
+        "algo = \"nac\"\n[nac.cg]\nvalue_minibatches = 7\n",
+        2,
+        &[
+            "line 3",
+            "nac.cg.value_minibatches",
+            "divide the batch of 24576",
+        ],
+    ),
+    (
+        "algo = \"nac\"\n[nac.cg]\nfvp_subsample = 0\n",
+        2,
+        &["nac.cg.fvp_subsample", "(0, 1]"],
+    ),
+    (
+        "algo = \"nac\"\n[nac.lstdq]\ncheck_every = 5001\n",
+        2,
+        &["nac.lstdq.check_every", "multiple of run.envs (8)"],
+    ),
+    (
+        "algo = \"nac\"\n[policy]\nlog_std_init = -4.0\n",
+        2,
+        &["nac.log_std_min", "policy.log_std_init"],
+    ),
+    (
+        "algo = \"nac\"\n[nac]\nstep_rule = \"adaptive\"\n",
+        2,
+        &["line 3", "unknown variant `adaptive`"],
+    ),
+    (
+        "[policy]\nkind = \"rbf\"\n",
+        2,
+        &["line 2", "unknown variant `rbf`"],
+    ),
 ];
 
 #[test]

@@ -1,5 +1,6 @@
 //! The actor-critic: a Gaussian policy with a state-independent log-std and a separate value
-//! network, all parameters in one flat vector.
+//! network, all parameters in one flat vector. The policy mean is an MLP, or for
+//! `[policy] kind = "linear"` the same code with no hidden layer: `μ = W x̄ + b`.
 
 use std::ops::Range;
 
@@ -37,7 +38,12 @@ impl Agent {
                 .chain(std::iter::once(out))
                 .collect::<Vec<_>>()
         };
-        let policy = Mlp::new("policy", &sizes(&cfg.hidden, act_dim), act, &mut layout);
+        let policy = Mlp::new(
+            "policy",
+            &sizes(cfg.mean_hidden(), act_dim),
+            act,
+            &mut layout,
+        );
         let log_std = layout.push("policy.log_std", &[act_dim]);
         let value = Mlp::new("value", &sizes(&cfg.value_hidden, 1), act, &mut layout);
         let mut params = layout.zeros();

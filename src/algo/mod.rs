@@ -12,12 +12,14 @@ pub mod value;
 use crate::checkpoint::{CheckpointError, TensorBag};
 use crate::config::{Algo, Plan};
 use agent::Agent;
+use nac::Nac;
 use ppo::Ppo;
 use rollout::Rollout;
 
 /// The pluggable update step of the one training loop.
 pub enum Learner {
-    Ppo(Ppo),
+    Ppo(Box<Ppo>),
+    Nac(Box<Nac>),
 }
 
 impl Learner {
@@ -25,7 +27,13 @@ impl Learner {
     pub fn new(plan: &Plan, n_params: usize) -> Learner {
         let cfg = &plan.config;
         match cfg.algo {
-            Algo::Ppo => Learner::Ppo(Ppo::new(&cfg.ppo, n_params, cfg.run.seed, plan.threads)),
+            Algo::Ppo => Learner::Ppo(Box::new(Ppo::new(
+                &cfg.ppo,
+                n_params,
+                cfg.run.seed,
+                plan.threads,
+            ))),
+            Algo::Nac => Learner::Nac(Box::new(Nac::new(plan))),
         }
     }
 
@@ -33,6 +41,7 @@ impl Learner {
     pub fn name(&self) -> &'static str {
         match self {
             Learner::Ppo(_) => "ppo",
+            Learner::Nac(_) => "nac",
         }
     }
 
@@ -48,6 +57,7 @@ impl Learner {
     ) -> UpdateStats {
         match self {
             Learner::Ppo(p) => p.learn(agent, r, rewards, progress, plan.minibatch),
+            Learner::Nac(n) => n.learn(agent, r, rewards),
         }
     }
 
@@ -55,6 +65,7 @@ impl Learner {
     pub fn save(&self, bag: &mut TensorBag, agent: &Agent) {
         match self {
             Learner::Ppo(p) => p.save(bag, agent),
+            Learner::Nac(n) => n.save(bag, agent),
         }
     }
 
@@ -62,6 +73,7 @@ impl Learner {
     pub fn restore(&mut self, bag: &TensorBag, agent: &Agent) -> Result<(), CheckpointError> {
         match self {
             Learner::Ppo(p) => p.restore(bag, agent),
+            Learner::Nac(n) => n.restore(bag, agent),
         }
     }
 }

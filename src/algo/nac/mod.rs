@@ -14,15 +14,30 @@
 //! - [`lqr`]: scalar linear-quadratic closed forms and Gaussian scores (§8 T1, T5), the oracle
 //!   for the tests here and for integration tests elsewhere.
 //!
-//! Nothing here knows the network: scores arrive as rows of faer matrices (`T × n`, one row per
-//! step) or through closures, and all arithmetic is `f64`.
+//! Nothing in those modules knows the network: scores arrive as rows of faer matrices (`T × n`,
+//! one row per step) or through closures, and all arithmetic is `f64`. The learner side:
+//!
+//! - [`policy`]: the Gaussian policy's scores, vanilla gradient, Fisher-vector products and exact
+//!   KL on a batch, through the MLP's JVP and backward passes (§1, §5.2).
+//! - [`segments`], [`lstd_variant`], [`episodic`]: the rollout cut into per-env rows with state
+//!   features, and what LSTD-Q(λ) and eNAC carry between rollouts.
+//! - [`learner`]: [`Nac`], the update step of the training loop, and its checkpoint state.
+//! - [`bench`]: the cost of one NAC update next to the simulation of its batch.
 
 pub mod basis;
+pub mod bench;
 pub mod cg;
 pub mod enac;
+pub mod episodic;
+pub mod learner;
 pub mod lqr;
+pub mod lstd_variant;
 pub mod lstdq;
+pub mod policy;
+pub mod segments;
 pub mod step;
+
+pub use learner::Nac;
 
 /// Everything that can go wrong in the NAC numerics. Each variant says what failed and why.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]

@@ -1,0 +1,74 @@
+//! The cost of one NAC update next to the simulation of its batch, for `walker bench`.
+
+use std::time::Instant;
+
+use anyhow::Context;
+
+use super::Nac;
+use crate::algo::agent::Agent;
+use crate::algo::rollout::{Collector, Rollout};
+use crate::config::{Algo, Plan};
+use crate::env::normalize::ObsNormalizer;
+use crate::env::{load_model, EnvPool};
+
+/// One NAC update timed on a real batch.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct UpdateTiming {
+    /// Env steps in the batch (`envs × steps_per_env`).
+    pub batch: usize,
+    /// Seconds to collect the batch (simulation and acting), on the plan's threads.
+    pub sim_seconds: f64,
+    /// Median seconds of one update on it (each from the same starting state).
+    pub update_seconds: f64,
+}
+
+impl UpdateTiming {
+    /// Update time over simulation time (the bar: ≤ 0.5).
+    pub fn ratio(&self) -> f64 {
+        self.update_seconds / self.sim_seconds
+    }
+}
+
+/// Collects a batch with `plan`'s freshly initialised policy (after one batch to warm up the
+/// observation normaliser), then runs `reps` NAC updates on it, each from the same learner and
+/// policy state, and reports the median. `plan` must have `algo = "nac"`, e.g. from
+/// [`crate::config::NAC_CONFIG`].
+pub fn bench_update(plan: &Plan, reps: usize) -> anyhow::Result<UpdateTiming> {
+    anyhow::ensure!(
+        plan.config.algo == Algo::Nac,
+        "bench_update needs a config with algo = \"nac\""
+    );
+    let model = load_model(&plan.env)?;
+    let seed = plan.config.run.seed;
+    let n = plan.config.run.envs;
+    std::thread::scope(|s| -> anyhow::Result<UpdateTiming> {
+        let mut pool = EnvPool::new(s, &model, &plan.env, n, plan.threads, seed)?;
+        let (od, ad) = (pool.obs_dim(), pool.act_dim());
+        let agent = Agent::new(&plan.config.policy, od, ad, seed);
+        let mut norm = ObsNormalizer::new(od);
+        let mut collector = Collector::new(seed, n);
+        let mut rollout = Rollout::default();
+        collector
+            .collect(&mut pool, &agent, &norm, plan.steps_per_env, &mut rollout)
+            .context("warm-up batch")?;
+        norm.update(&rollout.raw_obs);
+        let t = Instant::now();
+        collector.collect(&mut pool, &agent, &norm, plan.steps_per_env, &mut rollout)?;
+        let sim_seconds = t.elapsed().as_secs_f64();
+        let learner = Nac::new(plan);
+        let mut times: Vec<f64> = (0..reps.max(1))
+            .map(|_| {
+                let (mut l, mut a) = (learner.clone(), agent.clone());
+                let t = Instant::now();
+                l.learn(&mut a, &rollout, &rollout.rewards);
+                t.elapsed().as_secs_f64()
+            })
+            .collect();
+        times.sort_by(f64::total_cmp);
+        Ok(UpdateTiming {
+            batch: rollout.len(),
+            sim_seconds,
+            update_seconds: times[times.len() / 2],
+        })
+    })
+}
