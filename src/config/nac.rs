@@ -603,7 +603,9 @@ mod tests {
         let cfg = Config::parse(NAC_CONFIG, "nac.toml").unwrap();
         assert_eq!(key_set(NAC_CONFIG), key_set(&cfg.to_toml()));
         assert_eq!(cfg.nac, NacConfig::default());
-        let plan = cfg.plan(&Overrides::default(), NAC_CONFIG, "nac.toml").unwrap();
+        let plan = cfg
+            .plan(&Overrides::default(), NAC_CONFIG, "nac.toml")
+            .unwrap();
         assert_eq!((plan.batch, plan.minibatch), (24576, 256));
         assert_eq!((plan.gamma, plan.steps_per_env), (0.995, 3072));
     }
