@@ -345,10 +345,18 @@ impl std::fmt::Display for BenchReport {
                 100.0 * l.train_sim_share,
                 100.0 * l.train_learn_share
             )?;
-            write!(
+            writeln!(
                 f,
                 "  training time / simulation-only time for the same steps: {:.2}",
                 l.train_time_over_pool_time
+            )?;
+            write!(
+                f,
+                "  NAC-CG update:   {:.3} s for a {}-step batch = {:.2} x its {:.3} s of simulation",
+                l.nac.update_seconds,
+                l.nac.batch,
+                l.nac.ratio(),
+                l.nac.sim_seconds
             )?;
         }
         Ok(())

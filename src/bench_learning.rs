@@ -32,6 +32,9 @@ pub struct LearningReport {
     /// Pool env steps/s (same threads) over train steps/s: the training run's time relative to
     /// simulating the same steps alone. 1.0 would mean learning is free.
     pub train_time_over_pool_time: f64,
+    /// One NAC-CG update (configs/nac.toml, with a 768-step-per-env batch to keep the bench
+    /// short) against the time to simulate its batch.
+    pub nac: crate::algo::nac::bench::UpdateTiming,
     pub threads: usize,
 }
 
@@ -94,7 +97,7 @@ pub fn run(
         let rewards = rollout.rewards.clone();
         let mut times = Vec::new();
         let start = Instant::now();
-        while times.len() < 3 || (start.elapsed() < budget * 3 / 10 && times.len() < 50) {
+        while times.len() < 3 || (start.elapsed() < budget / 5 && times.len() < 50) {
             let t = Instant::now();
             learner.update(&mut agent, &rollout, &rewards, 0.0, &plan);
             times.push(t.elapsed().as_secs_f64());
@@ -103,8 +106,9 @@ pub fn run(
         Ok((act, times[times.len() / 2]))
     })?;
 
-    // A short real training run: as many updates as fit in about half the budget.
-    let updates = ((budget.as_secs_f64() * 0.5)
+    // A short real training run: as many updates as fit in about a third of the budget; the
+    // NAC update (two batches of simulation and three updates) takes the rest.
+    let updates = ((budget.as_secs_f64() * 0.35)
         / (update_s + batch_steps as f64 / pool_rate.max(1.0)))
     .floor()
     .max(2.0) as u64;
@@ -121,7 +125,8 @@ pub fn run(
         &AtomicBool::new(false),
     );
     let _ = std::fs::remove_dir_all(&out);
-    let summary = summary?;
+    let nac = nac_update(spec, threads, &out);
+    let (summary, nac) = (summary?, nac?);
     let (sim, learn): (f64, f64) = summary.rows.iter().fold((0.0, 0.0), |(s, l), r| {
         (s + r.sim_seconds, l + r.learn_seconds)
     });
@@ -135,6 +140,26 @@ pub fn run(
         train_sim_share: sim / (sim + learn),
         train_learn_share: learn / (sim + learn),
         train_time_over_pool_time: pool_rate / train_rate,
+        nac,
         threads,
     })
+}
+
+/// Times one NAC-CG update of the built-in NAC config on a real batch.
+fn nac_update(
+    spec: &EnvSpec,
+    threads: usize,
+    out: &std::path::Path,
+) -> anyhow::Result<crate::algo::nac::bench::UpdateTiming> {
+    use crate::config::{NAC_CONFIG, NAC_CONFIG_NAME};
+    let mut cfg = Config::parse(NAC_CONFIG, NAC_CONFIG_NAME)?;
+    cfg.nac.steps_per_env = 768;
+    let overrides = Overrides {
+        threads: Some(threads),
+        out: Some(out.to_path_buf()),
+        model: spec.model.clone(),
+        ..Overrides::default()
+    };
+    let plan = cfg.plan(&overrides, NAC_CONFIG, NAC_CONFIG_NAME)?;
+    crate::algo::nac::bench::bench_update(&plan, 3)
 }
