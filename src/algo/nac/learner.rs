@@ -412,8 +412,8 @@ impl Nac {
             approx_kl: 0.0,
             ..UpdateStats::default()
         };
-        if let Err(e) = self.lstd_rollout(agent, r, rewards, &mut stats) {
-            let _ = e;
+        // A failed solve leaves the actor where it was (lr 0 in the metrics).
+        if self.lstd_rollout(agent, r, rewards, &mut stats).is_err() {
             stats.lr = 0.0;
         }
         stats
