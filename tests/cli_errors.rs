@@ -89,7 +89,7 @@ const BAD_CONFIGS: &[(&str, i32, &[&str])] = &[
         &[
             "line 3",
             "nac.cg.value_minibatches",
-            "divide the batch of 24576",
+            "divide the batch of 16384",
         ],
     ),
     (

@@ -125,7 +125,7 @@ impl From<RffBandwidth> for BandwidthRepr {
 pub struct NacConfig {
     /// "cg" (default), "lstd" or "episodic".
     pub variant: NacVariant,
-    /// Steps each env takes per update; the batch is `envs × steps_per_env`. Default 3072.
+    /// Steps each env takes per update; the batch is `envs × steps_per_env`. Default 2048.
     pub steps_per_env: usize,
     /// Discount γ. Default 0.995.
     pub gamma: f64,
@@ -133,7 +133,7 @@ pub struct NacConfig {
     pub normalize_reward: bool,
     /// "kl" (default): `α = sqrt(2·kl_target / wᵀFw)`; "fixed": `α = lr`.
     pub step_rule: StepRuleKind,
-    /// Target mean KL of one step, δ. Default 0.02.
+    /// Target mean KL of one step, δ. Default 0.03.
     pub kl_target: f64,
     /// The step size for `step_rule = "fixed"`. Default 0.05.
     pub lr: f64,
@@ -152,11 +152,11 @@ impl Default for NacConfig {
     fn default() -> Self {
         NacConfig {
             variant: NacVariant::Cg,
-            steps_per_env: 3072,
+            steps_per_env: 2048,
             gamma: 0.995,
             normalize_reward: true,
             step_rule: StepRuleKind::Kl,
-            kl_target: 0.02,
+            kl_target: 0.03,
             lr: 0.05,
             max_backtracks: 0,
             log_std_min: -3.0,
@@ -192,7 +192,7 @@ pub struct NacCgConfig {
     /// Passes of the value MLP over each batch. Default 3.
     pub value_epochs: usize,
     /// Minibatches per value epoch; must divide the batch (when the value network is fitted).
-    /// Default 96.
+    /// Default 64.
     pub value_minibatches: usize,
     /// Adam learning rate of the value MLP. Default 1e-3.
     pub value_lr: f64,
@@ -210,7 +210,7 @@ impl Default for NacCgConfig {
             norm_adv: true,
             critic: CriticKind::Mlp,
             value_epochs: 3,
-            value_minibatches: 96,
+            value_minibatches: 64,
             value_lr: 1e-3,
         }
     }
@@ -606,8 +606,8 @@ mod tests {
         let plan = cfg
             .plan(&Overrides::default(), NAC_CONFIG, "nac.toml")
             .unwrap();
-        assert_eq!((plan.batch, plan.minibatch), (24576, 256));
-        assert_eq!((plan.gamma, plan.steps_per_env), (0.995, 3072));
+        assert_eq!((plan.batch, plan.minibatch), (16384, 256));
+        assert_eq!((plan.gamma, plan.steps_per_env), (0.995, 2048));
     }
 
     /// `configs/nac-linear.toml` is a valid plan: LSTD-Q on the linear policy, d = 114 + 277.
