@@ -48,10 +48,11 @@ pub enum FisherKind {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum CriticKind {
-    /// The value MLP of `[policy] value_hidden`, fitted to λ-returns as PPO fits it.
+    /// The value MLP of `[policy] value_hidden`, fitted to the λ-returns by minibatch Adam on
+    /// the squared error (PPO's value code, without PPO's loss and gradient clipping).
     #[default]
     Mlp,
-    /// LSTD(λ) on the `[nac.basis]` features, solved exactly on each batch.
+    /// LSTD(λ) on the `[nac.basis]` features, solved on each batch with `[nac.lstdq] ridge`.
     Lstd,
 }
 
