@@ -108,10 +108,25 @@ fn raw_rate(
             .map(|t| {
                 s.spawn(move || {
                     let mut d = Data::new(model).expect("mjData");
+                    // The env's reset rule and noise, written out: thread 0 follows exactly the
+                    // trajectory of the one-env measurement (same stream, same actions), so
+                    // their ratio is pure overhead; the others simulate the same mix of
+                    // standing, falling and lying.
                     let mut rng = Rng::new(seed, Stream::Env, t as u64);
                     let qpos0 = model.qpos0().to_vec();
                     let noise = spec.reset_noise_scale;
-                    let mut steps = 0u64;
+                    let mut reset = |d: &mut Data<'_>| {
+                        d.reset();
+                        for (q, q0) in d.qpos_mut().iter_mut().zip(&qpos0) {
+                            *q = q0 + rng.uniform_in(-noise, noise);
+                        }
+                        for v in d.qvel_mut() {
+                            *v = rng.uniform_in(-noise, noise);
+                        }
+                    };
+                    reset(&mut d);
+                    let ([zl, zh], [al, ah]) = (spec.healthy_z_range, spec.healthy_angle_range);
+                    let (mut steps, mut episode_steps) = (0u64, 0usize);
                     let mut row = t * 97;
                     let deadline = Instant::now() + dur;
                     while Instant::now() < deadline {
@@ -119,24 +134,15 @@ fn raw_rate(
                             let a = &table[(row % 4096) * nu..(row % 4096 + 1) * nu];
                             d.ctrl_mut().copy_from_slice(a);
                             row += 1;
-                            for _ in 0..spec.frame_skip {
-                                // A failing step would be a bug in the model, not a measurement.
-                                d.step(1).expect("mj_step");
-                            }
+                            // A failing step would be a bug in the model, not a measurement.
+                            d.step(spec.frame_skip).expect("mj_step");
                             steps += spec.frame_skip as u64;
-                            // The env's reset rule and noise, written out, so both sides
-                            // simulate the same mix of standing, falling and lying.
+                            episode_steps += 1;
                             let (z, a) = (d.qpos()[1], d.qpos()[2]);
-                            let [zl, zh] = spec.healthy_z_range;
-                            let [al, ah] = spec.healthy_angle_range;
-                            if !(zl < z && z < zh && al < a && a < ah) {
-                                d.reset();
-                                for (q, q0) in d.qpos_mut().iter_mut().zip(&qpos0) {
-                                    *q = q0 + rng.uniform_in(-noise, noise);
-                                }
-                                for v in d.qvel_mut() {
-                                    *v = rng.uniform_in(-noise, noise);
-                                }
+                            let healthy = zl < z && z < zh && al < a && a < ah;
+                            if !healthy || episode_steps >= spec.max_episode_steps {
+                                reset(&mut d);
+                                episode_steps = 0;
                             }
                         }
                     }
