@@ -44,6 +44,7 @@ use crate::env::normalize::{ObsNormalizer, RewardScaler, RunningMeanStd};
 use crate::env::EnvState;
 use crate::metrics::MetricsRow;
 use crate::mujoco::SimState;
+use crate::nn::{AdamState, ParamLayout};
 use crate::rng::Rng;
 
 /// Run counters, checkpointed.
@@ -96,14 +97,71 @@ fn get_rms(bag: &TensorBag, prefix: &str, dim: usize) -> Result<RunningMeanStd, 
     })
 }
 
-fn rng_states(rngs: &[Rng]) -> Vec<u64> {
-    rngs.iter().flat_map(|r| r.state()).collect()
+/// Writes random streams as one U64 tensor `[n, 4]` (or `[4]` for a single stream).
+pub fn put_rngs(bag: &mut TensorBag, name: &str, rngs: &[Rng]) {
+    let flat: Vec<u64> = rngs.iter().flat_map(|r| r.state()).collect();
+    bag.put_u64(name, &[rngs.len(), 4], &flat);
 }
 
-fn rngs_from(flat: &[u64]) -> Vec<Rng> {
-    flat.chunks_exact(4)
+/// Reads `n` streams written by [`put_rngs`].
+pub fn get_rngs(bag: &TensorBag, name: &str, n: usize) -> Result<Vec<Rng>, CheckpointError> {
+    Ok(bag
+        .u64s(name, &[n, 4])?
+        .chunks_exact(4)
         .map(|c| Rng::from_state([c[0], c[1], c[2], c[3]]))
-        .collect()
+        .collect())
+}
+
+/// Writes one random stream as a U64 tensor `[4]`.
+pub fn put_rng(bag: &mut TensorBag, name: &str, rng: &Rng) {
+    bag.put_u64(name, &[4], &rng.state());
+}
+
+/// Reads a stream written by [`put_rng`].
+pub fn get_rng(bag: &TensorBag, name: &str) -> Result<Rng, CheckpointError> {
+    let s = bag.u64s(name, &[4])?;
+    Ok(Rng::from_state([s[0], s[1], s[2], s[3]]))
+}
+
+/// Writes Adam's moments for the layout's segments from offset `base` on (`adam.m.<segment>`,
+/// `adam.v.<segment>`, shaped as the segments in the file; moment `i` belongs to parameter
+/// `base + i`) and its step count (`adam_t`). Moments of an optimiser that has never been
+/// sized (an empty state) are not written.
+pub fn put_adam(bag: &mut TensorBag, layout: &ParamLayout, base: usize, adam: &AdamState) {
+    if !adam.m.is_empty() {
+        for seg in layout.segments().filter(|s| s.offset >= base) {
+            let (shape, range) = (
+                file_shape(&seg.shape),
+                seg.offset - base..seg.offset - base + seg.len,
+            );
+            bag.put_f64(
+                &format!("adam.m.{}", seg.name),
+                &shape,
+                &adam.m[range.clone()],
+            );
+            bag.put_f64(&format!("adam.v.{}", seg.name), &shape, &adam.v[range]);
+        }
+    }
+    bag.set_meta("adam_t", adam.t);
+}
+
+/// Reads what [`put_adam`] wrote into `adam`, which must already cover the segments.
+pub fn get_adam(
+    bag: &TensorBag,
+    layout: &ParamLayout,
+    base: usize,
+    adam: &mut AdamState,
+) -> Result<(), CheckpointError> {
+    for seg in layout.segments().filter(|s| s.offset >= base) {
+        let (shape, range) = (
+            file_shape(&seg.shape),
+            seg.offset - base..seg.offset - base + seg.len,
+        );
+        adam.m[range.clone()].copy_from_slice(&bag.f64s(&format!("adam.m.{}", seg.name), &shape)?);
+        adam.v[range].copy_from_slice(&bag.f64s(&format!("adam.v.{}", seg.name), &shape)?);
+    }
+    adam.t = bag.meta_num("adam_t")?;
+    Ok(())
 }
 
 /// A segment's shape as stored in the file: 2-D weights `[out, in]` column-major are the same
@@ -150,11 +208,7 @@ impl TrainState {
         bag.put_f64("reward_scale.returns", &[rs.returns.len()], &rs.returns);
         put_rms(&mut bag, "reward_scale", &rs.rms);
         let n = envs.len();
-        bag.put_u64(
-            "rng.action",
-            &[n, 4],
-            &rng_states(&self.collector.action_rngs),
-        );
+        put_rngs(&mut bag, "rng.action", &self.collector.action_rngs);
         let cat = |f: &dyn Fn(&SimState) -> &[f64]| -> Vec<f64> {
             envs.iter()
                 .flat_map(|e| f(&e.sim).iter().copied())
@@ -212,7 +266,7 @@ impl TrainState {
         let n = plan.config.run.envs;
         self.reward_scaler.returns = bag.f64s("reward_scale.returns", &[n])?;
         self.reward_scaler.rms = get_rms(bag, "reward_scale", 1)?;
-        self.collector.action_rngs = rngs_from(&bag.u64s("rng.action", &[n, 4])?);
+        self.collector.action_rngs = get_rngs(bag, "rng.action", n)?;
         let nq = bag
             .shape("env.qpos")
             .map_or(0, |s| s.get(1).copied().unwrap_or(0));

@@ -19,7 +19,7 @@ use crate::nn::{self, adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace, 
 use crate::rng::{Rng, Stream};
 
 use crate::checkpoint::{CheckpointError, TensorBag};
-use crate::state::file_shape;
+use crate::state::{get_adam, get_rng, put_adam, put_rng};
 
 use super::agent::Agent;
 use super::gae::gae;
@@ -123,38 +123,17 @@ impl Ppo {
         stats
     }
 
-    /// Writes Adam's moments (`adam.m.<segment>`, `adam.v.<segment>`, shapes as the segments),
-    /// its step count (`adam_t`) and the shuffle stream (`rng.shuffle`).
+    /// Writes Adam's moments and step count ([`put_adam`]) and the shuffle stream
+    /// (`rng.shuffle`).
     pub fn save(&self, bag: &mut TensorBag, agent: &Agent) {
-        for seg in agent.layout.segments() {
-            let shape = file_shape(&seg.shape);
-            bag.put_f64(
-                &format!("adam.m.{}", seg.name),
-                &shape,
-                &self.adam.m[seg.range()],
-            );
-            bag.put_f64(
-                &format!("adam.v.{}", seg.name),
-                &shape,
-                &self.adam.v[seg.range()],
-            );
-        }
-        bag.set_meta("adam_t", self.adam.t);
-        bag.put_u64("rng.shuffle", &[4], &self.shuffle.state());
+        put_adam(bag, &agent.layout, 0, &self.adam);
+        put_rng(bag, "rng.shuffle", &self.shuffle);
     }
 
     /// Reads what [`Ppo::save`] wrote.
     pub fn restore(&mut self, bag: &TensorBag, agent: &Agent) -> Result<(), CheckpointError> {
-        for seg in agent.layout.segments() {
-            let shape = file_shape(&seg.shape);
-            let m = bag.f64s(&format!("adam.m.{}", seg.name), &shape)?;
-            let v = bag.f64s(&format!("adam.v.{}", seg.name), &shape)?;
-            self.adam.m[seg.range()].copy_from_slice(&m);
-            self.adam.v[seg.range()].copy_from_slice(&v);
-        }
-        self.adam.t = bag.meta_num("adam_t")?;
-        let s = bag.u64s("rng.shuffle", &[4])?;
-        self.shuffle = Rng::from_state([s[0], s[1], s[2], s[3]]);
+        get_adam(bag, &agent.layout, 0, &mut self.adam)?;
+        self.shuffle = get_rng(bag, "rng.shuffle")?;
         Ok(())
     }
 

@@ -25,7 +25,7 @@ use crate::config::{
 };
 use crate::nn::{gaussian, AdamConfig, AdamState, Mlp, ParamLayout};
 use crate::rng::{Rng, Stream};
-use crate::state::file_shape;
+use crate::state::{get_adam, get_rng, put_adam, put_rng};
 
 use super::basis::{Bandwidth, Basis, BasisConfig, BasisKind};
 use super::cg::conjugate_gradient;
@@ -580,26 +580,15 @@ impl Nac {
     /// the random streams (`rng.shuffle`, `rng.subsample`), the basis once built
     /// (`nac.basis.*`) and the LSTD-Q or eNAC statistics that carry over between updates.
     pub fn save(&self, bag: &mut TensorBag, agent: &Agent) {
-        let base = agent.value.param_range().start;
-        for seg in agent.layout.segments().filter(|s| s.offset >= base) {
-            let shape = file_shape(&seg.shape);
-            let range = seg.offset - base..seg.offset - base + seg.len;
-            if self.value_adam.m.len() >= range.end {
-                bag.put_f64(
-                    &format!("adam.m.{}", seg.name),
-                    &shape,
-                    &self.value_adam.m[range.clone()],
-                );
-                bag.put_f64(
-                    &format!("adam.v.{}", seg.name),
-                    &shape,
-                    &self.value_adam.v[range],
-                );
-            }
-        }
-        bag.set_meta("adam_t", self.value_adam.t);
-        bag.put_u64("rng.shuffle", &[4], &self.value_rng.state());
-        bag.put_u64("rng.subsample", &[4], &self.subsample_rng.state());
+        // The value network's Adam exists only once an MLP critic has been fitted.
+        put_adam(
+            bag,
+            &agent.layout,
+            agent.value.param_range().start,
+            &self.value_adam,
+        );
+        put_rng(bag, "rng.shuffle", &self.value_rng);
+        put_rng(bag, "rng.subsample", &self.subsample_rng);
         // Only random features have parameters; the other bases follow from the config.
         if let Some(b) = self.basis.as_ref().filter(|b| !b.phases().is_empty()) {
             let k = b.phases().len();
@@ -638,25 +627,17 @@ impl Nac {
 
     /// Reads what [`Nac::save`] wrote.
     pub fn restore(&mut self, bag: &TensorBag, agent: &Agent) -> Result<(), CheckpointError> {
-        let base = agent.value.param_range().start;
-        self.value_adam = AdamState::new(agent.value.param_range().len());
-        for seg in agent.layout.segments().filter(|s| s.offset >= base) {
-            let shape = file_shape(&seg.shape);
-            let range = seg.offset - base..seg.offset - base + seg.len;
-            if bag.shape(&format!("adam.m.{}", seg.name)).is_some() {
-                let m = bag.f64s(&format!("adam.m.{}", seg.name), &shape)?;
-                let v = bag.f64s(&format!("adam.v.{}", seg.name), &shape)?;
-                self.value_adam.m[range.clone()].copy_from_slice(&m);
-                self.value_adam.v[range].copy_from_slice(&v);
-            }
+        let value = agent.value.param_range();
+        let first = agent.layout.segments().find(|s| s.offset == value.start);
+        let fitted = first.is_some_and(|s| bag.shape(&format!("adam.m.{}", s.name)).is_some());
+        self.value_adam = AdamState::new(if fitted { value.len() } else { 0 });
+        if fitted {
+            get_adam(bag, &agent.layout, value.start, &mut self.value_adam)?;
+        } else {
+            self.value_adam.t = bag.meta_num("adam_t")?;
         }
-        self.value_adam.t = bag.meta_num("adam_t")?;
-        let rng = |name: &str| -> Result<Rng, CheckpointError> {
-            let s = bag.u64s(name, &[4])?;
-            Ok(Rng::from_state([s[0], s[1], s[2], s[3]]))
-        };
-        self.value_rng = rng("rng.shuffle")?;
-        self.subsample_rng = rng("rng.subsample")?;
+        self.value_rng = get_rng(bag, "rng.shuffle")?;
+        self.subsample_rng = get_rng(bag, "rng.subsample")?;
         let od = agent.obs_dim();
         let bad = |e: NacError| CheckpointError {
             path: bag.origin.clone(),
