@@ -41,26 +41,20 @@ impl TensorBag {
 
     /// Adds an f64 tensor; `shape` must multiply out to `data.len()`.
     pub fn put_f64(&mut self, name: &str, shape: &[usize], data: &[f64]) {
-        assert_eq!(
-            shape.iter().product::<usize>(),
-            data.len(),
-            "tensor {name}: shape"
-        );
         let bytes = data.iter().flat_map(|x| x.to_le_bytes()).collect();
-        self.tensors
-            .insert(name.to_string(), (Dtype::F64, shape.to_vec(), bytes));
+        self.put_raw(name, Dtype::F64, shape, data.len(), bytes);
     }
 
     /// Adds a u64 tensor; `shape` must multiply out to `data.len()`.
     pub fn put_u64(&mut self, name: &str, shape: &[usize], data: &[u64]) {
-        assert_eq!(
-            shape.iter().product::<usize>(),
-            data.len(),
-            "tensor {name}: shape"
-        );
         let bytes = data.iter().flat_map(|x| x.to_le_bytes()).collect();
+        self.put_raw(name, Dtype::U64, shape, data.len(), bytes);
+    }
+
+    fn put_raw(&mut self, name: &str, dtype: Dtype, shape: &[usize], len: usize, bytes: Vec<u8>) {
+        assert_eq!(shape.iter().product::<usize>(), len, "tensor {name}: shape");
         self.tensors
-            .insert(name.to_string(), (Dtype::U64, shape.to_vec(), bytes));
+            .insert(name.to_string(), (dtype, shape.to_vec(), bytes));
     }
 
     pub fn set_meta(&mut self, key: &str, value: impl ToString) {
@@ -90,17 +84,15 @@ impl TensorBag {
 
     /// Reads an f64 tensor of exactly `shape`.
     pub fn f64s(&self, name: &str, shape: &[usize]) -> Result<Vec<f64>, CheckpointError> {
-        let b = self.raw(name, Dtype::F64, shape)?;
-        Ok(b.chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+        Ok(words(self.raw(name, Dtype::F64, shape)?)
+            .map(f64::from_le_bytes)
             .collect())
     }
 
     /// Reads a u64 tensor of exactly `shape`.
     pub fn u64s(&self, name: &str, shape: &[usize]) -> Result<Vec<u64>, CheckpointError> {
-        let b = self.raw(name, Dtype::U64, shape)?;
-        Ok(b.chunks_exact(8)
-            .map(|c| u64::from_le_bytes(c.try_into().expect("8 bytes")))
+        Ok(words(self.raw(name, Dtype::U64, shape)?)
+            .map(u64::from_le_bytes)
             .collect())
     }
 
@@ -207,6 +199,13 @@ impl TensorBag {
             reason: format!("cannot write it: {e}"),
         })
     }
+}
+
+/// The 8-byte little-endian words of a tensor's data.
+fn words(bytes: &[u8]) -> impl Iterator<Item = [u8; 8]> + '_ {
+    bytes
+        .chunks_exact(8)
+        .map(|c| c.try_into().expect("chunks_exact(8) yields 8 bytes"))
 }
 
 /// Writes `bytes` to `path` so that the file is always either the old or the new content.
