@@ -83,7 +83,7 @@ pub fn run(
                 .with_context(|| format!("cannot write metrics in {}", run_dir.display()))?;
         let mut rows = Vec::new();
         let mut rollout = Rollout::default();
-        let mut scaled = Vec::new();
+        let (mut scaled, mut dones) = (Vec::new(), Vec::new());
         let wall_base = st.counters.wall_seconds;
         let started = Instant::now();
         let steps = plan.steps_per_env;
@@ -112,9 +112,8 @@ pub fn run(
             let len = rollout.len();
             scaled.resize(len, 0.0);
             if plan.normalize_reward {
-                let dones: Vec<bool> = (0..len)
-                    .map(|k| rollout.terminated[k] || rollout.truncated[k])
-                    .collect();
+                dones.clear();
+                dones.extend((0..len).map(|k| rollout.terminated[k] || rollout.truncated[k]));
                 st.reward_scaler
                     .process(&rollout.rewards, &dones, &mut scaled);
             } else {

@@ -351,16 +351,14 @@ impl<'a> PolicySide<'a> {
         );
         self.d_mean.clear();
         self.d_mean.resize(ad * n, 0.0);
-        let mut d_log_std = vec![0.0; ad];
+        // The log-std gradient goes straight into its (zeroed) segment of the gradient.
+        let d_log_std = &mut self.grads[self.log_std.clone()];
         let d_mean = MatMut::from_column_major_slice_mut(&mut self.d_mean, ad, n);
-        gaussian::log_prob_grad(mean, log_std, acts, &self.d_logp, d_mean, &mut d_log_std);
-        gaussian::entropy_grad(log_std, -c.ent_coef, &mut d_log_std);
+        gaussian::log_prob_grad(mean, log_std, acts, &self.d_logp, d_mean, d_log_std);
+        gaussian::entropy_grad(log_std, -c.ent_coef, d_log_std);
         let d_mean = MatRef::from_column_major_slice(&self.d_mean, ad, n);
         self.mlp
             .backward(self.params, &mut self.ws, d_mean, &mut self.grads);
-        for (g, d) in self.grads[self.log_std.clone()].iter_mut().zip(&d_log_std) {
-            *g += d;
-        }
         PolicyOut {
             sum_sq: adam::sum_of_squares(&self.grads),
             loss: sur.loss,
