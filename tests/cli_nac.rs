@@ -1,7 +1,7 @@
 //! The Natural Actor-Critic through the real binary: each variant trains, steps by its KL rule,
 //! resumes exactly and gives the same bits on one thread or two.
 
-use crate::support::{deterministic_metrics, tensors, Walker};
+use crate::support::{assert_same_run, tensors, Walker};
 
 /// NAC-CG on a small MLP: 2 envs × 128 steps per update, FVPs on the whole batch so the step's
 /// measured KL can be compared with its target.
@@ -195,14 +195,7 @@ fn nac_one_and_two_threads_train_identical_bits() {
     for cfg in [TINY_CG, TINY_LSTD, TINY_EPISODIC] {
         let a = train(cfg, &["--threads", "1"]);
         let b = train(cfg, &["--threads", "2"]);
-        assert_eq!(
-            deterministic_metrics(&a.path("runs/tiny/metrics.csv")),
-            deterministic_metrics(&b.path("runs/tiny/metrics.csv"))
-        );
-        assert_eq!(
-            tensors(&a.path("runs/tiny/checkpoints/final.safetensors")),
-            tensors(&b.path("runs/tiny/checkpoints/final.safetensors"))
-        );
+        assert_same_run(&a, &b);
     }
 }
 
@@ -237,14 +230,7 @@ fn nac_resume_continues_exactly() {
                 full,
             ])
             .status(0);
-        assert_eq!(
-            deterministic_metrics(&once.path("runs/tiny/metrics.csv")),
-            deterministic_metrics(&split.path("runs/tiny/metrics.csv"))
-        );
-        assert_eq!(
-            tensors(&once.path("runs/tiny/checkpoints/final.safetensors")),
-            tensors(&split.path("runs/tiny/checkpoints/final.safetensors"))
-        );
+        assert_same_run(&once, &split);
     }
 }
 

@@ -1,6 +1,6 @@
 //! Training, evaluation, resume and determinism through the real binary.
 
-use crate::support::{deterministic_metrics, tensors, Walker, TINY};
+use crate::support::{assert_same_run, deterministic_metrics, tensors, Walker, TINY};
 
 #[test]
 fn train_writes_a_complete_run_directory() {
@@ -92,12 +92,7 @@ fn one_and_two_threads_train_identical_bits() {
     let (b, _, _) = Walker::new(&["train", "--config", "tiny.toml", "--threads", "2"])
         .file("tiny.toml", TINY)
         .status(0);
-    let ma = deterministic_metrics(&a.path("runs/tiny/metrics.csv"));
-    let mb = deterministic_metrics(&b.path("runs/tiny/metrics.csv"));
-    assert_eq!(ma, mb);
-    let ta = tensors(&a.path("runs/tiny/checkpoints/final.safetensors"));
-    let tb = tensors(&b.path("runs/tiny/checkpoints/final.safetensors"));
-    assert_eq!(ta, tb);
+    assert_same_run(&a, &b);
 }
 
 /// N steps, resume, N more steps equals 2N steps in one go (learning rate not annealed, so the
@@ -120,14 +115,7 @@ fn resume_continues_exactly() {
             "512",
         ])
         .status(0);
-    assert_eq!(
-        deterministic_metrics(&once.path("runs/tiny/metrics.csv")),
-        deterministic_metrics(&split.path("runs/tiny/metrics.csv"))
-    );
-    assert_eq!(
-        tensors(&once.path("runs/tiny/checkpoints/final.safetensors")),
-        tensors(&split.path("runs/tiny/checkpoints/final.safetensors"))
-    );
+    assert_same_run(&once, &split);
 }
 
 /// Resuming from a periodic checkpoint of an annealed run reproduces the rest of that run.

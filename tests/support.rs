@@ -110,3 +110,18 @@ pub fn tensors(path: &Path) -> Vec<(String, Vec<u8>)> {
         .map(|n| (n.to_string(), bag.bytes(n).unwrap().to_vec()))
         .collect()
 }
+
+/// Asserts that two runs named `tiny` in two temp dirs are the same run: identical deterministic
+/// metrics and identical final checkpoint tensors, bit for bit.
+pub fn assert_same_run(a: &Walker, b: &Walker) {
+    assert_eq!(
+        deterministic_metrics(&a.path("runs/tiny/metrics.csv")),
+        deterministic_metrics(&b.path("runs/tiny/metrics.csv")),
+        "metrics differ"
+    );
+    assert_eq!(
+        tensors(&a.path("runs/tiny/checkpoints/final.safetensors")),
+        tensors(&b.path("runs/tiny/checkpoints/final.safetensors")),
+        "final checkpoints differ"
+    );
+}
