@@ -144,6 +144,12 @@ pub struct PolicyConfig {
     /// Running mean/std observation normalisation (clipped to ±10), saved with the policy.
     /// Default true.
     pub normalize_obs: bool,
+    /// What the networks compute in: "f32" or "f64" (parameters, optimiser state and
+    /// checkpoints are f64 either way). Left out, [`Config::plan`] picks "f32" for PPO (what
+    /// PyTorch trains in, twice as fast here) and "f64" for NAC (its solvers work with small
+    /// differences of Fisher-vector products); a config without a plan reads as "f64".
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub precision: Option<Precision>,
 }
 
 impl Default for PolicyConfig {
@@ -155,11 +161,20 @@ impl Default for PolicyConfig {
             activation: Activation::Tanh,
             log_std_init: 0.0,
             normalize_obs: true,
+            precision: None,
         }
     }
 }
 
 impl PolicyConfig {
+    /// The networks' precision: as set, or as [`Config::plan`] resolved it; "f64" if neither.
+    pub fn precision(&self) -> crate::nn::Precision {
+        match self.precision {
+            Some(Precision::F32) => crate::nn::Precision::F32,
+            Some(Precision::F64) | None => crate::nn::Precision::F64,
+        }
+    }
+
     /// Hidden widths of the mean network as built: none for the linear policy.
     pub fn mean_hidden(&self) -> &[usize] {
         match self.kind {
@@ -184,6 +199,14 @@ impl PolicyConfig {
 pub enum Activation {
     Tanh,
     Relu,
+}
+
+/// Floating-point type of the networks' forward and backward passes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    F32,
+    F64,
 }
 
 /// `[ppo]`: the learner's knobs, with CleanRL's MuJoCo defaults.
@@ -398,6 +421,10 @@ impl Config {
         if r.return_window == 0 {
             return Err(fail("run", "return_window", "must be at least 1".into()));
         }
+        self.policy.precision.get_or_insert(match self.algo {
+            Algo::Ppo => Precision::F32,
+            Algo::Nac => Precision::F64,
+        });
         let p = &self.policy;
         if p.hidden.contains(&0) || p.value_hidden.contains(&0) {
             return Err(fail(
@@ -579,4 +606,31 @@ fn locate(text: &str, section: &str, key: &str) -> Option<usize> {
         }
     }
     None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `[policy] precision` left out resolves per learner (f32 for PPO, f64 for NAC) and is
+    /// then written into the resolved config; set, it is kept; an unplanned config reads f64.
+    #[test]
+    fn precision_resolves_per_learner() {
+        let resolved = |text: &str| {
+            let cfg = Config::parse(text, "t.toml").unwrap();
+            let plan = cfg.plan(&Overrides::default(), text, "t.toml").unwrap();
+            (plan.config.policy.precision(), plan.config.to_toml())
+        };
+        use crate::nn::Precision as P;
+        let (ppo, toml) = resolved("algo = \"ppo\"\n");
+        assert_eq!(ppo, P::F32);
+        assert!(toml.contains("precision = \"f32\""), "{toml}");
+        assert_eq!(resolved("algo = \"nac\"\n").0, P::F64);
+        assert_eq!(resolved("[policy]\nprecision = \"f64\"\n").0, P::F64);
+        assert_eq!(
+            resolved("algo = \"nac\"\n[policy]\nprecision = \"f32\"\n").0,
+            P::F32
+        );
+        assert_eq!(PolicyConfig::default().precision(), P::F64);
+    }
 }

@@ -31,6 +31,11 @@ const BAD_CONFIGS: &[(&str, i32, &[&str])] = &[
     ("[env]\nframe_skip = 0\n", 2, &["env.frame_skip"]),
     ("[run]\nenvs = 0\n", 2, &["run.envs"]),
     ("[policy]\nhidden = [64, 0]\n", 2, &["policy.hidden"]),
+    (
+        "[policy]\nprecision = \"f16\"\n",
+        2,
+        &["line 2", "unknown variant `f16`", "expected `f32` or `f64`"],
+    ),
     ("this is not toml", 2, &["line 1"]),
     (
         "algo = \"nac\"\n[ppo]\nlr = 0.1\n",

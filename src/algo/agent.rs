@@ -43,9 +43,11 @@ impl Agent {
             &sizes(cfg.mean_hidden(), act_dim),
             act,
             &mut layout,
-        );
+        )
+        .with_precision(cfg.precision());
         let log_std = layout.push("policy.log_std", &[act_dim]);
-        let value = Mlp::new("value", &sizes(&cfg.value_hidden, 1), act, &mut layout);
+        let value = Mlp::new("value", &sizes(&cfg.value_hidden, 1), act, &mut layout)
+            .with_precision(cfg.precision());
         let mut params = layout.zeros();
         let mut rng = Rng::new(seed, Stream::Init, 0);
         let root2 = std::f64::consts::SQRT_2;

@@ -164,7 +164,8 @@ impl Ppo {
             agent.value.sizes(),
             agent.value.activation(),
             &mut ParamLayout::new(),
-        );
+        )
+        .with_precision(agent.value.precision());
         let (pp, vp) = agent.params.split_at_mut(split);
         let (pm, vm) = self.adam.m.split_at_mut(split);
         let (pv, vv) = self.adam.v.split_at_mut(split);
@@ -404,6 +405,58 @@ impl Sums {
             clip_frac: self.clip_frac / n,
             grad_norm: self.grad_norm / n,
             ..UpdateStats::default()
+        }
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+    use crate::config::{PolicyConfig, Precision};
+
+    /// Timing, not a test: `cargo test --release -- --ignored --nocapture ppo_update_time`.
+    /// Prints the median and best of 30 default-sized PPO updates (2048 samples, 10 epochs of
+    /// 32 minibatches, 17-64-64-6 networks) on a synthetic batch, for one and two threads and
+    /// both precisions.
+    #[test]
+    #[ignore]
+    fn ppo_update_time() {
+        let (t, n, od, ad) = (256, 8, 17, 6);
+        let mut rng = Rng::new(7, Stream::Init, 1);
+        let len = t * n;
+        let mut normals = |k: usize| (0..k).map(|_| rng.normal()).collect::<Vec<f64>>();
+        let r = Rollout {
+            steps: t,
+            envs: n,
+            obs: normals(len * od),
+            actions: normals(len * ad),
+            logp: normals(len).iter().map(|v| -8.0 + 0.1 * v).collect(),
+            values: normals(len),
+            ..Rollout::default()
+        };
+        let (adv, ret) = (normals(len), normals(len));
+        for precision in [Precision::F32, Precision::F64] {
+            for threads in [1, 2] {
+                let cfg = PolicyConfig {
+                    precision: Some(precision),
+                    ..PolicyConfig::default()
+                };
+                let mut agent = Agent::new(&cfg, od, ad, 0);
+                let mut ppo = Ppo::new(&PpoConfig::default(), agent.params.len(), 1, threads);
+                let mut times: Vec<f64> = (0..30)
+                    .map(|_| {
+                        let start = std::time::Instant::now();
+                        ppo.update(&mut agent, &r, &adv, &ret, 3e-4, 64);
+                        start.elapsed().as_secs_f64()
+                    })
+                    .collect();
+                times.sort_by(f64::total_cmp);
+                println!(
+                    "{precision:?}, {threads} thread(s): median {:.1} ms, best {:.1} ms",
+                    times[15] * 1e3,
+                    times[0] * 1e3
+                );
+            }
         }
     }
 }

@@ -95,7 +95,7 @@ pub fn step_part(
         m,
         v,
     };
-    super::mlp::clear_upper_simd_state();
+    super::kernel::clear_upper_simd_state();
     faer::traits::pulp::Arch::new().dispatch(op);
 }
 

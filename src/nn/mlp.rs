@@ -1,39 +1,41 @@
 //! A multilayer perceptron whose parameters live in a flat vector.
 //!
-//! An [`Mlp`] is only an architecture (layer sizes, hidden activation, identity output) plus the
-//! ranges of its segments in a [`ParamLayout`]; parameters and gradients are always passed as the
-//! whole flat slice. Layer `l` maps `h_{l-1}` (`[n_{l-1}, B]`) to
-//! `h_l = act(W_l h_{l-1} + b_l)` with `W_l` an `[n_l, n_{l-1}]` column-major matrix.
+//! An [`Mlp`] is only an architecture (layer sizes, hidden activation, identity output, the
+//! [`Precision`] it computes in) plus the ranges of its segments in a [`ParamLayout`];
+//! parameters and gradients are always passed as the whole flat `f64` slice. Layer `l` maps
+//! `h_{l-1}` (`[n_{l-1}, B]`) to `h_l = act(W_l h_{l-1} + b_l)` with `W_l` an
+//! `[n_l, n_{l-1}]` column-major matrix.
+//!
+//! # Precision
+//!
+//! With [`Precision::F64`] every pass computes on the parameters as given. With
+//! [`Precision::F32`] a forward pass first rounds the network's parameters and the input to
+//! `f32` into its workspace; the pass, the saved activations, [`Mlp::backward`] and
+//! [`Mlp::jvp`] then run in `f32`, and outputs and gradients come back as `f64`.
 //!
 //! # Determinism and speed
 //!
 //! The forward pass, batched ([`Mlp::forward`]) and single-sample ([`Mlp::forward_one`]), uses
-//! one hand-written kernel ([`gemm`]): every pre-activation is `b_i`, then `+ W_ik * x_k` for
-//! `k = 0, 1, ...` in order, fused when the CPU has FMA ([`kernels_use_fma`]). Register tiling
-//! over samples and outputs does not change that sequence of operations, so column `j` of the
-//! batched forward is bit-identical to `forward_one` on sample `j`. faer's
-//! matmul does not match such a loop (it orders its sums differently), so it is not used here;
-//! it is about 30% faster on a 2048 batch and is, on the test machine, bit-identical between one
-//! column and a batch, but that is not a documented property.
+//! one hand-written kernel (`kernel::gemm`): every pre-activation is `b_i`, then `+ W_ik * x_k`
+//! for `k = 0, 1, ...` in order, fused when the CPU has FMA ([`kernels_use_fma`]). Register
+//! tiling over samples and outputs does not change that sequence of operations, so column `j`
+//! of the batched forward is bit-identical to `forward_one` on sample `j`. faer's matmul does
+//! not promise such a loop (it orders its sums differently), so it is not used there.
 //!
-//! [`Mlp::backward`] and [`Mlp::jvp`] use faer's matmul (`Par::Seq`): 1.6× faster than the
-//! kernel there, deterministic run to run, but its rounding depends on the CPU's SIMD level.
+//! [`Mlp::backward`] and [`Mlp::jvp`] use faer's matmul (`Par::Seq`): faster than the kernel
+//! there, deterministic run to run, but its rounding depends on the CPU's SIMD level.
 //!
-//! The kernels run through faer's re-export of `pulp`, compiled for AVX2+FMA when the CPU has it.
-//! `tanh` is [`tanh`], written out in `+ − × ÷` (libm's took 15 ns a call and dominated).
-//!
-//! faer's large matmuls (the `private-gemm-x86` assembly) return with the upper halves of the
-//! vector registers dirty, which makes every later legacy-SSE instruction (all baseline-compiled
-//! Rust, libm, C code such as MuJoCo) several times slower until a `vzeroupper`. This module
-//! issues one after each faer call and at the start of each kernel; others can call
-//! [`clear_upper_simd_state`].
+//! `tanh` is [`tanh`](super::real::tanh) (or its `f32` twin), written out in `+ − × ÷` (libm's
+//! took 15 ns a call and dominated).
 
 use std::ops::Range;
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 
+use super::kernel::{clear_upper_simd_state, gemm, simd, Init};
 use super::params::ParamLayout;
+use super::real::{Precision, Real};
 use crate::rng::Rng;
 
 /// Hidden-layer nonlinearity (the output layer is always the identity).
@@ -46,14 +48,14 @@ pub enum Activation {
 }
 
 impl Activation {
-    /// The activation of `x` (NaN stays NaN). `tanh` is [`tanh`], not libm's.
+    /// The activation of `x` (NaN stays NaN). `tanh` is walker's own, not libm's.
     #[inline(always)]
-    pub fn apply(self, x: f64) -> f64 {
+    pub fn apply<T: Real>(self, x: T) -> T {
         match self {
-            Activation::Tanh => tanh(x),
+            Activation::Tanh => x.tanh(),
             Activation::Relu => {
-                if x < 0.0 {
-                    0.0
+                if x < T::ZERO {
+                    T::ZERO
                 } else {
                     x
                 }
@@ -63,32 +65,30 @@ impl Activation {
 
     /// The derivative at the pre-activation, written through the output `y = apply(x)`.
     #[inline(always)]
-    pub fn deriv_from_output(self, y: f64) -> f64 {
+    pub fn deriv_from_output<T: Real>(self, y: T) -> T {
         match self {
-            Activation::Tanh => 1.0 - y * y,
+            Activation::Tanh => T::ONE - y * y,
             Activation::Relu => {
-                if y > 0.0 {
-                    1.0
+                if y > T::ZERO {
+                    T::ONE
                 } else {
-                    0.0
+                    T::ZERO
                 }
             }
         }
     }
-}
 
-impl Activation {
     /// `y = act(y)` element-wise. The `match` sits outside the loops: inside, LLVM turns it into
     /// a select and computes `tanh` for ReLU networks too.
-    fn apply_in_place(self, y: &mut [f64]) {
+    fn apply_in_place<T: Real>(self, y: &mut [T]) {
         match self {
-            Activation::Tanh => simd(|| y.iter_mut().for_each(|v| *v = tanh(*v))),
+            Activation::Tanh => simd(|| y.iter_mut().for_each(|v| *v = v.tanh())),
             Activation::Relu => simd(|| y.iter_mut().for_each(|v| *v = Activation::Relu.apply(*v))),
         }
     }
 
     /// `g ⊙= act'` with the derivative taken from the layer's outputs `h` (same length).
-    fn mul_deriv(self, g: &mut [f64], h: &[f64]) {
+    fn mul_deriv<T: Real>(self, g: &mut [T], h: &[T]) {
         assert_eq!(g.len(), h.len());
         match self {
             Activation::Tanh => simd(|| {
@@ -103,56 +103,6 @@ impl Activation {
             }),
         }
     }
-}
-
-/// `tanh(x)` to within 3 ulp of libm's, from `+ − × ÷` only, so that it gives the same bits on
-/// every machine and libm version, and vectorises (libm's `tanh` costs about 15 ns a call and
-/// dominated the forward pass).
-///
-/// `tanh|x| = e / (e + 2)` with `e = expm1(2|x|) ≥ 0` (no cancellation), the sign copied back;
-/// `|x|` is clamped at 22, where the ratio already rounds to 1.
-#[inline(always)]
-pub fn tanh(x: f64) -> f64 {
-    let a = x.abs();
-    let a = if a > 22.0 { 22.0 } else { a };
-    let e = expm1_nonneg(2.0 * a);
-    (e / (e + 2.0)).copysign(x)
-}
-
-/// `exp(t) − 1` for `0 ≤ t ≤ 44` (NaN propagates): `t = k ln 2 + r` with `|r| ≤ ln 2 / 2`
-/// (Cody–Waite split of ln 2, as fdlibm), `expm1(t) = 2^k expm1(r) + (2^k − 1)` with `expm1(r)`
-/// from its Taylor series to degree 13 (truncation below 1e-17 relative).
-#[inline(always)]
-fn expm1_nonneg(t: f64) -> f64 {
-    // fdlibm's ln2_hi (low 32 bits zero, so k * LN2_HI is exact) and ln2_lo = ln 2 − ln2_hi.
-    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
-    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
-    const INV_LN2: f64 = std::f64::consts::LOG2_E;
-    let k = (t * INV_LN2 + 0.5).floor();
-    let r = (t - k * LN2_HI) - k * LN2_LO;
-    // 1/n! for n = 2..=13, Horner from the top.
-    const C: [f64; 12] = [
-        1.0 / 2.0,
-        1.0 / 6.0,
-        1.0 / 24.0,
-        1.0 / 120.0,
-        1.0 / 720.0,
-        1.0 / 5040.0,
-        1.0 / 40320.0,
-        1.0 / 362880.0,
-        1.0 / 3628800.0,
-        1.0 / 39916800.0,
-        1.0 / 479001600.0,
-        1.0 / 6227020800.0,
-    ];
-    let mut q = C[11];
-    for &c in C[..11].iter().rev() {
-        q = c + r * q;
-    }
-    let p = r + r * r * q;
-    // 2^k from the bits of 2^52 + 1023 + k (k ≤ 64 here), shifted into the exponent field.
-    let scale = f64::from_bits((k + 4_503_599_627_371_519.0).to_bits() << 52);
-    scale * p + (scale - 1.0)
 }
 
 /// Where one dense layer's parameters live.
@@ -171,22 +121,50 @@ struct Layer {
 pub struct Mlp {
     sizes: Vec<usize>,
     act: Activation,
+    precision: Precision,
     layers: Vec<Layer>,
     range: Range<usize>,
 }
 
+/// One precision's buffers for a batch: `h[0]` is a copy of the input `[n_0, B]`, `h[l]` the
+/// output of layer `l` `[n_l, B]`, and two scratch buffers.
+#[derive(Clone, Debug, Default)]
+struct Passes<T> {
+    h: Vec<Vec<T>>,
+    buf_a: Vec<T>,
+    buf_b: Vec<T>,
+}
+
+impl<T: Real> Passes<T> {
+    fn prepare(&mut self, sizes: &[usize], batch: usize) {
+        self.h.resize_with(sizes.len(), Vec::new);
+        for (h, &n) in self.h.iter_mut().zip(sizes) {
+            h.resize(n * batch, T::ZERO);
+        }
+        let widest = sizes.iter().copied().max().unwrap_or(0) * batch;
+        self.buf_a.resize(widest, T::ZERO);
+        self.buf_b.resize(widest, T::ZERO);
+    }
+}
+
 /// Per-layer buffers for one batch: activations saved by [`Mlp::forward`] for
-/// [`Mlp::backward`] and [`Mlp::jvp`], and two scratch buffers. Buffers are resized on demand
-/// and keep their capacity, so reuse at a fixed batch size does not allocate.
+/// [`Mlp::backward`] and [`Mlp::jvp`], scratch, and for `f32` networks the rounded
+/// parameters. Buffers are resized on demand and keep their capacity, so reuse at a fixed
+/// batch size does not allocate.
 #[derive(Clone, Debug, Default)]
 pub struct MlpWorkspace {
     batch: usize,
-    /// Layer sizes of the network of the last forward pass.
+    /// Layer sizes and precision of the network of the last forward pass.
     sizes: Vec<usize>,
-    /// `h[0]` is a copy of the input `[n_0, B]`, `h[l]` the output of layer `l` `[n_l, B]`.
-    h: Vec<Vec<f64>>,
-    buf_a: Vec<f64>,
-    buf_b: Vec<f64>,
+    precision: Precision,
+    wide: Passes<f64>,
+    narrow: Passes<f32>,
+    /// `f32` networks: the parameters (from the network's first) rounded by the last forward.
+    w32: Vec<f32>,
+    /// `f32` networks: a direction or gradient in `f32`.
+    g32: Vec<f32>,
+    /// `f32` networks: the output of the last pass, widened.
+    out: Vec<f64>,
 }
 
 impl MlpWorkspace {
@@ -199,32 +177,19 @@ impl MlpWorkspace {
     pub fn batch(&self) -> usize {
         self.batch
     }
-
-    /// Saved activation of layer `l` of the last forward pass (`l = 0` is the input, the last
-    /// is the output) as `[n_l, B]`.
-    pub fn activation(&self, l: usize) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.h[l], self.sizes[l], self.batch)
-    }
-
-    fn prepare(&mut self, sizes: &[usize], batch: usize) {
-        self.batch = batch;
-        self.sizes.clear();
-        self.sizes.extend_from_slice(sizes);
-        self.h.resize_with(sizes.len(), Vec::new);
-        for (h, &n) in self.h.iter_mut().zip(sizes) {
-            h.resize(n * batch, 0.0);
-        }
-        let widest = sizes.iter().copied().max().unwrap_or(0) * batch;
-        self.buf_a.resize(widest, 0.0);
-        self.buf_b.resize(widest, 0.0);
-    }
 }
 
-/// Scratch for [`Mlp::forward_one`]: two vectors of the widest layer, resized on demand.
+/// Scratch for [`Mlp::forward_one`]: vectors of the widest layer, resized on demand, and for
+/// `f32` networks the rounded parameters.
 #[derive(Clone, Debug, Default)]
 pub struct MlpScratch {
     a: Vec<f64>,
     b: Vec<f64>,
+    a32: Vec<f32>,
+    b32: Vec<f32>,
+    x32: Vec<f32>,
+    out32: Vec<f32>,
+    w32: Vec<f32>,
 }
 
 impl MlpScratch {
@@ -234,9 +199,52 @@ impl MlpScratch {
     }
 }
 
+/// `dst[i] = src[i]` rounded to `f32`, vectorised.
+fn narrow_into(src: &[f64], dst: &mut Vec<f32>) {
+    dst.resize(src.len(), 0.0);
+    simd(|| dst.iter_mut().zip(src).for_each(|(d, &s)| *d = s as f32));
+}
+
+/// `dst[i] = src[i]` widened to `f64`.
+fn widen_into(src: &[f32], dst: &mut Vec<f64>) {
+    dst.resize(src.len(), 0.0);
+    simd(|| dst.iter_mut().zip(src).for_each(|(d, &s)| *d = s as f64));
+}
+
+/// Writes the column-major `src` into `dst` (any strides), widened.
+fn write_mat<T: Real>(src: &[T], mut dst: MatMut<'_, f64>) {
+    let rows = dst.nrows();
+    for j in 0..dst.ncols() {
+        for i in 0..rows {
+            dst[(i, j)] = src[j * rows + i].wide();
+        }
+    }
+}
+
+/// `dst[i] += src[i]` widened to `f64`, vectorised.
+fn add_wide(src: &[f32], dst: &mut [f64]) {
+    assert_eq!(src.len(), dst.len());
+    simd(|| dst.iter_mut().zip(src).for_each(|(d, &s)| *d += s as f64));
+}
+
+/// Copies the `[rows, cols]` matrix `x` (any strides) into the column-major `dst`, converted.
+fn copy_mat<S: Real, D: Real>(x: MatRef<'_, S>, dst: &mut [D]) {
+    let rows = x.nrows();
+    for (j, col) in dst
+        .chunks_exact_mut(rows.max(1))
+        .enumerate()
+        .take(x.ncols())
+    {
+        for (i, d) in col.iter_mut().enumerate() {
+            *d = D::of(x[(i, j)].wide());
+        }
+    }
+}
+
 impl Mlp {
     /// Registers segments `{prefix}.l{i}.weight` (`[out, in]`) and `{prefix}.l{i}.bias`
     /// (`[out]`) for each layer in `layout`, e.g. `sizes = [17, 64, 64, 6]` gives three layers.
+    /// The network computes in `f64`; see [`with_precision`](Self::with_precision).
     pub fn new(prefix: &str, sizes: &[usize], act: Activation, layout: &mut ParamLayout) -> Mlp {
         assert!(
             sizes.len() >= 2,
@@ -257,9 +265,16 @@ impl Mlp {
         Mlp {
             sizes: sizes.to_vec(),
             act,
+            precision: Precision::F64,
             layers,
             range: start..layout.len(),
         }
+    }
+
+    /// The same network computing in `precision`.
+    pub fn with_precision(mut self, precision: Precision) -> Mlp {
+        self.precision = precision;
+        self
     }
 
     /// Layer widths, input first.
@@ -280,6 +295,11 @@ impl Mlp {
     /// Hidden activation.
     pub fn activation(&self) -> Activation {
         self.act
+    }
+
+    /// The floating-point type the passes compute in.
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// The contiguous range of the flat vector holding all of this network's parameters.
@@ -335,25 +355,49 @@ impl Mlp {
         self.check_params(params);
         assert_eq!(x.nrows(), self.n_in(), "Mlp::forward: input rows");
         let batch = x.ncols();
-        ws.prepare(&self.sizes, batch);
-        MatMut::from_column_major_slice_mut(&mut ws.h[0], self.n_in(), batch).copy_from(x);
+        ws.batch = batch;
+        ws.sizes.clone_from(&self.sizes);
+        ws.precision = self.precision;
+        let n_out = self.n_out();
+        match self.precision {
+            Precision::F64 => {
+                ws.wide.prepare(&self.sizes, batch);
+                MatMut::from_column_major_slice_mut(&mut ws.wide.h[0], self.n_in(), batch)
+                    .copy_from(x);
+                self.forward_in(params, 0, &mut ws.wide);
+                MatRef::from_column_major_slice(ws.wide.h.last().unwrap(), n_out, batch)
+            }
+            Precision::F32 => {
+                narrow_into(&params[self.range.clone()], &mut ws.w32);
+                ws.narrow.prepare(&self.sizes, batch);
+                copy_mat(x, &mut ws.narrow.h[0]);
+                self.forward_in(&ws.w32, self.range.start, &mut ws.narrow);
+                widen_into(ws.narrow.h.last().unwrap(), &mut ws.out);
+                MatRef::from_column_major_slice(&ws.out, n_out, batch)
+            }
+        }
+    }
+
+    /// The forward pass on `p.h[0]`, with the parameters in `w` starting at index `base` of the
+    /// flat vector.
+    fn forward_in<T: Real>(&self, w: &[T], base: usize, p: &mut Passes<T>) {
         let last = self.layers.len() - 1;
         for (l, layer) in self.layers.iter().enumerate() {
-            let (prev, rest) = ws.h.split_at_mut(l + 1);
+            let (prev, rest) = p.h.split_at_mut(l + 1);
             let act = (l != last).then_some(self.act);
             dense(
-                &params[layer.w.clone()],
-                &params[layer.b.clone()],
+                &w[shift(&layer.w, base)],
+                &w[shift(&layer.b, base)],
                 &prev[l],
                 &mut rest[0],
                 act,
             );
         }
-        MatRef::from_column_major_slice(&ws.h[last + 1], self.n_out(), batch)
     }
 
     /// Single-sample forward: `x` is `[n_in]`, `out` is `[n_out]`. Bit-identical to the
-    /// corresponding column of [`forward`](Self::forward) (same kernel, same summation order).
+    /// corresponding column of [`forward`](Self::forward) (same rounding of the inputs, same
+    /// kernel, same summation order).
     pub fn forward_one(
         &self,
         params: &[f64],
@@ -364,21 +408,48 @@ impl Mlp {
         self.check_params(params);
         assert_eq!(x.len(), self.n_in(), "Mlp::forward_one: input length");
         assert_eq!(out.len(), self.n_out(), "Mlp::forward_one: output length");
+        match self.precision {
+            Precision::F64 => {
+                self.forward_one_in(params, 0, x, out, &mut scratch.a, &mut scratch.b);
+            }
+            Precision::F32 => {
+                let s = scratch;
+                narrow_into(&params[self.range.clone()], &mut s.w32);
+                narrow_into(x, &mut s.x32);
+                s.out32.resize(out.len(), 0.0);
+                let base = self.range.start;
+                self.forward_one_in(&s.w32, base, &s.x32, &mut s.out32, &mut s.a32, &mut s.b32);
+                for (o, &v) in out.iter_mut().zip(&s.out32) {
+                    *o = v as f64;
+                }
+            }
+        }
+    }
+
+    fn forward_one_in<T: Real>(
+        &self,
+        w: &[T],
+        base: usize,
+        x: &[T],
+        out: &mut [T],
+        a: &mut Vec<T>,
+        b: &mut Vec<T>,
+    ) {
         let widest = self.sizes.iter().copied().max().unwrap();
-        scratch.a.resize(widest, 0.0);
-        scratch.b.resize(widest, 0.0);
+        a.resize(widest, T::ZERO);
+        b.resize(widest, T::ZERO);
         let last = self.layers.len() - 1;
         for (l, layer) in self.layers.iter().enumerate() {
-            let (w, b) = (&params[layer.w.clone()], &params[layer.b.clone()]);
+            let (lw, lb) = (&w[shift(&layer.w, base)], &w[shift(&layer.b, base)]);
             let (n_in, n_out) = (layer.n_in, layer.n_out);
             let act = (l != last).then_some(self.act);
             match (l == 0, l == last) {
-                (true, true) => dense(w, b, x, out, act),
-                (true, false) => dense(w, b, x, &mut scratch.a[..n_out], act),
-                (false, true) => dense(w, b, &scratch.a[..n_in], out, act),
+                (true, true) => dense(lw, lb, x, out, act),
+                (true, false) => dense(lw, lb, x, &mut a[..n_out], act),
+                (false, true) => dense(lw, lb, &a[..n_in], out, act),
                 (false, false) => {
-                    dense(w, b, &scratch.a[..n_in], &mut scratch.b[..n_out], act);
-                    std::mem::swap(&mut scratch.a, &mut scratch.b);
+                    dense(lw, lb, &a[..n_in], &mut b[..n_out], act);
+                    std::mem::swap(a, b);
                 }
             }
         }
@@ -386,7 +457,7 @@ impl Mlp {
 
     fn check_ws(&self, ws: &MlpWorkspace) {
         assert!(
-            ws.sizes == self.sizes,
+            ws.sizes == self.sizes && ws.precision == self.precision,
             "Mlp: workspace does not hold a forward pass of this network"
         );
     }
@@ -423,7 +494,7 @@ impl Mlp {
         ws: &mut MlpWorkspace,
         d_out: MatRef<'_, f64>,
         grads: &mut [f64],
-        mut d_x: Option<MatMut<'_, f64>>,
+        d_x: Option<MatMut<'_, f64>>,
     ) {
         self.check_params(params);
         self.check_ws(ws);
@@ -431,46 +502,92 @@ impl Mlp {
         let batch = ws.batch;
         assert_eq!(d_out.nrows(), self.n_out(), "Mlp::backward: d_out rows");
         assert_eq!(d_out.ncols(), batch, "Mlp::backward: d_out columns");
+        let n_last = self.n_out() * batch;
+        match self.precision {
+            Precision::F64 => {
+                let p = &mut ws.wide;
+                copy_mat(d_out, &mut p.buf_a[..n_last]);
+                let top = self.backward_in(params, 0, p, grads, d_x.is_some());
+                if let Some(d_x) = d_x {
+                    write_mat(top, d_x);
+                }
+            }
+            Precision::F32 => {
+                let p = &mut ws.narrow;
+                copy_mat(d_out, &mut p.buf_a[..n_last]);
+                ws.g32.clear();
+                ws.g32.resize(self.range.len(), 0.0);
+                let base = self.range.start;
+                let top = self.backward_in(&ws.w32, base, p, &mut ws.g32, d_x.is_some());
+                add_wide(&ws.g32, &mut grads[self.range.clone()]);
+                if let Some(d_x) = d_x {
+                    write_mat(top, d_x);
+                }
+            }
+        }
+    }
+
+    /// Reverse mode on the deltas of the output layer in `p.buf_a`, adding into `grads`
+    /// (parameters and gradients start at index `base` of the flat vector). With `input`, also
+    /// returns `dL/d(input)` `[n_in, B]` (a view into `p`).
+    fn backward_in<'p, T: Real>(
+        &self,
+        w: &[T],
+        base: usize,
+        p: &'p mut Passes<T>,
+        grads: &mut [T],
+        input: bool,
+    ) -> &'p [T] {
+        let batch = p.h[0].len() / self.n_in();
         // buf_a holds delta_l = dL/da_l `[n_l, B]` for the layer being processed.
-        let n_last = self.n_out();
-        MatMut::from_column_major_slice_mut(&mut ws.buf_a[..n_last * batch], n_last, batch)
-            .copy_from(d_out);
         for (l, layer) in self.layers.iter().enumerate().rev() {
             let (n_in, n_out) = (layer.n_in, layer.n_out);
-            let delta = &ws.buf_a[..n_out * batch];
+            let delta = &p.buf_a[..n_out * batch];
             let delta_m = MatRef::from_column_major_slice(delta, n_out, batch);
-            let h_prev = MatRef::from_column_major_slice(&ws.h[l], n_in, batch);
+            let h_prev = MatRef::from_column_major_slice(&p.h[l], n_in, batch);
             // dW += delta h_{l-1}^T
-            let dw = MatMut::from_column_major_slice_mut(&mut grads[layer.w.clone()], n_out, n_in);
-            matmul(dw, Accum::Add, delta_m, h_prev.transpose(), 1.0, Par::Seq);
+            let dw =
+                MatMut::from_column_major_slice_mut(&mut grads[shift(&layer.w, base)], n_out, n_in);
+            matmul(
+                dw,
+                Accum::Add,
+                delta_m,
+                h_prev.transpose(),
+                T::ONE,
+                Par::Seq,
+            );
             clear_upper_simd_state();
             // db += sum over samples of delta
-            let db = &mut grads[layer.b.clone()];
+            let db = &mut grads[shift(&layer.b, base)];
             simd(|| {
                 for col in delta.chunks_exact(n_out) {
-                    for (g, d) in db.iter_mut().zip(col) {
+                    for (g, &d) in db.iter_mut().zip(col) {
                         *g += d;
                     }
                 }
             });
-            if l == 0 && d_x.is_none() {
+            if l == 0 && !input {
                 break;
             }
             // g = W^T delta, then delta_{l-1} = g ⊙ act'(a_{l-1})
-            let w = MatRef::from_column_major_slice(&params[layer.w.clone()], n_out, n_in);
-            let g = &mut ws.buf_b[..n_in * batch];
+            let wm = MatRef::from_column_major_slice(&w[shift(&layer.w, base)], n_out, n_in);
+            let g = &mut p.buf_b[..n_in * batch];
             let g_m = MatMut::from_column_major_slice_mut(g, n_in, batch);
-            matmul(g_m, Accum::Replace, w.transpose(), delta_m, 1.0, Par::Seq);
+            matmul(
+                g_m,
+                Accum::Replace,
+                wm.transpose(),
+                delta_m,
+                T::ONE,
+                Par::Seq,
+            );
             clear_upper_simd_state();
-            if l == 0 {
-                if let Some(d_x) = d_x.as_mut() {
-                    d_x.copy_from(MatRef::from_column_major_slice(g, n_in, batch));
-                }
-            } else {
-                self.act.mul_deriv(g, &ws.h[l]);
+            if l > 0 {
+                self.act.mul_deriv(g, &p.h[l]);
             }
-            std::mem::swap(&mut ws.buf_a, &mut ws.buf_b);
+            std::mem::swap(&mut p.buf_a, &mut p.buf_b);
         }
+        &p.buf_a[..if input { self.n_in() * batch } else { 0 }]
     }
 
     /// Forward-mode derivative: writes into `out` (`[n_out, B]`) the directional derivative of
@@ -482,7 +599,7 @@ impl Mlp {
         params: &[f64],
         dparams: &[f64],
         ws: &mut MlpWorkspace,
-        mut out: MatMut<'_, f64>,
+        out: MatMut<'_, f64>,
     ) {
         self.check_params(params);
         self.check_ws(ws);
@@ -490,45 +607,62 @@ impl Mlp {
         let batch = ws.batch;
         assert_eq!(out.nrows(), self.n_out(), "Mlp::jvp: out rows");
         assert_eq!(out.ncols(), batch, "Mlp::jvp: out columns");
+        match self.precision {
+            Precision::F64 => write_mat(self.jvp_in(params, dparams, 0, &mut ws.wide), out),
+            Precision::F32 => {
+                narrow_into(&dparams[self.range.clone()], &mut ws.g32);
+                write_mat(
+                    self.jvp_in(&ws.w32, &ws.g32, self.range.start, &mut ws.narrow),
+                    out,
+                );
+            }
+        }
+    }
+
+    /// [`jvp`](Self::jvp) with parameters `w` and direction `dw` starting at index `base` of
+    /// the flat vector; returns the output derivative (a view into `p`).
+    fn jvp_in<'p, T: Real>(&self, w: &[T], dw: &[T], base: usize, p: &'p mut Passes<T>) -> &'p [T] {
+        let batch = p.h[0].len() / self.n_in();
         // buf_a holds ḣ_{l-1}, buf_b receives ȧ_l.
         for (l, layer) in self.layers.iter().enumerate() {
             let (n_in, n_out) = (layer.n_in, layer.n_out);
-            let h_prev = MatRef::from_column_major_slice(&ws.h[l], n_in, batch);
-            let dw = MatRef::from_column_major_slice(&dparams[layer.w.clone()], n_out, n_in);
-            let a_dot = &mut ws.buf_b[..n_out * batch];
+            let h_prev = MatRef::from_column_major_slice(&p.h[l], n_in, batch);
+            let dwm = MatRef::from_column_major_slice(&dw[shift(&layer.w, base)], n_out, n_in);
+            let a_dot = &mut p.buf_b[..n_out * batch];
             let mut a_m = MatMut::from_column_major_slice_mut(a_dot, n_out, batch);
-            matmul(a_m.as_mut(), Accum::Replace, dw, h_prev, 1.0, Par::Seq);
+            matmul(a_m.as_mut(), Accum::Replace, dwm, h_prev, T::ONE, Par::Seq);
             if l > 0 {
-                let w = MatRef::from_column_major_slice(&params[layer.w.clone()], n_out, n_in);
-                let h_dot = MatRef::from_column_major_slice(&ws.buf_a[..n_in * batch], n_in, batch);
-                matmul(a_m, Accum::Add, w, h_dot, 1.0, Par::Seq);
+                let wm = MatRef::from_column_major_slice(&w[shift(&layer.w, base)], n_out, n_in);
+                let h_dot = MatRef::from_column_major_slice(&p.buf_a[..n_in * batch], n_in, batch);
+                matmul(a_m, Accum::Add, wm, h_dot, T::ONE, Par::Seq);
             }
             clear_upper_simd_state();
-            let db = &dparams[layer.b.clone()];
+            let db = &dw[shift(&layer.b, base)];
             simd(|| {
                 for col in a_dot.chunks_exact_mut(n_out) {
-                    for (a, d) in col.iter_mut().zip(db) {
+                    for (a, &d) in col.iter_mut().zip(db) {
                         *a += d;
                     }
                 }
             });
             if l + 1 < self.layers.len() {
-                self.act.mul_deriv(a_dot, &ws.h[l + 1]);
+                self.act.mul_deriv(a_dot, &p.h[l + 1]);
             }
-            std::mem::swap(&mut ws.buf_a, &mut ws.buf_b);
+            std::mem::swap(&mut p.buf_a, &mut p.buf_b);
         }
-        let n_last = self.n_out();
-        out.copy_from(MatRef::from_column_major_slice(
-            &ws.buf_a[..n_last * batch],
-            n_last,
-            batch,
-        ));
+        &p.buf_a[..self.n_out() * batch]
     }
 }
 
+/// `r` moved down by `base`.
+fn shift(r: &Range<usize>, base: usize) -> Range<usize> {
+    r.start - base..r.end - base
+}
+
 /// One dense layer on a batch: `y[:, j] = act(b + W x[:, j])` with `W` `[n_out, n_in]`, `x`
-/// `[n_in, B]`, `y` `[n_out, B]` and `n_out = b.len()`; see [`gemm`] for the summation order.
-fn dense(w: &[f64], b: &[f64], x: &[f64], y: &mut [f64], act: Option<Activation>) {
+/// `[n_in, B]`, `y` `[n_out, B]` and `n_out = b.len()`; see `kernel::gemm` for the summation
+/// order.
+fn dense<T: Real>(w: &[T], b: &[T], x: &[T], y: &mut [T], act: Option<Activation>) {
     let n_out = b.len();
     gemm(w, x, y, n_out, w.len() / n_out, Init::Bias(b));
     if let Some(act) = act {
@@ -562,208 +696,10 @@ fn orthogonal_into(w: &mut [f64], rows: usize, cols: usize, gain: f64, rng: &mut
     }
 }
 
-/// How [`gemm`] starts each output column before accumulating.
-#[derive(Clone, Copy)]
-enum Init<'a> {
-    /// Every column starts at this vector (`[m]`).
-    Bias(&'a [f64]),
-    /// Columns start at their current contents (accumulate).
-    Keep,
-}
-
-/// `y[:, c] = init_c + Σ_k a[:, k] * x[k, c]` with `a` `[m, kdim]`, `x` `[kdim, n]` and `y`
-/// `[m, n]`, all column-major slices.
-///
-/// Every output element is its initial value, then `+ a_ik * x_kc` for `k` ascending: one
-/// fused multiply-add per step when [`kernels_use_fma`] (x86-64-v3 CPUs, AVX2 code), else a
-/// multiply and an add (baseline code). Tiling and blocking only group independent outputs or
-/// store and reload a partial sum, so the result does not depend on them, in particular not on
-/// `n`; it depends on the CPU only through [`kernels_use_fma`].
-fn gemm(a: &[f64], x: &[f64], y: &mut [f64], m: usize, kdim: usize, init: Init<'_>) {
-    let n = y.len().checked_div(m).unwrap_or(0);
-    assert!(a.len() == m * kdim && x.len() == kdim * n && y.len() == m * n);
-    if let Init::Bias(b) = init {
-        assert_eq!(b.len(), m);
-    }
-    let ops = Operands { a, x, m, kdim, n };
-    clear_upper_simd_state();
-    #[cfg(target_arch = "x86_64")]
-    if let Some(v3) = faer::traits::pulp::x86::V3::try_new() {
-        return faer::traits::pulp::Simd::vectorize(v3, Gemm { ops, y, init });
-    }
-    // Without FMA hardware, `mul_add` would be a slow libm call: multiply and add instead.
-    gemm_body::<false>(ops, y, init);
-}
-
-/// Whether [`Mlp::forward`] and [`Mlp::forward_one`] accumulate with fused multiply-adds: true
-/// on CPUs with AVX2 and FMA (x86-64-v3). Results differ in the last bits between machines where
-/// this differs, never between the batched and single-sample paths.
-pub fn kernels_use_fma() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    if faer::traits::pulp::x86::V3::try_new().is_some() {
-        return true;
-    }
-    false
-}
-
-/// The inputs of one [`gemm`].
-#[derive(Clone, Copy)]
-struct Operands<'a> {
-    a: &'a [f64],
-    x: &'a [f64],
-    m: usize,
-    kdim: usize,
-    n: usize,
-}
-
-/// [`gemm`]'s arguments, so that its body is inlined into (and compiled for) pulp's AVX2+FMA
-/// function; a closure there is not inlined and stays baseline code.
-struct Gemm<'a> {
-    ops: Operands<'a>,
-    y: &'a mut [f64],
-    init: Init<'a>,
-}
-
-impl faer::traits::pulp::WithSimd for Gemm<'_> {
-    type Output = ();
-    #[inline(always)]
-    fn with_simd<S: faer::traits::pulp::Simd>(self, _: S) {
-        gemm_body::<true>(self.ops, self.y, self.init);
-    }
-}
-
-/// Columns per register tile in [`gemm`] (8 rows × 4 columns: 8 AVX2 accumulators; 8 × 6
-/// measured 30% slower).
-const NC: usize = 4;
-/// Depth of a cache block of `k` in [`gemm`] (long only in the weight gradient, `k` = batch).
-const KB: usize = 64;
-
-/// [`gemm`] with (`FMA`) or without fused multiply-adds.
-#[inline(always)]
-fn gemm_body<const FMA: bool>(ops: Operands<'_>, y: &mut [f64], init: Init<'_>) {
-    let Operands { m, kdim, n, .. } = ops;
-    if m == 0 {
-        return;
-    }
-    if kdim == 0 {
-        for col in y.chunks_exact_mut(m) {
-            match init {
-                Init::Bias(b) => col.copy_from_slice(b),
-                Init::Keep => {}
-            }
-        }
-        return;
-    }
-    let mut k0 = 0;
-    while k0 < kdim {
-        let k1 = kdim.min(k0 + KB);
-        let init = if k0 == 0 { init } else { Init::Keep };
-        let mut c = 0;
-        while c + NC <= n {
-            gemm_cols::<NC, FMA>(ops, y, k0..k1, c, init);
-            c += NC;
-        }
-        while c < n {
-            gemm_cols::<1, FMA>(ops, y, k0..k1, c, init);
-            c += 1;
-        }
-        k0 = k1;
-    }
-}
-
-/// Columns `c0..c0 + C` of [`gemm`], for `k` in `ks`.
-#[inline(always)]
-fn gemm_cols<const C: usize, const FMA: bool>(
-    ops: Operands<'_>,
-    y: &mut [f64],
-    ks: Range<usize>,
-    c0: usize,
-    init: Init,
-) {
-    let m = ops.m;
-    let mut i = 0;
-    while i + 8 <= m {
-        gemm_tile::<8, C, FMA>(ops, y, ks.clone(), i, c0, init);
-        i += 8;
-    }
-    if i + 4 <= m {
-        gemm_tile::<4, C, FMA>(ops, y, ks.clone(), i, c0, init);
-        i += 4;
-    }
-    if i + 2 <= m {
-        gemm_tile::<2, C, FMA>(ops, y, ks.clone(), i, c0, init);
-        i += 2;
-    }
-    if i < m {
-        gemm_tile::<1, C, FMA>(ops, y, ks, i, c0, init);
-    }
-}
-
-/// Rows `i0..i0 + R` of columns `c0..c0 + C`, for `k` in `ks`, accumulated in registers.
-#[inline(always)]
-fn gemm_tile<const R: usize, const C: usize, const FMA: bool>(
-    ops: Operands<'_>,
-    y: &mut [f64],
-    ks: Range<usize>,
-    i0: usize,
-    c0: usize,
-    init: Init,
-) {
-    let Operands { a, x, m, kdim, .. } = ops;
-    let mut acc = [[0.0; R]; C];
-    for (c, acc) in acc.iter_mut().enumerate() {
-        match init {
-            Init::Bias(b) => acc.copy_from_slice(&b[i0..i0 + R]),
-            Init::Keep => acc.copy_from_slice(&y[(c0 + c) * m + i0..(c0 + c) * m + i0 + R]),
-        }
-    }
-    let xs: [&[f64]; C] =
-        std::array::from_fn(|c| &x[(c0 + c) * kdim + ks.start..(c0 + c) * kdim + ks.end]);
-    for (kk, k) in ks.enumerate() {
-        let ak: &[f64; R] = a[k * m + i0..k * m + i0 + R].try_into().unwrap();
-        for (acc, xs) in acc.iter_mut().zip(&xs) {
-            let xv = xs[kk];
-            for (s, &w) in acc.iter_mut().zip(ak) {
-                *s = if FMA { w.mul_add(xv, *s) } else { *s + w * xv };
-            }
-        }
-    }
-    for (c, acc) in acc.iter().enumerate() {
-        y[(c0 + c) * m + i0..(c0 + c) * m + i0 + R].copy_from_slice(acc);
-    }
-}
-
-/// Runs `op` compiled for x86-64-v3 (AVX2+FMA) when the CPU has it, through faer's re-export
-/// of `pulp`; the kernels' results are the same either way. Starts with
-/// [`clear_upper_simd_state`], in case a faer matmul ran last.
-///
-/// A closure is only compiled for AVX2 if it is small enough to be inlined into pulp's
-/// feature-enabled function; larger bodies go through a
-/// [`WithSimd`](faer::traits::pulp::WithSimd) type with `#[inline(always)]`.
-#[inline(always)]
-fn simd<Op: faer::traits::pulp::WithSimd>(op: Op) -> Op::Output {
-    clear_upper_simd_state();
-    faer::traits::pulp::Arch::new().dispatch(op)
-}
-
-/// Executes `vzeroupper` when the CPU has AVX2 (a few ns).
-///
-/// faer's large matmuls (the `private-gemm-x86` assembly kernels, AVX-512 on this machine)
-/// return with the upper halves of the vector registers dirty. Until something clears them,
-/// every legacy-SSE instruction pays a merge penalty: measured here, libm's `tanh` went from
-/// 2.8 to 6.1 ns and a baseline-compiled dense layer became 6× slower; new threads inherit the
-/// state. Call this after faer calls that are followed by baseline-compiled Rust or C code
-/// (MuJoCo, libm); this module already does so around its own faer calls.
-pub fn clear_upper_simd_state() {
-    #[cfg(target_arch = "x86_64")]
-    if let Some(v3) = faer::traits::pulp::x86::V3::try_new() {
-        v3.avx._mm256_zeroupper();
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::kernels_use_fma;
     use crate::rng::Stream;
 
     fn random_vec(rng: &mut Rng, n: usize, scale: f64) -> Vec<f64> {
@@ -885,28 +821,6 @@ mod tests {
         }
     }
 
-    /// Our tanh against libm's over a sweep of [-30, 30] plus special values: at most 3 ulp
-    /// apart (libm's is itself within 1 ulp); odd; ±0, ±inf and NaN handled.
-    #[test]
-    fn tanh_matches_libm() {
-        let ulps = |a: f64, b: f64| (a.to_bits() as i64 - b.to_bits() as i64).unsigned_abs();
-        let mut worst = 0;
-        let mut rng = Rng::new(1, Stream::Init, 7);
-        let sweep = (0..200_001).map(|i| -30.0 + 3e-4 * i as f64);
-        let tiny = (0..2000).map(|_| rng.normal() * 10f64.powi(-(rng.below(300) as i32)));
-        for x in sweep.chain(tiny) {
-            let (ours, libm) = (tanh(x), x.tanh());
-            worst = worst.max(ulps(ours, libm));
-            assert_eq!(tanh(-x).to_bits(), (-ours).to_bits(), "odd at {x}");
-        }
-        assert!(worst <= 3, "worst {worst} ulp");
-        assert_eq!(tanh(0.0).to_bits(), 0f64.to_bits());
-        assert_eq!(tanh(-0.0).to_bits(), (-0f64).to_bits());
-        assert_eq!((tanh(f64::INFINITY), tanh(f64::NEG_INFINITY)), (1.0, -1.0));
-        assert!(tanh(f64::NAN).is_nan() && Activation::Relu.apply(f64::NAN).is_nan());
-        println!("tanh: worst {worst} ulp from libm");
-    }
-
     /// The plain loop the kernel promises to equal: `b_i`, then `+ W_ik * x_k` (fused when
     /// [`kernels_use_fma`]) for `k` ascending, then the activation.
     fn naive_forward(mlp: &Mlp, params: &[f64], x: &[f64]) -> Vec<f64> {
@@ -932,53 +846,6 @@ mod tests {
         h
     }
 
-    /// Both kernel variants (with and without FMA) against their plain loops, bit for bit, on
-    /// a product whose depth (70) crosses a cache block and whose width (9) has a tile tail;
-    /// each column computed alone must equal the batch.
-    #[test]
-    fn kernel_variants_match_plain_loops() {
-        let (m, kdim, n) = (13, 70, 9);
-        let mut rng = Rng::new(4, Stream::Init, 3);
-        let a = random_vec(&mut rng, m * kdim, 1.0);
-        let x = random_vec(&mut rng, kdim * n, 1.0);
-        let b = random_vec(&mut rng, m, 1.0);
-        for fma in [false, true] {
-            let run = |x: &[f64], cols: usize| {
-                let mut y = vec![0.0; m * cols];
-                let ops = Operands {
-                    a: &a,
-                    x,
-                    m,
-                    kdim,
-                    n: cols,
-                };
-                if fma {
-                    gemm_body::<true>(ops, &mut y, Init::Bias(&b));
-                } else {
-                    gemm_body::<false>(ops, &mut y, Init::Bias(&b));
-                }
-                y
-            };
-            let batch = run(&x, n);
-            for c in 0..n {
-                let alone = run(&x[c * kdim..(c + 1) * kdim], 1);
-                for i in 0..m {
-                    let mut v = b[i];
-                    for k in 0..kdim {
-                        let (w, xv) = (a[k * m + i], x[c * kdim + k]);
-                        v = if fma { w.mul_add(xv, v) } else { v + w * xv };
-                    }
-                    assert_eq!(
-                        batch[c * m + i].to_bits(),
-                        v.to_bits(),
-                        "fma {fma} [{i},{c}]"
-                    );
-                    assert_eq!(alone[i].to_bits(), v.to_bits(), "fma {fma} alone [{i},{c}]");
-                }
-            }
-        }
-    }
-
     /// Exact equality (bit patterns) between forward_one, every column of the batched forward
     /// and the plain loop, with a batch size that exercises both the 4-column tiles and the tail.
     #[test]
@@ -1000,6 +867,82 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// An f32 network against the same network in f64, on the 17-64-64-6 shape PPO uses: the
+    /// forward output, the parameter and input gradients and the JVP each within 1e-5 of the
+    /// f64 result relative to that result's largest entry (f32 rounding is 6e-8; the sums are at
+    /// most 64 terms deep), and forward_one bit-identical to each batched column.
+    #[test]
+    fn f32_network_agrees_with_f64() {
+        for act in [Activation::Tanh, Activation::Relu] {
+            let batch = 21;
+            let (mlp, params, x) = setup(&[17, 64, 64, 6], act, batch);
+            let params: Vec<f64> = params.iter().map(|p| p * 0.3).collect();
+            let narrow = mlp.clone().with_precision(Precision::F32);
+            let mut rng = Rng::new(6, Stream::Init, 4);
+            let c = Mat::from_fn(6, batch, |_, _| rng.normal());
+            let dir = random_vec(&mut rng, params.len(), 1.0);
+            let run = |net: &Mlp| {
+                let mut ws = MlpWorkspace::new();
+                let y = net.forward(&params, x.as_ref(), &mut ws).to_owned();
+                let mut g = vec![0.0; params.len()];
+                let mut d_x = Mat::<f64>::zeros(17, batch);
+                net.backward_with_input(&params, &mut ws, c.as_ref(), &mut g, d_x.as_mut());
+                let mut jv = Mat::<f64>::zeros(6, batch);
+                net.jvp(&params, &dir, &mut ws, jv.as_mut());
+                let flat = |m: &Mat<f64>| {
+                    (0..m.ncols())
+                        .flat_map(|j| (0..m.nrows()).map(move |i| (i, j)))
+                        .map(|(i, j)| m[(i, j)])
+                        .collect::<Vec<_>>()
+                };
+                [flat(&y), g, flat(&d_x), flat(&jv)]
+            };
+            let (wide, thin) = (run(&mlp), run(&narrow));
+            for (what, (w, t)) in ["output", "grads", "d_x", "jvp"]
+                .iter()
+                .zip(wide.iter().zip(&thin))
+            {
+                let scale = w.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                let worst = w
+                    .iter()
+                    .zip(t)
+                    .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+                assert!(
+                    worst <= 1e-5 * scale,
+                    "{act:?} {what}: {worst} vs scale {scale}"
+                );
+                assert!(
+                    worst > 0.0,
+                    "{act:?} {what}: f32 gave exactly the f64 result"
+                );
+            }
+            let mut ws = MlpWorkspace::new();
+            let out = narrow.forward(&params, x.as_ref(), &mut ws).to_owned();
+            let (mut scratch, mut one) = (MlpScratch::new(), vec![0.0; 6]);
+            for j in 0..batch {
+                let xj: Vec<f64> = (0..17).map(|i| x[(i, j)]).collect();
+                narrow.forward_one(&params, &xj, &mut one, &mut scratch);
+                for (i, v) in one.iter().enumerate() {
+                    assert_eq!(v.to_bits(), out[(i, j)].to_bits(), "{act:?} [{i},{j}]");
+                }
+            }
+        }
+    }
+
+    /// A forward pass leaves the workspace tied to the network's precision: backward with the
+    /// same architecture in the other precision is refused.
+    #[test]
+    #[should_panic(expected = "workspace does not hold a forward pass of this network")]
+    fn backward_refuses_a_workspace_of_the_other_precision() {
+        let (mlp, params, x) = setup(&[3, 4, 2], Activation::Tanh, 2);
+        let mut ws = MlpWorkspace::new();
+        mlp.forward(&params, x.as_ref(), &mut ws);
+        let d = Mat::<f64>::zeros(2, 2);
+        let mut g = vec![0.0; params.len()];
+        mlp.with_precision(Precision::F32)
+            .backward(&params, &mut ws, d.as_ref(), &mut g);
     }
 
     /// Orthogonal init: W Wᵀ = gain² I for wide or square W, WᵀW = gain² I for tall W, to
@@ -1070,7 +1013,8 @@ mod tests {
     #[ignore]
     fn bench_mlp_throughput() {
         use std::time::Instant;
-        let (mlp, params, _) = setup(&[17, 64, 64, 6], Activation::Tanh, 1);
+        let (wide, params, _) = setup(&[17, 64, 64, 6], Activation::Tanh, 1);
+        let narrow = wide.clone().with_precision(Precision::F32);
         let mut rng = Rng::new(1, Stream::Init, 9);
         let best_of_7 = |samples: usize, f: &mut dyn FnMut()| {
             f();
@@ -1082,7 +1026,12 @@ mod tests {
                 })
                 .fold(0.0, f64::max)
         };
-        for batch in [64usize, 2048] {
+        for (mlp, batch) in [
+            (&wide, 64usize),
+            (&wide, 2048),
+            (&narrow, 64),
+            (&narrow, 2048),
+        ] {
             let x = Mat::from_fn(17, batch, |_, _| rng.normal());
             let d = Mat::from_fn(6, batch, |_, _| rng.normal());
             let mut ws = MlpWorkspace::new();
@@ -1109,14 +1058,16 @@ mod tests {
             });
             let faer_fwd = best_of_7(n, &mut || {
                 for _ in 0..reps {
-                    std::hint::black_box(faer_forward(&mlp, &params, x.as_ref(), &mut ws));
+                    std::hint::black_box(faer_forward(mlp, &params, x.as_ref(), &mut ws));
                 }
             });
             println!(
-                "B={batch:5}: forward {fwd:9.0}/s  fwd+bwd {fwd_bwd:9.0}/s  \
-                 fwd+jvp {fwd_jvp:9.0}/s | faer-matmul forward {faer_fwd:9.0}/s"
+                "{:?} B={batch:5}: forward {fwd:9.0}/s  fwd+bwd {fwd_bwd:9.0}/s  \
+                 fwd+jvp {fwd_jvp:9.0}/s | faer-matmul forward {faer_fwd:9.0}/s",
+                mlp.precision()
             );
         }
+        let mlp = &wide;
         let x: Vec<f64> = (0..17).map(|_| rng.normal()).collect();
         let xm = MatRef::from_column_major_slice(&x, 17, 1);
         let (mut out, mut scratch, mut ws) = (vec![0.0; 6], MlpScratch::new(), MlpWorkspace::new());
@@ -1128,7 +1079,7 @@ mod tests {
         });
         let faer_one = best_of_7(n, &mut || {
             for _ in 0..n {
-                std::hint::black_box(faer_forward(&mlp, &params, xm, &mut ws));
+                std::hint::black_box(faer_forward(mlp, &params, xm, &mut ws));
             }
         });
         println!("forward_one {one:9.0}/s | faer-matmul forward of one column {faer_one:9.0}/s");
@@ -1138,9 +1089,9 @@ mod tests {
         let mut mismatched = Vec::new();
         for b in (1..=80).chain([127, 128, 129, 255, 256, 257, 511, 512, 1000, 2048, 4096]) {
             let xb = x.as_ref().subcols(0, b);
-            let full = faer_forward(&mlp, &params, xb, &mut wa).to_owned();
+            let full = faer_forward(mlp, &params, xb, &mut wa).to_owned();
             let differs = (0..b).any(|j| {
-                let one = faer_forward(&mlp, &params, xb.subcols(j, 1), &mut wb);
+                let one = faer_forward(mlp, &params, xb.subcols(j, 1), &mut wb);
                 (0..6).any(|i| one[(i, 0)].to_bits() != full[(i, j)].to_bits())
             });
             if differs {
@@ -1158,6 +1109,7 @@ mod tests {
         ws: &'w mut MlpWorkspace,
     ) -> MatRef<'w, f64> {
         let batch = x.ncols();
+        let ws = &mut ws.wide;
         ws.prepare(&mlp.sizes, batch);
         MatMut::from_column_major_slice_mut(&mut ws.h[0], mlp.n_in(), batch).copy_from(x);
         let last = mlp.layers.len() - 1;

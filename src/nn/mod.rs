@@ -1,20 +1,27 @@
 //! Small dense networks on one flat parameter vector.
 //!
-//! Everything is `f64`. A batch of `B` samples with `F` features is a column-major `[F, B]`
+//! Parameters, gradients and optimiser state are `f64`; a network computes in `f64` or `f32`
+//! ([`Precision`]). A batch of `B` samples with `F` features is a column-major `[F, B]`
 //! matrix: each sample's features are contiguous and form one column.
 //!
 //! * [`params`]: [`ParamLayout`], the named segments of the flat parameter vector shared by the
 //!   optimiser, checkpoints and the natural-gradient solver.
 //! * [`mlp`]: [`Mlp`], a multilayer perceptron (forward, backward, forward-mode JVP and a
 //!   single-sample path bit-identical to the batched forward).
+//! * [`real`]: [`Precision`] and the `f32`/`f64` scalar trait, with walker's own `tanh`.
+//! * `kernel`: the forward pass's matrix kernel and the SIMD dispatch.
 //! * [`gaussian`]: the diagonal Gaussian policy head with a state-independent log-std.
 //! * [`adam`]: Adam with PyTorch's bias correction, and global-norm gradient clipping.
 
 pub mod adam;
 pub mod gaussian;
+mod kernel;
 pub mod mlp;
 pub mod params;
+pub mod real;
 
 pub use adam::{clip_grad_norm, AdamConfig, AdamState};
-pub use mlp::{clear_upper_simd_state, kernels_use_fma, Activation, Mlp, MlpScratch, MlpWorkspace};
+pub use kernel::{clear_upper_simd_state, kernels_use_fma};
+pub use mlp::{Activation, Mlp, MlpScratch, MlpWorkspace};
 pub use params::{ParamLayout, Segment};
+pub use real::Precision;

@@ -252,7 +252,8 @@ impl Nac {
             agent.value.sizes(),
             agent.value.activation(),
             &mut ParamLayout::new(),
-        );
+        )
+        .with_precision(agent.value.precision());
         let (pp, vp) = agent.params.split_at_mut(split);
         let fit_value = c.critic == CriticKind::Mlp;
         let opts = FitOptions {
