@@ -6,11 +6,16 @@
 //! agent would) and reset when it falls, so both sides simulate the same mix of standing,
 //! falling and contact.
 
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
+use faer::MatRef;
+
+use crate::algo::agent::ActScratch;
 use crate::env::{load_model, EnvPool, EnvSpec, WalkerEnv};
+use crate::eval::{load_policy, LoadedPolicy};
 use crate::mujoco::{Data, Model};
 use crate::rng::{Rng, Stream};
 
@@ -27,6 +32,8 @@ pub struct BenchOptions {
     pub seed: u64,
     /// Also measure acting, the PPO update and a short training run.
     pub learning: bool,
+    /// Also measure the pool driven by this checkpoint's policy.
+    pub policy: Option<PathBuf>,
 }
 
 /// One row of the thread-scaling table.
@@ -61,8 +68,26 @@ pub struct BenchReport {
     pub reset_us: f64,
     /// MuJoCo memory held by one env, bytes.
     pub memory_per_env_bytes: usize,
+    /// The pool under a trained policy (with `--policy`).
+    pub policy_pool: Option<PolicyPool>,
     /// Learning throughput (absent with `--no-learning`).
     pub learning: Option<crate::bench_learning::LearningReport>,
+}
+
+/// The pool stepped by a checkpoint's policy, measured alternately with random controls.
+#[derive(Clone, Debug, Serialize)]
+pub struct PolicyPool {
+    pub checkpoint: PathBuf,
+    pub threads: usize,
+    /// Env steps per second under the policy's mean actions, timing `EnvPool::step` only
+    /// (acting is the learning section's "acting forward").
+    pub env_steps_per_s: f64,
+    /// The pool under random controls, in the same run and at the same thread count.
+    pub random_env_steps_per_s: f64,
+    /// `env_steps_per_s / random_env_steps_per_s`.
+    pub ratio: f64,
+    /// Mean length of the episodes that ended while measuring (0 if none did).
+    pub mean_episode_length: f64,
 }
 
 /// A fixed table of random controls in [-1, 1], shared by every measurement.
@@ -214,6 +239,57 @@ fn pool_rate(
     })
 }
 
+/// The pool with `threads` workers acting with `p`'s mean action; the time counted is that of
+/// `EnvPool::step` alone. Also returns the lengths of the episodes that ended.
+fn policy_pool_rate(
+    model: &Model,
+    o: &BenchOptions,
+    p: &LoadedPolicy,
+    threads: usize,
+    dur: Duration,
+) -> anyhow::Result<((u64, Duration), Vec<usize>)> {
+    std::thread::scope(|s| {
+        let mut pool = EnvPool::new(s, model, &o.spec, o.envs, threads, o.seed)?;
+        let (od, ad, n) = (pool.obs_dim(), pool.act_dim(), o.envs);
+        let (mut obs, mut mean, mut values) = (vec![0.0; n * od], vec![0.0; n * ad], vec![0.0; n]);
+        let mut scratch = ActScratch::default();
+        let (mut steps, mut stepping, mut lengths) = (0u64, Duration::ZERO, Vec::new());
+        let start = Instant::now();
+        while start.elapsed() < dur {
+            p.obs_norm.normalize(&pool.batch().obs, &mut obs);
+            let m = MatRef::from_column_major_slice(&obs, od, n);
+            p.agent.act_batch(m, &mut scratch, &mut mean, &mut values);
+            let t = Instant::now();
+            let b = pool.step(&mean)?;
+            stepping += t.elapsed();
+            steps += n as u64;
+            lengths.extend(
+                (0..n)
+                    .filter(|&e| b.outcome[e].done())
+                    .map(|e| b.episode_length[e]),
+            );
+        }
+        Ok(((steps, stepping), lengths))
+    })
+}
+
+/// Loads the checkpoint's policy and checks that it fits the benchmarked model.
+fn checked_policy(path: &Path, model: &Model, spec: &EnvSpec) -> anyhow::Result<LoadedPolicy> {
+    let p = load_policy(path)?;
+    let env = WalkerEnv::new(model, spec, 0, 0)?;
+    let (od, ad) = (env.obs_dim(), model.nu());
+    if (od, ad) != (p.agent.obs_dim(), p.agent.act_dim()) {
+        anyhow::bail!(
+            "the policy in {} maps {} observations to {} actions, but the benchmarked model has \
+             {od} and {ad}: pass the --model it was trained on",
+            path.display(),
+            p.agent.obs_dim(),
+            p.agent.act_dim()
+        );
+    }
+    Ok(p)
+}
+
 fn reset_cost_us(model: &Model, spec: &EnvSpec, seed: u64, dur: Duration) -> f64 {
     let mut env = WalkerEnv::new(model, spec, seed, 0).expect("env");
     let mut obs = vec![0.0; env.obs_dim()];
@@ -232,11 +308,15 @@ fn reset_cost_us(model: &Model, spec: &EnvSpec, seed: u64, dur: Duration) -> f64
 /// Runs every measurement. `progress` hears the name of each one as it starts.
 pub fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::Result<BenchReport> {
     let model = load_model(&o.spec)?;
+    let policy = match &o.policy {
+        Some(path) => Some((path, checked_policy(path, &model, &o.spec)?)),
+        None => None,
+    };
     let table = action_table(o.seed, model.nu());
     let threads = o.threads.max(1);
-    // Budget: per thread count a raw and a pool measurement, the single env and reset, and
-    // (with learning) as much again for the learning half.
-    let slots = 2 * threads as u32 + 2;
+    // Budget: per thread count a raw and a pool measurement, the single env and reset, two for
+    // the pool under a policy, and (with learning) as much again for the learning half.
+    let slots = 2 * threads as u32 + 2 + 2 * u32::from(o.policy.is_some());
     let total = Duration::from_secs_f64(o.seconds.max(0.3));
     let sim_budget = if o.learning { total / 2 } else { total };
     let slot = sim_budget / slots;
@@ -267,6 +347,35 @@ pub fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::Result<B
             pool_ratio: pool * o.spec.frame_skip as f64 / raw,
         });
     }
+    let policy_pool = match policy {
+        Some((path, p)) => {
+            progress(&format!(
+                "the pool under {}, {threads} thread(s)",
+                path.display()
+            ));
+            let (mut under, mut random, mut lengths) = (Vec::new(), Vec::new(), Vec::new());
+            for _ in 0..3 {
+                let (r, l) = policy_pool_rate(&model, o, &p, threads, slot / 3)?;
+                under.push(rate(r));
+                lengths.extend(l);
+                random.push(rate(pool_rate(&model, o, &table, threads, slot / 3)));
+            }
+            let (under, random) = (median(under), median(random));
+            Some(PolicyPool {
+                checkpoint: path.clone(),
+                threads: threads.min(o.envs),
+                env_steps_per_s: under,
+                random_env_steps_per_s: random,
+                ratio: under / random,
+                mean_episode_length: if lengths.is_empty() {
+                    0.0
+                } else {
+                    lengths.iter().sum::<usize>() as f64 / lengths.len() as f64
+                },
+            })
+        }
+        None => None,
+    };
     progress("reset");
     let reset_us = reset_cost_us(&model, &o.spec, o.seed, slot);
     let memory = Data::new(&model)?.memory_bytes();
@@ -294,6 +403,7 @@ pub fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::Result<B
         env_ratio: env_steps * o.spec.frame_skip as f64 / raw1,
         reset_us,
         memory_per_env_bytes: memory,
+        policy_pool,
         learning,
     })
 }
@@ -328,6 +438,19 @@ impl std::fmt::Display for BenchReport {
             "one env, one thread: {:.0} env steps/s = {:.3} x raw/frame_skip",
             self.env_steps_per_s, self.env_ratio
         )?;
+        if let Some(p) = &self.policy_pool {
+            writeln!(
+                f,
+                "pool under {} ({} threads): {:.0} env steps/s = {:.3} x random controls \
+                 ({:.0}; episodes {:.0} steps long)",
+                p.checkpoint.display(),
+                p.threads,
+                p.env_steps_per_s,
+                p.ratio,
+                p.random_env_steps_per_s,
+                p.mean_episode_length
+            )?;
+        }
         writeln!(f, "reset: {:.1} us per env", self.reset_us)?;
         write!(
             f,

@@ -47,6 +47,10 @@ pub struct BenchArgs {
     /// Measure simulation only (skip acting, the PPO update and the short training run).
     #[arg(long)]
     pub no_learning: bool,
+    /// Also time the pool stepped by this checkpoint's policy (mean actions), next to random
+    /// controls: a trained walker's contacts cost more physics per step than falling does.
+    #[arg(long, value_name = "CHECKPOINT")]
+    pub policy: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

@@ -60,6 +60,7 @@ fn bench_command(a: BenchArgs) -> anyhow::Result<()> {
         spec,
         seed: a.seed,
         learning: !a.no_learning,
+        policy: a.policy,
     };
     let quiet = a.json;
     let report = bench::run(&opts, |what| {

@@ -209,3 +209,49 @@ fn plot_draws_several_runs_and_rejects_a_non_run() {
     let (_, _, stderr) = w.again(&["plot", "nowhere"]).status(1);
     assert!(stderr.contains("nowhere/metrics.csv"), "{stderr}");
 }
+
+/// `walker bench --policy` times the pool under a trained policy next to random controls; a
+/// policy for another model's sizes is refused with a message that names the fix.
+#[test]
+fn bench_times_the_pool_under_a_policy() {
+    let (w, _, _) = Walker::new(&["train", "--config", "tiny.toml"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    let ckpt = "runs/tiny/checkpoints/final.safetensors";
+    let args = [
+        "bench",
+        "--no-learning",
+        "--seconds",
+        "0.6",
+        "--threads",
+        "1",
+    ];
+    let (w, out, _) = w
+        .again(&[&args[..], &["--json", "--policy", ckpt]].concat())
+        .status(0);
+    let v: serde_json::Value = serde_json::from_str(&out).expect("json");
+    let p = &v["policy_pool"];
+    let (under, random) = (
+        p["env_steps_per_s"].as_f64(),
+        p["random_env_steps_per_s"].as_f64(),
+    );
+    assert!(under.unwrap() > 0.0 && random.unwrap() > 0.0, "{p}");
+    assert_eq!(p["ratio"].as_f64(), Some(under.unwrap() / random.unwrap()));
+    let (w, out, _) = w.again(&args).status(0);
+    assert!(
+        out.contains("one env, one thread") && !out.contains("pool under"),
+        "{out}"
+    );
+    // The built-in walker without its last motor: 5 actions instead of 6.
+    let walker = include_str!("../models/walker2d.xml");
+    let five = walker
+        .lines()
+        .filter(|l| !l.contains("<motor name=\"foot_left_joint\""))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let (_, _, err) = w
+        .file("other.xml", &five)
+        .again(&[&args[..], &["--policy", ckpt, "--model", "other.xml"]].concat())
+        .status(1);
+    assert!(err.contains("pass the --model it was trained on"), "{err}");
+}
