@@ -102,6 +102,7 @@ pub fn run(
             let t0 = Instant::now();
             st.collector
                 .collect(&mut pool, &st.agent, &st.obs_norm, steps, &mut rollout)?;
+            pool.rest()?;
             if cfg.policy.normalize_obs {
                 st.obs_norm.update(&rollout.raw_obs);
             }

@@ -66,6 +66,8 @@ pub struct PoolCounters {
 }
 
 enum Job {
+    /// Nothing to do; wait for the next job asleep instead of spinning.
+    Rest,
     Reset,
     Step,
     GetState,
@@ -233,6 +235,13 @@ impl<'m> EnvPool<'m> {
         Ok(&self.batch)
     }
 
+    /// Tells the workers that no step follows soon (the caller is about to learn): they sleep
+    /// until the next job instead of first spinning for it, which would take a core from the
+    /// learner. Changes no result.
+    pub fn rest(&mut self) -> Result<(), EnvError> {
+        self.run(|_| Job::Rest)
+    }
+
     /// Every env's state, in env order, for a checkpoint.
     pub fn states(&mut self) -> Result<Vec<EnvState>, EnvError> {
         self.run(|_| Job::GetState)?;
@@ -309,10 +318,17 @@ fn serve(
     jobs: Receiver<(Job, Chunk)>,
     done: Sender<Chunk>,
 ) {
+    let mut spin = true;
     loop {
-        let Some((job, mut chunk)) = receive_or_hang_up(&jobs) else {
+        let next = if spin {
+            receive_or_hang_up(&jobs)
+        } else {
+            jobs.recv().ok()
+        };
+        let Some((job, mut chunk)) = next else {
             return;
         };
+        spin = !matches!(job, Job::Rest);
         chunk.error = run_job(&mut envs, first, job, &mut chunk).err();
         if done.send(chunk).is_err() {
             return;
@@ -328,6 +344,7 @@ fn run_job(
 ) -> Result<(), EnvError> {
     let d = c.out.obs.len() / envs.len().max(1);
     match job {
+        Job::Rest => {}
         Job::Reset => {
             for (k, env) in envs.iter_mut().enumerate() {
                 env.reset(&mut c.out.obs[k * d..(k + 1) * d]);

@@ -218,6 +218,17 @@ fn missing_and_malformed_models_return_mujoco_messages() {
 }
 
 fn rollout(threads: usize, envs: usize, steps: usize) -> (Vec<f64>, Vec<f64>, Vec<Outcome>) {
+    rollout_resting(threads, envs, steps, usize::MAX)
+}
+
+/// [`rollout`], with [`EnvPool::rest`] after every `rest_every`-th step (checked to leave the
+/// batch as it was).
+fn rollout_resting(
+    threads: usize,
+    envs: usize,
+    steps: usize,
+    rest_every: usize,
+) -> (Vec<f64>, Vec<f64>, Vec<Outcome>) {
     let m = builtin();
     let spec = EnvSpec {
         max_episode_steps: 40,
@@ -227,9 +238,22 @@ fn rollout(threads: usize, envs: usize, steps: usize) -> (Vec<f64>, Vec<f64>, Ve
         let mut pool = EnvPool::new(s, &m, &spec, envs, threads, 11).unwrap();
         let mut rng = crate::rng::Rng::new(11, crate::rng::Stream::Action, 0);
         let (mut obs, mut rew, mut out) = (pool.batch().obs.clone(), vec![], vec![]);
-        for _ in 0..steps {
+        for t in 1..=steps {
             let a: Vec<f64> = (0..envs * 6).map(|_| rng.uniform_in(-1.5, 1.5)).collect();
-            let b = pool.step(&a).unwrap();
+            let b = pool.step(&a).unwrap().clone();
+            if t % rest_every == 0 {
+                let before = (b.obs.clone(), b.final_obs.clone(), b.reward.clone());
+                pool.rest().unwrap();
+                let after = pool.batch();
+                assert_eq!(
+                    before,
+                    (
+                        after.obs.clone(),
+                        after.final_obs.clone(),
+                        after.reward.clone()
+                    )
+                );
+            }
             obs.extend_from_slice(&b.obs);
             obs.extend_from_slice(&b.final_obs);
             rew.extend_from_slice(&b.reward);
@@ -253,6 +277,17 @@ fn same_seed_gives_identical_batches_for_1_2_and_4_threads() {
         assert_eq!(bits(&one.1), bits(&other.1), "{t} threads: rewards");
         assert_eq!(one.2, other.2, "{t} threads: outcomes");
     }
+}
+
+/// Resting the workers between steps (as training does before each update) changes no bit.
+#[test]
+fn resting_the_workers_changes_nothing() {
+    let plain = rollout(1, 5, 60);
+    let resting = rollout_resting(2, 5, 60, 7);
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&plain.0), bits(&resting.0));
+    assert_eq!(bits(&plain.1), bits(&resting.1));
+    assert_eq!(plain.2, resting.2);
 }
 
 #[test]
