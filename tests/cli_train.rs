@@ -236,7 +236,12 @@ fn bench_times_the_pool_under_a_policy() {
         p["random_env_steps_per_s"].as_f64(),
     );
     assert!(under.unwrap() > 0.0 && random.unwrap() > 0.0, "{p}");
-    assert_eq!(p["ratio"].as_f64(), Some(under.unwrap() / random.unwrap()));
+    // (serde_json's float parsing may differ from the printed value in the last bit)
+    let ratio = p["ratio"].as_f64().unwrap();
+    assert!(
+        (ratio - under.unwrap() / random.unwrap()).abs() < 1e-12 * ratio,
+        "{p}"
+    );
     let (w, out, _) = w.again(&args).status(0);
     assert!(
         out.contains("one env, one thread") && !out.contains("pool under"),
