@@ -439,16 +439,20 @@ impl std::fmt::Display for BenchReport {
             self.env_steps_per_s, self.env_ratio
         )?;
         if let Some(p) = &self.policy_pool {
+            let episodes = if p.mean_episode_length > 0.0 {
+                format!("episodes {:.0} steps long", p.mean_episode_length)
+            } else {
+                "no episode ended while measuring".to_string()
+            };
             writeln!(
                 f,
                 "pool under {} ({} threads): {:.0} env steps/s = {:.3} x random controls \
-                 ({:.0}; episodes {:.0} steps long)",
+                 ({:.0}; {episodes})",
                 p.checkpoint.display(),
                 p.threads,
                 p.env_steps_per_s,
                 p.ratio,
                 p.random_env_steps_per_s,
-                p.mean_episode_length
             )?;
         }
         writeln!(f, "reset: {:.1} us per env", self.reset_us)?;
