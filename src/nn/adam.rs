@@ -95,8 +95,7 @@ pub fn step_part(
         m,
         v,
     };
-    super::kernel::clear_upper_simd_state();
-    faer::traits::pulp::Arch::new().dispatch(op);
+    super::kernel::simd(op);
 }
 
 /// Adam's element-wise loop as a pulp operation, so that it is compiled for AVX2 where the CPU
