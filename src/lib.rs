@@ -122,7 +122,10 @@ fn train_command(a: TrainArgs) -> anyhow::Result<()> {
             let bag = checkpoint::TensorBag::load(ckpt)?;
             let text = bag.meta_str("config")?.to_string();
             let file = format!("{} (embedded config)", ckpt.display());
-            let cfg = config::Config::parse(&text, &file)?;
+            let mut cfg = config::Config::parse(&text, &file)?;
+            // Checkpoints from before `[policy] precision` existed were trained in f64 (eval
+            // reads them so too).
+            cfg.policy.precision.get_or_insert(config::Precision::F64);
             let mut plan = cfg.plan(&overrides, &text, &file)?;
             // The checkpoint lives in <run>/checkpoints/: continue in that run directory.
             plan.run_dir = ckpt
