@@ -15,7 +15,7 @@ use faer::{MatMut, MatRef};
 
 use crate::config::PpoConfig;
 use crate::handoff::{receive, receive_or_hang_up};
-use crate::nn::{self, adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace, ParamLayout};
+use crate::nn::{self, adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
 use crate::rng::{Rng, Stream};
 
 use crate::checkpoint::{CheckpointError, TensorBag};
@@ -159,13 +159,7 @@ impl Ppo {
             0..split,
             "policy parameters come first"
         );
-        let value_mlp = Mlp::new(
-            "value",
-            agent.value.sizes(),
-            agent.value.activation(),
-            &mut ParamLayout::new(),
-        )
-        .with_precision(agent.value.precision());
+        let value_mlp = agent.value.standalone();
         let (pp, vp) = agent.params.split_at_mut(split);
         let (pm, vm) = self.adam.m.split_at_mut(split);
         let (pv, vv) = self.adam.v.split_at_mut(split);

@@ -277,6 +277,25 @@ impl Mlp {
         self
     }
 
+    /// The same network (sizes, activation, precision) with its parameters starting at index 0:
+    /// for working on the network's own slice of the flat vector.
+    pub fn standalone(&self) -> Mlp {
+        let base = self.range.start;
+        Mlp {
+            layers: self
+                .layers
+                .iter()
+                .map(|l| Layer {
+                    w: shift(&l.w, base),
+                    b: shift(&l.b, base),
+                    ..l.clone()
+                })
+                .collect(),
+            range: shift(&self.range, base),
+            ..self.clone()
+        }
+    }
+
     /// Layer widths, input first.
     pub fn sizes(&self) -> &[usize] {
         &self.sizes
@@ -982,6 +1001,27 @@ mod tests {
             let b = layout.get(&format!("policy.l{l}.bias")).unwrap();
             assert!(p[b.range()].iter().all(|&v| v == 0.0));
         }
+    }
+
+    /// `standalone` on its own slice computes what the original computes on the whole vector.
+    #[test]
+    fn standalone_network_reads_its_own_slice() {
+        let mut layout = ParamLayout::new();
+        layout.push("other", &[5]);
+        let net = Mlp::new("value", &[3, 4, 1], Activation::Tanh, &mut layout)
+            .with_precision(Precision::F32);
+        let mut rng = Rng::new(2, Stream::Init, 5);
+        let params = random_vec(&mut rng, layout.len(), 0.5);
+        let x = Mat::from_fn(3, 4, |_, _| rng.normal());
+        let alone = net.standalone();
+        assert_eq!(alone.param_range(), 0..net.param_range().len());
+        assert_eq!(alone.precision(), Precision::F32);
+        let (mut wa, mut wb) = (MlpWorkspace::new(), MlpWorkspace::new());
+        let whole = net.forward(&params, x.as_ref(), &mut wa).to_owned();
+        let own = alone
+            .forward(&params[net.param_range()], x.as_ref(), &mut wb)
+            .to_owned();
+        assert_eq!(whole, own);
     }
 
     #[test]

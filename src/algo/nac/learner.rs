@@ -23,7 +23,7 @@ use crate::config::{
     BasisKindConfig, CriticKind, FisherKind, LstdUpdate, NacConfig, NacVariant, Plan, RffBandwidth,
     StepRuleKind,
 };
-use crate::nn::{gaussian, AdamConfig, AdamState, Mlp, ParamLayout};
+use crate::nn::{gaussian, AdamConfig, AdamState, Mlp};
 use crate::rng::{Rng, Stream};
 use crate::state::{get_adam, get_rng, put_adam, put_rng};
 
@@ -247,13 +247,7 @@ impl Nac {
 
         let split = agent.value.param_range().start;
         let policy_mlp = agent.policy.clone();
-        let value_mlp = Mlp::new(
-            "value",
-            agent.value.sizes(),
-            agent.value.activation(),
-            &mut ParamLayout::new(),
-        )
-        .with_precision(agent.value.precision());
+        let value_mlp = agent.value.standalone();
         let (pp, vp) = agent.params.split_at_mut(split);
         let fit_value = c.critic == CriticKind::Mlp;
         let opts = FitOptions {
