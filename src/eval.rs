@@ -11,14 +11,13 @@ use plotters::prelude::*;
 use serde::Serialize;
 
 use crate::algo::agent::{ActScratch, Agent};
-use crate::checkpoint::TensorBag;
+use crate::checkpoint::{TensorBag, Walk};
 use crate::cli::EvalArgs;
 use crate::config::{Config, Overrides};
 use crate::env::normalize::ObsNormalizer;
 use crate::env::{load_model, EnvPool};
 use crate::nn::gaussian;
 use crate::rng::{Rng, Stream};
-use crate::state::{get_obs_norm, get_params};
 
 /// One checkpoint's results.
 #[derive(Clone, Debug, Serialize)]
@@ -51,8 +50,10 @@ pub fn load_policy(path: &Path) -> anyhow::Result<LoadedPolicy> {
     let od: usize = bag.meta_num("obs_dim")?;
     let ad: usize = bag.meta_num("act_dim")?;
     let mut agent = Agent::new(&config.policy, od, ad, 0);
-    get_params(&bag, &mut agent)?;
-    let obs_norm = get_obs_norm(&bag, od)?;
+    let mut obs_norm = ObsNormalizer::new(od);
+    let mut w = Walk::loading(&bag);
+    w.params(&agent.layout, &mut agent.params)?;
+    w.running_stats("obs_norm", od, &mut obs_norm.rms)?;
     Ok(LoadedPolicy {
         config,
         agent,

@@ -10,7 +10,7 @@ use anyhow::Context;
 use crate::algo::agent::Agent;
 use crate::algo::rollout::{Collector, Rollout};
 use crate::algo::Learner;
-use crate::checkpoint::TensorBag;
+use crate::checkpoint::{TensorBag, Walk};
 use crate::config::Plan;
 use crate::env::normalize::{ObsNormalizer, RewardScaler};
 use crate::env::{load_model, EnvPool};
@@ -75,7 +75,8 @@ pub fn run(
             recent: VecDeque::new(),
         };
         if let Some(bag) = resume {
-            let envs = st.restore(bag, plan)?;
+            let mut envs = Vec::new();
+            st.walk(&mut Walk::loading(bag), plan, &mut envs)?;
             pool.restore(&envs)?;
         }
         let mut metrics =
@@ -173,8 +174,9 @@ fn save(
     dir: &Path,
     name: &str,
 ) -> anyhow::Result<PathBuf> {
-    let envs = pool.states()?;
-    let mut bag = st.to_bag(plan, &envs);
+    let mut envs = pool.states()?;
+    let mut bag = TensorBag::new();
+    st.walk(&mut Walk::saving(&mut bag), plan, &mut envs)?;
     let path = dir.join(format!("{name}.safetensors"));
     bag.save(&path)?;
     Ok(path)

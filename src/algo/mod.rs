@@ -9,7 +9,7 @@ pub mod ppo_loss;
 pub mod rollout;
 pub mod value;
 
-use crate::checkpoint::{CheckpointError, TensorBag};
+use crate::checkpoint::{CheckpointError, Walk};
 use crate::config::{Algo, Plan};
 use agent::Agent;
 use nac::Nac;
@@ -61,19 +61,12 @@ impl Learner {
         }
     }
 
-    /// Adds the learner's own state (optimiser, random streams) to a checkpoint.
-    pub fn save(&self, bag: &mut TensorBag, agent: &Agent) {
+    /// The learner's own state (optimiser, random streams, statistics) in a checkpoint: saved
+    /// or loaded by one walk over its fields.
+    pub(crate) fn walk(&mut self, w: &mut Walk<'_>, agent: &Agent) -> Result<(), CheckpointError> {
         match self {
-            Learner::Ppo(p) => p.save(bag, agent),
-            Learner::Nac(n) => n.save(bag, agent),
-        }
-    }
-
-    /// Restores what [`Learner::save`] wrote.
-    pub fn restore(&mut self, bag: &TensorBag, agent: &Agent) -> Result<(), CheckpointError> {
-        match self {
-            Learner::Ppo(p) => p.restore(bag, agent),
-            Learner::Nac(n) => n.restore(bag, agent),
+            Learner::Ppo(p) => p.walk(w, agent),
+            Learner::Nac(n) => n.walk(w, agent),
         }
     }
 }

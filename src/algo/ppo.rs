@@ -18,8 +18,7 @@ use crate::handoff::{receive, receive_or_hang_up};
 use crate::nn::{self, adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
 use crate::rng::{Rng, Stream};
 
-use crate::checkpoint::{CheckpointError, TensorBag};
-use crate::state::{get_adam, get_rng, put_adam, put_rng};
+use crate::checkpoint::{CheckpointError, Walk};
 
 use super::agent::Agent;
 use super::gae::gae;
@@ -123,18 +122,10 @@ impl Ppo {
         stats
     }
 
-    /// Writes Adam's moments and step count ([`put_adam`]) and the shuffle stream
-    /// (`rng.shuffle`).
-    pub fn save(&self, bag: &mut TensorBag, agent: &Agent) {
-        put_adam(bag, &agent.layout, 0, &self.adam);
-        put_rng(bag, "rng.shuffle", &self.shuffle);
-    }
-
-    /// Reads what [`Ppo::save`] wrote.
-    pub fn restore(&mut self, bag: &TensorBag, agent: &Agent) -> Result<(), CheckpointError> {
-        get_adam(bag, &agent.layout, 0, &mut self.adam)?;
-        self.shuffle = get_rng(bag, "rng.shuffle")?;
-        Ok(())
+    /// Adam's moments and step count, and the shuffle stream (`rng.shuffle`).
+    pub(crate) fn walk(&mut self, w: &mut Walk<'_>, agent: &Agent) -> Result<(), CheckpointError> {
+        w.adam(&agent.layout, 0, &mut self.adam)?;
+        w.rng("rng.shuffle", &mut self.shuffle)
     }
 
     /// One update: `epochs` passes of shuffled minibatches over the rollout, at learning rate `lr`.

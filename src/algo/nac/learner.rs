@@ -18,14 +18,13 @@
 
 use faer::MatRef;
 
-use crate::checkpoint::{CheckpointError, TensorBag};
+use crate::checkpoint::{CheckpointError, Dim::Free, Dim::Is, Walk};
 use crate::config::{
     BasisKindConfig, CriticKind, FisherKind, LstdUpdate, NacConfig, NacVariant, Plan, RffBandwidth,
     StepRuleKind,
 };
 use crate::nn::{gaussian, AdamConfig, AdamState, Mlp};
 use crate::rng::{Rng, Stream};
-use crate::state::{get_adam, get_rng, put_adam, put_rng};
 
 use super::basis::{Bandwidth, Basis, BasisConfig, BasisKind};
 use super::cg::conjugate_gradient;
@@ -571,123 +570,92 @@ impl Nac {
     // ---------------------------------------------------------------------------------------
     // checkpoints
 
-    /// Writes the value network's Adam moments (`adam.m.value.*`, `adam.v.value.*`, `adam_t`),
-    /// the random streams (`rng.shuffle`, `rng.subsample`), the basis once built
-    /// (`nac.basis.*`) and the LSTD-Q or eNAC statistics that carry over between updates.
-    pub fn save(&self, bag: &mut TensorBag, agent: &Agent) {
-        // The value network's Adam exists only once an MLP critic has been fitted.
-        put_adam(
-            bag,
+    /// The value network's Adam moments (`adam.m.value.*`, `adam.v.value.*`, `adam_t`; only
+    /// once an MLP critic has been fitted), the random streams (`rng.shuffle`,
+    /// `rng.subsample`), the random-feature basis once built (`nac.basis.*`; the other bases
+    /// follow from the config) and the LSTD-Q or eNAC statistics that carry over between
+    /// updates (`nac.lstdq.*`, `nac.enac.*`).
+    pub(crate) fn walk(&mut self, w: &mut Walk<'_>, agent: &Agent) -> Result<(), CheckpointError> {
+        w.adam(
             &agent.layout,
             agent.value.param_range().start,
-            &self.value_adam,
-        );
-        put_rng(bag, "rng.shuffle", &self.value_rng);
-        put_rng(bag, "rng.subsample", &self.subsample_rng);
-        // Only random features have parameters; the other bases follow from the config.
-        if let Some(b) = self.basis.as_ref().filter(|b| !b.phases().is_empty()) {
-            let k = b.phases().len();
-            bag.put_f64("nac.basis.projections", &[k, b.obs_dim()], b.projections());
-            bag.put_f64("nac.basis.phases", &[k], b.phases());
-            bag.put_f64("nac.basis.bandwidth", &[1], &[b.bandwidth()]);
-        }
-        if let Some(l) = self.lstdq.as_ref().filter(|l| l.holds_data()) {
-            let d = l.acc.dim();
-            bag.put_f64("nac.lstdq.a", &[d, d], &l.acc.a_flat());
-            bag.put_f64("nac.lstdq.b", &[d], l.acc.b());
-            bag.put_f64("nac.lstdq.z", &[self.envs, d], &l.traces);
-            bag.put_u64("nac.lstdq.rows", &[1], &[l.acc.rows()]);
-            bag.put_u64("nac.lstdq.since_update", &[1], &[l.since_update]);
-            let (_, n) = l.acc.dims();
-            let hist: Vec<f64> = l.angle.history().flatten().copied().collect();
-            bag.put_f64(
-                "nac.lstdq.angle_history",
-                &[hist.len() / n.max(1), n],
-                &hist,
-            );
-        }
-        if let Some(e) = &self.enac {
-            let (m, n, k) = (e.episodes(), e.n, e.k);
-            bag.put_f64("nac.enac.psi_sums", &[m, n], &e.psi_sums);
-            bag.put_f64("nac.enac.returns", &[m], &e.returns);
-            bag.put_f64("nac.enac.extra", &[m, k], &e.extra);
-            let valid: Vec<u64> = e.open_valid.iter().map(|&v| u64::from(v)).collect();
-            bag.put_u64("nac.enac.open_valid", &[self.envs], &valid);
-            bag.put_f64("nac.enac.open_psi", &[self.envs, n], &e.open_psi);
-            bag.put_f64("nac.enac.open_return", &[self.envs], &e.open_return);
-            bag.put_f64("nac.enac.open_discount", &[self.envs], &e.open_discount);
-            bag.put_f64("nac.enac.open_extra", &[self.envs, k], &e.open_extra);
-        }
-    }
-
-    /// Reads what [`Nac::save`] wrote.
-    pub fn restore(&mut self, bag: &TensorBag, agent: &Agent) -> Result<(), CheckpointError> {
-        let value = agent.value.param_range();
-        let first = agent.layout.segments().find(|s| s.offset == value.start);
-        let fitted = first.is_some_and(|s| bag.shape(&format!("adam.m.{}", s.name)).is_some());
-        self.value_adam = AdamState::new(if fitted { value.len() } else { 0 });
-        if fitted {
-            get_adam(bag, &agent.layout, value.start, &mut self.value_adam)?;
-        } else {
-            self.value_adam.t = bag.meta_num("adam_t")?;
-        }
-        self.value_rng = get_rng(bag, "rng.shuffle")?;
-        self.subsample_rng = get_rng(bag, "rng.subsample")?;
+            &mut self.value_adam,
+        )?;
+        w.rng("rng.shuffle", &mut self.value_rng)?;
+        w.rng("rng.subsample", &mut self.subsample_rng)?;
         let od = agent.obs_dim();
-        let bad = |e: NacError| CheckpointError {
-            path: bag.origin.clone(),
-            reason: format!("NAC state: {e}"),
-        };
+        let bad = |w: &Walk<'_>, e: NacError| w.error(format!("NAC state: {e}"));
         let cfg = self.basis_config(od);
-        if let Some(&[k, _]) = bag.shape("nac.basis.projections") {
-            let p = bag.f64s("nac.basis.projections", &[k, od])?;
-            let c = bag.f64s("nac.basis.phases", &[k])?;
-            let nu = bag.f64s("nac.basis.bandwidth", &[1])?[0];
-            let b = Basis::from_parts(cfg.kind, od, cfg.time_features, p, c, nu).map_err(bad)?;
-            self.basis = Some(b);
-        } else if cfg.kind != BasisKind::Rff {
-            self.basis = Some(Basis::new(&cfg, None).map_err(bad)?);
-        }
-        if let Some(&[d, _]) = bag.shape("nac.lstdq.a") {
-            let m = self.basis.as_ref().map_or(0, |b| b.dim());
-            let n = d - m;
-            let a = bag.f64s("nac.lstdq.a", &[d, d])?;
-            let b = bag.f64s("nac.lstdq.b", &[d])?;
-            let z = bag.f64s("nac.lstdq.z", &[self.envs, d])?;
-            let rows = bag.u64s("nac.lstdq.rows", &[1])?[0];
-            let since = bag.u64s("nac.lstdq.since_update", &[1])?[0];
-            let h = bag.shape("nac.lstdq.angle_history").map_or(0, |s| s[0]);
-            let hist = bag.f64s("nac.lstdq.angle_history", &[h, n])?;
-            let l = &self.cfg.lstdq;
-            let mut angle = AngleTest::new(l.angle_deg, l.angle_window).map_err(bad)?;
-            for w in hist.chunks_exact(n.max(1)) {
-                angle.push(w);
+        let rff = self.basis.as_ref().filter(|b| !b.phases().is_empty());
+        if w.has("nac.basis.projections", rff.is_some()) {
+            let (mut p, mut c, mut nu) = rff.map_or((Vec::new(), Vec::new(), 0.0), |b| {
+                (b.projections().to_vec(), b.phases().to_vec(), b.bandwidth())
+            });
+            w.f64s("nac.basis.projections", &[Free, Is(od)], &mut p)?;
+            w.f64s("nac.basis.phases", &[Is(p.len() / od.max(1))], &mut c)?;
+            w.scalar("nac.basis.bandwidth", &mut nu)?;
+            if w.is_loading() {
+                let b = Basis::from_parts(cfg.kind, od, cfg.time_features, p, c, nu);
+                self.basis = Some(b.map_err(|e| bad(w, e))?);
             }
-            let acc =
-                super::lstdq::LstdQ::from_flat(m, n, &a, &b, &vec![0.0; d], rows).map_err(bad)?;
-            self.lstdq = Some(LstdqState {
-                acc,
-                traces: z,
-                angle,
-                since_update: since,
-            });
+        } else if w.is_loading() && cfg.kind != BasisKind::Rff {
+            self.basis = Some(Basis::new(&cfg, None).map_err(|e| bad(w, e))?);
         }
-        if let Some(&[m, n]) = bag.shape("nac.enac.psi_sums") {
-            let k = bag.shape("nac.enac.extra").map_or(0, |s| s[1]);
-            let envs = self.envs;
-            let valid = bag.u64s("nac.enac.open_valid", &[envs])?;
-            self.enac = Some(EnacState {
-                n,
-                k,
-                psi_sums: bag.f64s("nac.enac.psi_sums", &[m, n])?,
-                returns: bag.f64s("nac.enac.returns", &[m])?,
-                extra: bag.f64s("nac.enac.extra", &[m, k])?,
-                open_valid: valid.iter().map(|&v| v != 0).collect(),
-                open_psi: bag.f64s("nac.enac.open_psi", &[envs, n])?,
-                open_return: bag.f64s("nac.enac.open_return", &[envs])?,
-                open_discount: bag.f64s("nac.enac.open_discount", &[envs])?,
-                open_extra: bag.f64s("nac.enac.open_extra", &[envs, k])?,
-            });
+        let lstdq = self.lstdq.as_ref().filter(|l| l.holds_data());
+        if w.has("nac.lstdq.a", lstdq.is_some()) {
+            let m = self.basis.as_ref().map_or(0, |b| b.dim());
+            let n = agent.policy_range().len();
+            let d = m + n;
+            let (mut a, mut b, mut z, mut rows, mut since, mut hist) = match lstdq {
+                Some(l) => (
+                    l.acc.a_flat(),
+                    l.acc.b().to_vec(),
+                    l.traces.clone(),
+                    l.acc.rows(),
+                    l.since_update,
+                    l.angle.history().flatten().copied().collect(),
+                ),
+                None => Default::default(),
+            };
+            w.f64s("nac.lstdq.a", &[Is(d), Is(d)], &mut a)?;
+            w.f64s("nac.lstdq.b", &[Is(d)], &mut b)?;
+            w.f64s("nac.lstdq.z", &[Is(self.envs), Is(d)], &mut z)?;
+            w.count("nac.lstdq.rows", &mut rows)?;
+            w.count("nac.lstdq.since_update", &mut since)?;
+            w.f64s("nac.lstdq.angle_history", &[Free, Is(n)], &mut hist)?;
+            if w.is_loading() {
+                let l = &self.cfg.lstdq;
+                let mut angle =
+                    AngleTest::new(l.angle_deg, l.angle_window).map_err(|e| bad(w, e))?;
+                for h in hist.chunks_exact(n.max(1)) {
+                    angle.push(h);
+                }
+                let acc = super::lstdq::LstdQ::from_flat(m, n, &a, &b, &vec![0.0; d], rows)
+                    .map_err(|e| bad(w, e))?;
+                self.lstdq = Some(LstdqState {
+                    acc,
+                    traces: z,
+                    angle,
+                    since_update: since,
+                });
+            }
+        }
+        let envs = self.envs;
+        if w.has("nac.enac.psi_sums", self.enac.is_some()) {
+            let n = agent.policy_range().len();
+            let e = self.enac.get_or_insert_with(|| EnacState::new(n, 0, envs));
+            let mut valid: Vec<u64> = e.open_valid.iter().map(|&v| u64::from(v)).collect();
+            w.f64s("nac.enac.psi_sums", &[Free, Is(n)], &mut e.psi_sums)?;
+            let m = e.psi_sums.len() / n.max(1);
+            w.f64s("nac.enac.returns", &[Is(m)], &mut e.returns)?;
+            w.f64s("nac.enac.open_extra", &[Is(envs), Free], &mut e.open_extra)?;
+            e.k = e.open_extra.len() / envs.max(1);
+            w.f64s("nac.enac.extra", &[Is(m), Is(e.k)], &mut e.extra)?;
+            w.u64s("nac.enac.open_valid", &[Is(envs)], &mut valid)?;
+            w.f64s("nac.enac.open_psi", &[Is(envs), Is(n)], &mut e.open_psi)?;
+            w.f64s("nac.enac.open_return", &[Is(envs)], &mut e.open_return)?;
+            w.f64s("nac.enac.open_discount", &[Is(envs)], &mut e.open_discount)?;
+            e.open_valid = valid.iter().map(|&v| v != 0).collect();
         }
         Ok(())
     }

@@ -12,6 +12,9 @@ use std::path::{Path, PathBuf};
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 
+mod walk;
+pub(crate) use walk::{Dim, Walk};
+
 /// The `format` metadata value that marks a walker checkpoint.
 pub const FORMAT: &str = "walker-checkpoint";
 /// Bumped whenever the set or meaning of tensors changes.
