@@ -9,7 +9,6 @@ use serde::Serialize;
 
 use crate::algo::agent::{ActScratch, Agent};
 use crate::algo::rollout::{Collector, Rollout};
-use crate::algo::Learner;
 use crate::config::{Config, Overrides, DEFAULT_CONFIG, DEFAULT_CONFIG_NAME};
 use crate::env::normalize::ObsNormalizer;
 use crate::env::{load_model, EnvPool, EnvSpec};
@@ -93,13 +92,13 @@ pub fn run(
             reps += 100;
         }
         let act = (reps * n as u64) as f64 / start.elapsed().as_secs_f64();
-        let mut learner = Learner::new(&plan, agent.params.len());
+        let mut learner = crate::algo::learner(&plan, agent.params.len());
         let rewards = rollout.rewards.clone();
         let mut times = Vec::new();
         let start = Instant::now();
         while times.len() < 3 || (start.elapsed() < budget / 5 && times.len() < 50) {
             let t = Instant::now();
-            learner.update(&mut agent, &rollout, &rewards, 0.0, &plan);
+            learner.update(&mut agent, &rollout, &rewards, 0.0);
             times.push(t.elapsed().as_secs_f64());
         }
         times.sort_by(f64::total_cmp);

@@ -177,6 +177,9 @@ fn train_command(a: TrainArgs) -> anyhow::Result<()> {
         last.map_or(f64::NAN, |r| r.return_mean),
         summary.final_checkpoint.display()
     );
+    if let Some(line) = &summary.learner_summary {
+        eprintln!("note: {line}");
+    }
     eprintln!(
         "evaluate it with: walker eval {}",
         summary.final_checkpoint.display()

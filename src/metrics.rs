@@ -5,7 +5,42 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 
-/// One row of `metrics.csv`, one per update.
+/// The columns a learner writes after the shared ones: a struct of f64 fields, each a
+/// `metrics.csv` column of the same name. Declare one with [`learner_columns!`].
+pub(crate) trait Columns {
+    /// Column names, in order.
+    const NAMES: &'static [&'static str];
+    /// The values, in the order of [`Columns::NAMES`].
+    fn values(&self) -> Vec<f64>;
+}
+
+/// Declares a learner's metrics struct: every field an `f64` column named after it, NaN by
+/// default (a value the update did not compute), with [`Columns`] implemented from the one
+/// field list.
+macro_rules! learner_columns {
+    ($(#[$m:meta])* $vis:vis struct $name:ident { $($(#[$fm:meta])* $field:ident),* $(,)? }) => {
+        $(#[$m])*
+        #[derive(Clone, Copy, Debug, PartialEq)]
+        $vis struct $name {
+            $($(#[$fm])* pub(crate) $field: f64,)*
+        }
+        impl Default for $name {
+            fn default() -> Self {
+                $name { $($field: f64::NAN,)* }
+            }
+        }
+        impl $crate::metrics::Columns for $name {
+            const NAMES: &'static [&'static str] = &[$(stringify!($field)),*];
+            fn values(&self) -> Vec<f64> {
+                vec![$(self.$field),*]
+            }
+        }
+    };
+}
+pub(crate) use learner_columns;
+
+/// One row of `metrics.csv`, one per update: the columns every learner shares, with the
+/// learner's own columns between the returns and the timings.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MetricsRow {
     pub update: u64,
@@ -18,15 +53,8 @@ pub struct MetricsRow {
     pub return_min: f64,
     pub return_max: f64,
     pub length_mean: f64,
-    pub policy_loss: f64,
-    pub value_loss: f64,
-    pub entropy: f64,
-    pub approx_kl: f64,
-    pub clip_frac: f64,
-    pub explained_variance: f64,
-    pub grad_norm: f64,
-    pub lr: f64,
-    pub log_std_mean: f64,
+    /// The learner's columns, in the order of its [`Columns::NAMES`].
+    pub learner: Vec<f64>,
     /// Episodes ended by a diverging simulation so far.
     pub diverged: u64,
     /// Env steps per second over this update (collection and learning).
@@ -37,16 +65,29 @@ pub struct MetricsRow {
     pub learn_seconds: f64,
 }
 
-/// The CSV header, in column order.
-pub const HEADER: &str =
-    "update,env_steps,wall_seconds,episodes,return_mean,return_min,return_max,\
-length_mean,policy_loss,value_loss,entropy,approx_kl,clip_frac,explained_variance,grad_norm,lr,\
-log_std_mean,diverged,steps_per_s,sim_seconds,learn_seconds";
+/// The shared columns before the learner's.
+const LEADING: &str =
+    "update,env_steps,wall_seconds,episodes,return_mean,return_min,return_max,length_mean";
+/// The shared columns after the learner's.
+const TRAILING: &str = "diverged,steps_per_s,sim_seconds,learn_seconds";
+
+/// The CSV header for a learner with the columns `learner`.
+pub fn header(learner: &[&str]) -> String {
+    let mut h = LEADING.to_string();
+    for c in learner {
+        h.push(',');
+        h.push_str(c);
+    }
+    h.push(',');
+    h.push_str(TRAILING);
+    h
+}
 
 impl MetricsRow {
     pub fn to_csv(&self) -> String {
-        format!(
-            "{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.1},{:.4},{:.4}",
+        use std::fmt::Write;
+        let mut line = format!(
+            "{},{},{:.3},{},{},{},{},{}",
             self.update,
             self.env_steps,
             self.wall_seconds,
@@ -55,20 +96,17 @@ impl MetricsRow {
             self.return_min,
             self.return_max,
             self.length_mean,
-            self.policy_loss,
-            self.value_loss,
-            self.entropy,
-            self.approx_kl,
-            self.clip_frac,
-            self.explained_variance,
-            self.grad_norm,
-            self.lr,
-            self.log_std_mean,
-            self.diverged,
-            self.steps_per_s,
-            self.sim_seconds,
-            self.learn_seconds
+        );
+        for v in &self.learner {
+            write!(line, ",{v}").expect("writing to a String");
+        }
+        write!(
+            line,
+            ",{},{:.1},{:.4},{:.4}",
+            self.diverged, self.steps_per_s, self.sim_seconds, self.learn_seconds
         )
+        .expect("writing to a String");
+        line
     }
 }
 
@@ -83,10 +121,16 @@ pub struct MetricsWriter {
 impl MetricsWriter {
     /// Opens (or creates) the run's metrics. On resume, rows after `keep_through` are dropped:
     /// they were written after the checkpoint and will be produced again.
-    pub fn open(run_dir: &Path, title: &str, keep_through: Option<u64>) -> std::io::Result<Self> {
+    /// `columns` are the learner's own (see [`header`]).
+    pub fn open(
+        run_dir: &Path,
+        title: &str,
+        columns: &[&str],
+        keep_through: Option<u64>,
+    ) -> std::io::Result<Self> {
         let csv = run_dir.join("metrics.csv");
         let mut curve = Vec::new();
-        let mut lines = vec![HEADER.to_string()];
+        let mut lines = vec![header(columns)];
         if let (Some(keep), Ok(text)) = (keep_through, std::fs::read_to_string(&csv)) {
             for line in text.lines().skip(1) {
                 let mut cols = line.split(',');

@@ -39,4 +39,13 @@ impl Reporter for ProgressReporter {
                 .set_message(format!("return {:8.1}", row.return_mean));
         }
     }
+
+    fn warn(&mut self, message: &str) {
+        // Above the bar when it draws; straight to stderr when it is hidden.
+        if self.bar.is_hidden() {
+            eprintln!("{message}");
+        } else {
+            self.bar.println(message);
+        }
+    }
 }

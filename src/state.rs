@@ -8,8 +8,7 @@ use std::collections::VecDeque;
 
 use crate::algo::agent::Agent;
 use crate::algo::rollout::Collector;
-use crate::algo::Learner;
-use crate::algo::UpdateStats;
+use crate::algo::{Learner, Update};
 use crate::checkpoint::{CheckpointError, Dim::Free, Dim::Is, Walk};
 use crate::config::Plan;
 use crate::env::normalize::{ObsNormalizer, RewardScaler};
@@ -42,9 +41,9 @@ impl Default for Counters {
 }
 
 /// The learner's whole state.
-pub struct TrainState {
+pub(crate) struct TrainState {
     pub agent: Agent,
-    pub learner: Learner,
+    pub learner: Box<dyn Learner>,
     pub obs_norm: ObsNormalizer,
     pub reward_scaler: RewardScaler,
     pub collector: Collector,
@@ -104,7 +103,7 @@ impl TrainState {
     }
 
     /// The metrics row after an update.
-    pub fn metrics_row(&self, s: &UpdateStats, batch: usize, sim: f64, learn: f64) -> MetricsRow {
+    pub fn metrics_row(&self, u: &Update, batch: usize, sim: f64, learn: f64) -> MetricsRow {
         let c = &self.counters;
         let k = self.recent.len() as f64;
         let (mut mean, mut min, mut max, mut len) = (f64::NAN, f64::NAN, f64::NAN, f64::NAN);
@@ -131,15 +130,7 @@ impl TrainState {
             return_min: min,
             return_max: max,
             length_mean: len,
-            policy_loss: s.policy_loss,
-            value_loss: s.value_loss,
-            entropy: s.entropy,
-            approx_kl: s.approx_kl,
-            clip_frac: s.clip_frac,
-            explained_variance: s.explained_variance,
-            grad_norm: s.grad_norm,
-            lr: s.lr,
-            log_std_mean: s.log_std_mean,
+            learner: u.metrics.clone(),
             diverged: c.diverged,
             steps_per_s: batch as f64 / (sim + learn),
             sim_seconds: sim,

@@ -9,7 +9,6 @@ use anyhow::Context;
 
 use crate::algo::agent::Agent;
 use crate::algo::rollout::{Collector, Rollout};
-use crate::algo::Learner;
 use crate::checkpoint::{TensorBag, Walk};
 use crate::config::Plan;
 use crate::env::normalize::{ObsNormalizer, RewardScaler};
@@ -21,12 +20,40 @@ use crate::state::{Counters, TrainState};
 /// Hears about each finished update (the CLI's progress bar; tests collect rows).
 pub trait Reporter {
     fn update(&mut self, row: &MetricsRow, plan: &Plan);
+    /// A line the user should read (a learner's failure), already rate-limited.
+    fn warn(&mut self, message: &str);
 }
 
 /// A reporter that does nothing.
 pub struct Silent;
 impl Reporter for Silent {
     fn update(&mut self, _: &MetricsRow, _: &Plan) {}
+    fn warn(&mut self, _: &str) {}
+}
+
+/// Passes on a learner's warnings at a readable rate: every one of the first
+/// [`Warnings::FIRST`], then one in [`Warnings::EVERY`], each with its update number.
+#[derive(Default)]
+struct Warnings {
+    seen: u64,
+}
+
+impl Warnings {
+    const FIRST: u64 = 3;
+    const EVERY: u64 = 10;
+
+    fn pass(&mut self, update: u64, message: &str, reporter: &mut dyn Reporter) {
+        self.seen += 1;
+        let n = self.seen;
+        if n <= Self::FIRST || n.is_multiple_of(Self::EVERY) {
+            let more = if n == Self::FIRST {
+                format!(" (further warnings: one in {})", Self::EVERY)
+            } else {
+                String::new()
+            };
+            reporter.warn(&format!("warning: update {update}: {message}{more}"));
+        }
+    }
 }
 
 /// How a training run ended.
@@ -35,6 +62,8 @@ pub struct TrainSummary {
     pub run_dir: PathBuf,
     pub final_checkpoint: PathBuf,
     pub rows: Vec<MetricsRow>,
+    /// The learner's end-of-run summary, if it has one (NAC: failed solves).
+    pub learner_summary: Option<String>,
 }
 
 /// Paths inside a run directory.
@@ -66,7 +95,7 @@ pub fn run(
         let (od, ad) = (pool.obs_dim(), pool.act_dim());
         let agent = Agent::new(&cfg.policy, od, ad, seed);
         let mut st = TrainState {
-            learner: Learner::new(plan, agent.params.len()),
+            learner: crate::algo::learner(plan, agent.params.len()),
             agent,
             obs_norm: ObsNormalizer::new(od),
             reward_scaler: RewardScaler::new(n, plan.gamma),
@@ -79,9 +108,11 @@ pub fn run(
             st.walk(&mut Walk::loading(bag), plan, &mut envs)?;
             pool.restore(&envs)?;
         }
-        let mut metrics =
-            MetricsWriter::open(&run_dir, &cfg.run.name, resume.map(|_| st.counters.update))
-                .with_context(|| format!("cannot write metrics in {}", run_dir.display()))?;
+        let columns = st.learner.columns();
+        let keep = resume.map(|_| st.counters.update);
+        let mut metrics = MetricsWriter::open(&run_dir, &cfg.run.name, columns, keep)
+            .with_context(|| format!("cannot write metrics in {}", run_dir.display()))?;
+        let mut warnings = Warnings::default();
         let mut rows = Vec::new();
         let mut rollout = Rollout::default();
         let (mut scaled, mut dones) = (Vec::new(), Vec::new());
@@ -122,9 +153,9 @@ pub fn run(
                 scaled.copy_from_slice(&rollout.rewards);
             }
             let progress = st.counters.update as f64 / plan.updates as f64;
-            let stats = st
+            let update = st
                 .learner
-                .update(&mut st.agent, &rollout, &scaled, progress, plan);
+                .update(&mut st.agent, &rollout, &scaled, progress);
             let learn_seconds = t1.elapsed().as_secs_f64();
 
             // report
@@ -140,7 +171,10 @@ pub fn run(
                     st.recent.pop_front();
                 }
             }
-            let row = st.metrics_row(&stats, len, sim_seconds, learn_seconds);
+            if let Some(w) = &update.warning {
+                warnings.pass(st.counters.update, w, reporter);
+            }
+            let row = st.metrics_row(&update, len, sim_seconds, learn_seconds);
             let done = st.counters.update == plan.updates;
             metrics.push(&row, done)?;
             reporter.update(&row, plan);
@@ -163,6 +197,7 @@ pub fn run(
             run_dir: run_dir.clone(),
             final_checkpoint,
             rows,
+            learner_summary: st.learner.summary(),
         })
     })
 }
@@ -180,4 +215,39 @@ fn save(
     let path = dir.join(format!("{name}.safetensors"));
     bag.save(&path)?;
     Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Collects warnings.
+    #[derive(Default)]
+    struct Lines(Vec<String>);
+    impl Reporter for Lines {
+        fn update(&mut self, _: &MetricsRow, _: &Plan) {}
+        fn warn(&mut self, message: &str) {
+            self.0.push(message.to_string());
+        }
+    }
+
+    /// Of 25 warnings the first three pass, the third saying what comes next, then every
+    /// tenth; each names its update.
+    #[test]
+    fn warnings_are_rate_limited() {
+        let (mut w, mut lines) = (Warnings::default(), Lines::default());
+        for update in 1..=25 {
+            w.pass(update * 2, "solve failed", &mut lines);
+        }
+        assert_eq!(
+            lines.0,
+            [
+                "warning: update 2: solve failed",
+                "warning: update 4: solve failed",
+                "warning: update 6: solve failed (further warnings: one in 10)",
+                "warning: update 20: solve failed",
+                "warning: update 40: solve failed",
+            ]
+        );
+    }
 }

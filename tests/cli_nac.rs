@@ -105,12 +105,12 @@ fn nac_cg_trains_steps_to_its_kl_target_and_evaluates() {
     assert!(cfg.contains("[nac]") && cfg.contains("[nac.cg]") && !cfg.contains("[ppo]"));
     // α = sqrt(2δ/wᵀ(F+ρI)w) with δ = 0.002: the exact mean KL of each step is δ up to the
     // quadratic model's error (measured 1-4% here; 15% allowed).
-    let kl = column(&w, "approx_kl");
+    let kl = column(&w, "kl");
     assert_eq!(kl.len(), 4);
     for k in &kl {
         assert!((k - 0.002).abs() < 0.15 * 0.002, "KL {k} vs target 0.002");
     }
-    assert!(column(&w, "lr").iter().all(|&a| a > 0.0));
+    assert!(column(&w, "step_size").iter().all(|&a| a > 0.0));
     assert!(column(&w, "value_loss").iter().all(|v| v.is_finite()));
     let (_, out, _) = w
         .again(&["eval", "runs/tiny/checkpoints/final.safetensors", "-n", "2"])
@@ -129,7 +129,7 @@ fn nac_cg_options_train() {
         )
         + "[nac.basis]\nkind = \"quadratic\"\n";
     let w = train(&cfg, &[]);
-    let kl = column(&w, "approx_kl");
+    let kl = column(&w, "kl");
     // Backtracking keeps every step within 1.5 δ (or at the last halving).
     assert!(kl.iter().all(|&k| k > 0.0 && k <= 1.5 * 0.05), "{kl:?}");
     assert!(column(&w, "explained_variance")
@@ -140,7 +140,7 @@ fn nac_cg_options_train() {
 #[test]
 fn nac_lstd_trains_the_linear_policy() {
     let w = train(TINY_LSTD, &[]);
-    let kl = column(&w, "approx_kl");
+    let kl = column(&w, "kl");
     assert_eq!(kl.len(), 4);
     for k in &kl {
         assert!((k - 0.002).abs() < 0.15 * 0.002, "KL {k} vs target 0.002");
@@ -156,6 +156,62 @@ fn nac_lstd_trains_the_linear_policy() {
     assert!(names.contains(&"nac.basis.projections"));
 }
 
+/// eNAC with constant start features (no reset noise, so every φ(x₀) is the same and its
+/// columns repeat the constant one): every solve is singular. That is not hidden: each failure
+/// prints a warning naming its update, the actor stays where it was (step size 0), the
+/// `solve_failures` column counts them and the run's last lines say how many.
+const SINGULAR_EPISODIC: &str = r#"
+algo = "nac"
+[run]
+name = "tiny"
+seed = 5
+total_steps = 8192
+envs = 4
+threads = 1
+return_window = 5
+[env]
+reset_noise_scale = 0.0
+[policy]
+kind = "linear"
+[nac]
+variant = "episodic"
+steps_per_env = 256
+[nac.episodic]
+episodes = 140
+start_features = true
+[nac.basis]
+kind = "linear"
+time_features = false
+"#;
+
+#[test]
+fn nac_failed_solves_are_visible() {
+    let (w, _, err) = Walker::new(&["train", "--config", "c.toml"])
+        .file("c.toml", SINGULAR_EPISODIC)
+        .status(0);
+    let failures = column(&w, "solve_failures");
+    assert!(column(&w, "step_size").iter().all(|&a| a == 0.0));
+    let warnings: Vec<&str> = err.lines().filter(|l| l.starts_with("warning:")).collect();
+    // One warning per update whose count went up, naming that update.
+    let failed: Vec<String> = (0..failures.len())
+        .filter(|&i| failures[i] > if i == 0 { 0.0 } else { failures[i - 1] })
+        .map(|i| format!("warning: update {}: ", i + 1))
+        .collect();
+    assert!(!failed.is_empty(), "{err}");
+    assert_eq!(warnings.len(), failed.len(), "{err}");
+    for (line, start) in warnings.iter().zip(&failed) {
+        assert!(
+            line.starts_with(start.as_str()) && line.contains("singular"),
+            "{line}"
+        );
+    }
+    let total = failures.last().copied().unwrap();
+    assert!(
+        err.contains(&format!("note: {total} NAC updates failed to solve")),
+        "{err}"
+    );
+}
+
 /// The angle test moves the actor only when successive estimates agree or at the cap.
 #[test]
 fn nac_lstd_angle_updates_wait_for_agreement_or_the_cap() {
@@ -165,7 +221,7 @@ fn nac_lstd_angle_updates_wait_for_agreement_or_the_cap() {
          max_steps_between_updates = 512\n[nac.basis]",
     );
     let w = train(&cfg, &[]);
-    let lr = column(&w, "lr");
+    let lr = column(&w, "step_size");
     // 1° is strict: the cap (every second rollout of 256 steps) decides.
     assert_eq!(lr.len(), 4);
     assert!(
@@ -177,8 +233,8 @@ fn nac_lstd_angle_updates_wait_for_agreement_or_the_cap() {
 #[test]
 fn nac_episodic_collects_episodes_then_steps() {
     let w = train(TINY_EPISODIC, &[]);
-    let lr = column(&w, "lr");
-    let kl = column(&w, "approx_kl");
+    let lr = column(&w, "step_size");
+    let kl = column(&w, "kl");
     assert_eq!(lr.len(), 8);
     // Until 120 episodes are in, the actor waits; then it steps by its KL rule.
     assert_eq!(lr[0], 0.0);

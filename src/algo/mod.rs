@@ -11,67 +11,63 @@ pub mod value;
 
 use crate::checkpoint::{CheckpointError, Walk};
 use crate::config::{Algo, Plan};
+use crate::metrics::Columns;
 use agent::Agent;
 use nac::Nac;
 use ppo::Ppo;
 use rollout::Rollout;
 
-/// The pluggable update step of the one training loop.
-pub enum Learner {
-    Ppo(Box<Ppo>),
-    Nac(Box<Nac>),
-}
-
-impl Learner {
-    /// The learner the plan asks for, for an agent with `n_params` parameters.
-    pub fn new(plan: &Plan, n_params: usize) -> Learner {
-        let cfg = &plan.config;
-        match cfg.algo {
-            Algo::Ppo => Learner::Ppo(Box::new(Ppo::new(
-                &cfg.ppo,
-                n_params,
-                cfg.run.seed,
-                plan.threads,
-            ))),
-            Algo::Nac => Learner::Nac(Box::new(Nac::new(plan))),
-        }
-    }
-
-    /// The name written to checkpoints' `algo` metadata.
-    pub fn name(&self) -> &'static str {
-        match self {
-            Learner::Ppo(_) => "ppo",
-            Learner::Nac(_) => "nac",
-        }
-    }
-
+/// The pluggable update step of the one training loop. A learner owns its config section
+/// (see [`crate::config`]), its metrics columns, its checkpoint state and its update.
+pub(crate) trait Learner: Send {
     /// One update from a rollout. `rewards` `[T·N]` are the (possibly scaled) rewards to learn
     /// from; `progress` is the fraction of the run's updates already done.
-    pub fn update(
-        &mut self,
-        agent: &mut Agent,
-        r: &Rollout,
-        rewards: &[f64],
-        progress: f64,
-        plan: &Plan,
-    ) -> UpdateStats {
-        match self {
-            Learner::Ppo(p) => p.learn(agent, r, rewards, progress, plan.minibatch),
-            Learner::Nac(n) => n.learn(agent, r, rewards),
-        }
-    }
+    fn update(&mut self, agent: &mut Agent, r: &Rollout, rewards: &[f64], progress: f64) -> Update;
+
+    /// The names of the `metrics.csv` columns that [`Update::metrics`] fills, in order.
+    fn columns(&self) -> &'static [&'static str];
 
     /// The learner's own state (optimiser, random streams, statistics) in a checkpoint: saved
     /// or loaded by one walk over its fields.
-    pub(crate) fn walk(&mut self, w: &mut Walk<'_>, agent: &Agent) -> Result<(), CheckpointError> {
-        match self {
-            Learner::Ppo(p) => p.walk(w, agent),
-            Learner::Nac(n) => n.walk(w, agent),
+    fn walk(&mut self, w: &mut Walk<'_>, agent: &Agent) -> Result<(), CheckpointError>;
+
+    /// A line for the end-of-run summary, if the learner has something to say.
+    fn summary(&self) -> Option<String> {
+        None
+    }
+}
+
+/// What one update reports.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Update {
+    /// One value per column of [`Learner::columns`].
+    pub(crate) metrics: Vec<f64>,
+    /// A failure the user should hear about (the update went on without it), or `None`.
+    pub(crate) warning: Option<String>,
+}
+
+impl Update {
+    /// The columns of `stats`, with no warning.
+    pub(crate) fn of(stats: &impl Columns) -> Update {
+        Update {
+            metrics: stats.values(),
+            warning: None,
         }
     }
 }
 
-/// What one update reports. Fields that an algorithm does not compute are NaN.
+/// The learner the plan asks for, for an agent with `n_params` parameters.
+pub(crate) fn learner(plan: &Plan, n_params: usize) -> Box<dyn Learner> {
+    let cfg = &plan.config;
+    match cfg.algo {
+        Algo::Ppo => Box::new(
+            Ppo::new(&cfg.ppo, n_params, cfg.run.seed, plan.threads).with_minibatch(plan.minibatch),
+        ),
+        Algo::Nac => Box::new(Nac::new(plan)),
+    }
+}
+
+/// What PPO's update computes. Fields that it does not compute are NaN.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct UpdateStats {
     pub policy_loss: f64,

@@ -25,7 +25,8 @@ use super::gae::gae;
 use super::ppo_loss::{clipped_surrogate, explained_variance, normalize_advantages};
 use super::rollout::Rollout;
 use super::value::{ValueLoss, ValueOut, ValueSide};
-use super::UpdateStats;
+use super::{Learner, Update, UpdateStats};
+use crate::metrics::{learner_columns, Columns};
 
 /// PPO's state between updates: the optimiser and the minibatch shuffle stream.
 pub struct Ppo {
@@ -33,6 +34,8 @@ pub struct Ppo {
     pub adam: AdamState,
     pub shuffle: Rng,
     threads: usize,
+    /// Samples per minibatch.
+    minibatch: usize,
     order: Vec<usize>,
     adv: Vec<f64>,
     ret: Vec<f64>,
@@ -82,10 +85,16 @@ impl Ppo {
             adam: AdamState::new(n_params),
             shuffle: Rng::new(seed, Stream::Shuffle, 0),
             threads: threads.max(1),
+            minibatch: 1,
             order: Vec::new(),
             adv: Vec::new(),
             ret: Vec::new(),
         }
+    }
+
+    /// The same learner with `minibatch` samples per minibatch.
+    pub fn with_minibatch(self, minibatch: usize) -> Ppo {
+        Ppo { minibatch, ..self }
     }
 
     /// GAE on `rewards`, then [`Ppo::update`] at the annealed learning rate.
@@ -391,6 +400,55 @@ impl Sums {
             grad_norm: self.grad_norm / n,
             ..UpdateStats::default()
         }
+    }
+}
+
+learner_columns! {
+    /// PPO's columns of `metrics.csv`: means over the update's minibatches unless noted.
+    pub(crate) struct PpoStats {
+        /// The clipped surrogate loss (eq. 7, negated: lower is better).
+        policy_loss,
+        /// The value loss (clipped when `clip_value`), before `vf_coef`.
+        value_loss,
+        /// The Gaussian policy's entropy after each minibatch step.
+        entropy,
+        /// The k3 estimate of KL(acting policy ‖ updated policy).
+        approx_kl,
+        /// The fraction of samples whose probability ratio left [1 − ε, 1 + ε].
+        clip_frac,
+        /// Of the value predictions for the λ-returns, over the batch, before the update.
+        explained_variance,
+        /// The global gradient norm (policy and value) before clipping.
+        grad_norm,
+        /// The learning rate of this update (annealed).
+        lr,
+        /// The mean log standard deviation after the update.
+        log_std_mean,
+    }
+}
+
+impl Learner for Ppo {
+    fn update(&mut self, agent: &mut Agent, r: &Rollout, rewards: &[f64], progress: f64) -> Update {
+        let s = self.learn(agent, r, rewards, progress, self.minibatch);
+        Update::of(&PpoStats {
+            policy_loss: s.policy_loss,
+            value_loss: s.value_loss,
+            entropy: s.entropy,
+            approx_kl: s.approx_kl,
+            clip_frac: s.clip_frac,
+            explained_variance: s.explained_variance,
+            grad_norm: s.grad_norm,
+            lr: s.lr,
+            log_std_mean: s.log_std_mean,
+        })
+    }
+
+    fn columns(&self) -> &'static [&'static str] {
+        PpoStats::NAMES
+    }
+
+    fn walk(&mut self, w: &mut Walk<'_>, agent: &Agent) -> Result<(), CheckpointError> {
+        Ppo::walk(self, w, agent)
     }
 }
 

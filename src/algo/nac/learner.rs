@@ -13,8 +13,9 @@
 //! - `variant = "episodic"`: eNAC, the regression of discounted episode returns on summed scores,
 //!   once enough complete episodes have been collected (§4).
 //!
-//! A solve that fails (a singular system, a broken curvature) skips the actor step; the metrics
-//! show it as a zero step size (`lr = 0`).
+//! A solve that fails (a singular system, a broken curvature) skips the actor step: the update
+//! reports it as a warning, the metrics show a zero step size and count it in
+//! `solve_failures`, and the end-of-run summary says how many there were.
 
 use faer::MatRef;
 
@@ -40,7 +41,8 @@ use crate::algo::gae::gae;
 use crate::algo::ppo_loss::{explained_variance, normalize_advantages};
 use crate::algo::rollout::Rollout;
 use crate::algo::value::{fit, FitOptions, ValueLoss, ValueSide};
-use crate::algo::UpdateStats;
+use crate::algo::{Learner, Update};
+use crate::metrics::{learner_columns, Columns};
 
 /// NAC's state between updates.
 #[derive(Clone, Debug)]
@@ -62,6 +64,72 @@ pub struct Nac {
     pub basis: Option<Basis>,
     pub lstdq: Option<LstdqState>,
     pub enac: Option<EnacState>,
+    /// Updates whose solve failed, over the whole run (checkpointed).
+    solve_failures: u64,
+}
+
+learner_columns! {
+    /// NAC's columns of `metrics.csv`. A column a variant does not compute is NaN.
+    pub(crate) struct NacStats {
+        /// α of the actor step; 0 when the actor did not move (eNAC waiting for episodes, the
+        /// angle test not yet agreeing, or a failed solve).
+        step_size,
+        /// The exact mean KL between the policy before and after the step (0 without a step).
+        kl,
+        /// NAC-CG: the predicted surrogate gain α ĝᵀw.
+        predicted_gain,
+        /// NAC-CG: conjugate-gradient iterations of the solve.
+        cg_iters,
+        /// NAC-CG: ‖ĝ‖, the norm of the vanilla policy gradient.
+        grad_norm,
+        /// ‖w‖, the norm of the natural gradient the step followed.
+        natural_grad_norm,
+        /// NAC-CG with the MLP critic: the value network's mean minibatch loss.
+        value_loss,
+        /// NAC-CG: explained variance of the critic's values for the λ-returns.
+        explained_variance,
+        /// eNAC: the RMS residual of the regression of returns on summed scores.
+        enac_residual,
+        /// The Gaussian policy's entropy after the update.
+        entropy,
+        /// The mean log standard deviation after the update.
+        log_std_mean,
+        /// Updates whose solve failed so far; each left the actor where it was.
+        solve_failures,
+    }
+}
+
+impl Learner for Nac {
+    fn update(&mut self, agent: &mut Agent, r: &Rollout, rewards: &[f64], _: f64) -> Update {
+        let (stats, failure) = self.learn(agent, r, rewards);
+        Update {
+            metrics: stats.values(),
+            warning: failure.map(|e| {
+                format!(
+                    "the NAC solve failed ({e}); the actor did not move ({} failed so far)",
+                    self.solve_failures
+                )
+            }),
+        }
+    }
+
+    fn columns(&self) -> &'static [&'static str] {
+        NacStats::NAMES
+    }
+
+    fn walk(&mut self, w: &mut Walk<'_>, agent: &Agent) -> Result<(), CheckpointError> {
+        Nac::walk(self, w, agent)
+    }
+
+    fn summary(&self) -> Option<String> {
+        (self.solve_failures > 0).then(|| {
+            format!(
+                "{} NAC updates failed to solve for the natural gradient and left the actor \
+                 where it was (column solve_failures of metrics.csv)",
+                self.solve_failures
+            )
+        })
+    }
 }
 
 /// The result of one actor step.
@@ -85,6 +153,7 @@ impl Nac {
             basis: None,
             lstdq: None,
             enac: None,
+            solve_failures: 0,
         }
     }
 
@@ -92,21 +161,39 @@ impl Nac {
         self.threads >= 2
     }
 
-    /// One update from a rollout; `rewards` `[T·N]` are the rewards to learn from.
-    pub fn learn(&mut self, agent: &mut Agent, r: &Rollout, rewards: &[f64]) -> UpdateStats {
+    /// One update from a rollout; `rewards` `[T·N]` are the rewards to learn from. A solve
+    /// that failed is returned beside the stats: the actor stayed where it was.
+    pub(crate) fn learn(
+        &mut self,
+        agent: &mut Agent,
+        r: &Rollout,
+        rewards: &[f64],
+    ) -> (NacStats, Option<NacError>) {
         let value_len = agent.value.param_range().len();
         if self.value_adam.m.len() != value_len {
             self.value_adam = AdamState::new(value_len);
         }
-        let mut stats = match self.cfg.variant {
-            NacVariant::Cg => self.learn_cg(agent, r, rewards),
-            NacVariant::Lstd => self.learn_lstd(agent, r, rewards),
-            NacVariant::Episodic => self.learn_episodic(agent, r, rewards),
+        let mut stats = NacStats {
+            step_size: 0.0,
+            kl: 0.0,
+            ..NacStats::default()
+        };
+        let outcome = match self.cfg.variant {
+            NacVariant::Cg => self.learn_cg(agent, r, rewards, &mut stats),
+            NacVariant::Lstd => self.learn_lstd(agent, r, rewards, &mut stats),
+            NacVariant::Episodic => self.learn_episodic(agent, r, rewards, &mut stats),
         };
         crate::nn::clear_upper_simd_state();
+        let failure = outcome.err();
+        if failure.is_some() {
+            // A failed solve leaves the actor where it was.
+            (stats.step_size, stats.kl) = (0.0, 0.0);
+            self.solve_failures += 1;
+        }
+        stats.solve_failures = self.solve_failures as f64;
         stats.entropy = gaussian::entropy(agent.log_std());
         stats.log_std_mean = agent.log_std().iter().sum::<f64>() / agent.act_dim() as f64;
-        stats
+        (stats, failure)
     }
 
     fn step_rule(&self) -> StepRule {
@@ -192,22 +279,20 @@ impl Nac {
     // ---------------------------------------------------------------------------------------
     // NAC-CG
 
-    fn learn_cg(&mut self, agent: &mut Agent, r: &Rollout, rewards: &[f64]) -> UpdateStats {
+    fn learn_cg(
+        &mut self,
+        agent: &mut Agent,
+        r: &Rollout,
+        rewards: &[f64],
+        stats: &mut NacStats,
+    ) -> Result<(), NacError> {
         let len = r.len();
         let c = self.cfg.cg.clone();
         let gamma = self.cfg.gamma;
-        let mut stats = UpdateStats::default();
         // critic
         let lstd_values = match c.critic {
             CriticKind::Mlp => None,
-            CriticKind::Lstd => match self.lstd_values(agent, r, rewards) {
-                Ok(v) => Some(v),
-                Err(_) => {
-                    stats.lr = 0.0;
-                    stats.epochs = 0;
-                    return stats;
-                }
-            },
+            CriticKind::Lstd => Some(self.lstd_values(agent, r, rewards)?),
         };
         let (values, next_values) = match &lstd_values {
             Some((v, nv)) => (&v[..], &nv[..]),
@@ -300,24 +385,18 @@ impl Nac {
         self.value_adam = value_adam;
         self.value_rng = value_rng;
         stats.value_loss = value_loss;
-        match step {
-            Ok((s, g_norm, iters, predicted)) => {
-                stats.lr = s.alpha;
-                stats.approx_kl = s.kl;
-                stats.grad_norm = g_norm;
-                stats.epochs = iters;
-                stats.policy_loss = -predicted;
-            }
-            Err(_) => {
-                stats.lr = 0.0;
-                stats.approx_kl = 0.0;
-            }
-        }
-        stats
+        let (s, g_norm, iters, predicted, w_norm) = step?;
+        stats.step_size = s.alpha;
+        stats.kl = s.kl;
+        stats.grad_norm = g_norm;
+        stats.natural_grad_norm = w_norm;
+        stats.cg_iters = iters as f64;
+        stats.predicted_gain = predicted;
+        Ok(())
     }
 
     /// The CG natural gradient and the actor step on the policy's parameters `pp`. Returns the
-    /// step, `‖ĝ‖`, the CG iterations and the predicted surrogate gain `α ĝᵀw`.
+    /// step, `‖ĝ‖`, the CG iterations, the predicted surrogate gain `α ĝᵀw` and `‖w‖`.
     #[allow(clippy::too_many_arguments)]
     fn cg_policy_step(
         &self,
@@ -328,7 +407,7 @@ impl Nac {
         all: &[usize],
         sub: Option<&[usize]>,
         parallel: bool,
-    ) -> Result<(Step, f64, usize, f64), NacError> {
+    ) -> Result<(Step, f64, usize, f64, f64), NacError> {
         let c = &self.cfg.cg;
         let nm = mlp.param_range().end;
         let ad = mlp.n_out();
@@ -363,7 +442,8 @@ impl Nac {
         let step = self.actor_step(&mut full, &mut pp[..nm + ad], &w, wfw)?;
         let gw: f64 = g.iter().zip(&w).map(|(a, b)| a * b).sum();
         let predicted = step.alpha * gw;
-        Ok((step, g_norm, iters, predicted))
+        let w_norm = w.iter().map(|x| x * x).sum::<f64>().sqrt();
+        Ok((step, g_norm, iters, predicted, w_norm))
     }
 
     /// `critic = "lstd"`: LSTD(λ) on the basis, fitted to this rollout; returns `V(s_t)` and
@@ -400,25 +480,12 @@ impl Nac {
     // ---------------------------------------------------------------------------------------
     // NAC-LSTD-Q(λ)
 
-    fn learn_lstd(&mut self, agent: &mut Agent, r: &Rollout, rewards: &[f64]) -> UpdateStats {
-        let mut stats = UpdateStats {
-            lr: 0.0,
-            approx_kl: 0.0,
-            ..UpdateStats::default()
-        };
-        // A failed solve leaves the actor where it was (lr 0 in the metrics).
-        if self.lstd_rollout(agent, r, rewards, &mut stats).is_err() {
-            stats.lr = 0.0;
-        }
-        stats
-    }
-
-    fn lstd_rollout(
+    fn learn_lstd(
         &mut self,
         agent: &mut Agent,
         r: &Rollout,
         rewards: &[f64],
-        stats: &mut UpdateStats,
+        stats: &mut NacStats,
     ) -> Result<(), NacError> {
         let (parallel, horizon) = (self.parallel(), self.horizon);
         let l = self.cfg.lstdq.clone();
@@ -478,10 +545,9 @@ impl Nac {
             let kind = self.fisher();
             let wfw = fisher_norm_sq(|v, out| pb.fisher_product(kind, v, out), &w);
             let step = self.actor_step(&mut pb, &mut agent.params[..n], &w, wfw)?;
-            stats.lr = step.alpha;
-            stats.approx_kl = step.kl;
-            stats.epochs = 1;
-            stats.grad_norm = w.iter().map(|x| x * x).sum::<f64>().sqrt();
+            stats.step_size = step.alpha;
+            stats.kl = step.kl;
+            stats.natural_grad_norm = w.iter().map(|x| x * x).sum::<f64>().sqrt();
             let st = self.lstdq.as_mut().expect("built above");
             st.forget(l.forget)?;
             // The rest of this rollout was collected by the old policy.
@@ -493,27 +559,12 @@ impl Nac {
     // ---------------------------------------------------------------------------------------
     // eNAC
 
-    fn learn_episodic(&mut self, agent: &mut Agent, r: &Rollout, rewards: &[f64]) -> UpdateStats {
-        let mut stats = UpdateStats {
-            lr: 0.0,
-            approx_kl: 0.0,
-            ..UpdateStats::default()
-        };
-        if self
-            .episodic_rollout(agent, r, rewards, &mut stats)
-            .is_err()
-        {
-            stats.lr = 0.0;
-        }
-        stats
-    }
-
-    fn episodic_rollout(
+    fn learn_episodic(
         &mut self,
         agent: &mut Agent,
         r: &Rollout,
         rewards: &[f64],
-        stats: &mut UpdateStats,
+        stats: &mut NacStats,
     ) -> Result<(), NacError> {
         let parallel = self.parallel();
         let gamma = self.cfg.gamma;
@@ -549,7 +600,6 @@ impl Nac {
                 start_features(b, &phi, out);
             }
         });
-        stats.epochs = 0;
         if state.episodes() < e.episodes {
             return Ok(());
         }
@@ -559,11 +609,10 @@ impl Nac {
         let kind = self.fisher();
         let wfw = fisher_norm_sq(|v, out| pb.fisher_product(kind, v, out), &sol.w);
         let step = self.actor_step(&mut pb, &mut agent.params[..n], &sol.w, wfw)?;
-        stats.lr = step.alpha;
-        stats.approx_kl = step.kl;
-        stats.epochs = 1;
-        stats.grad_norm = sol.w.iter().map(|x| x * x).sum::<f64>().sqrt();
-        stats.value_loss = sol.rms_residual;
+        stats.step_size = step.alpha;
+        stats.kl = step.kl;
+        stats.natural_grad_norm = sol.w.iter().map(|x| x * x).sum::<f64>().sqrt();
+        stats.enac_residual = sol.rms_residual;
         Ok(())
     }
 
@@ -639,6 +688,10 @@ impl Nac {
                     since_update: since,
                 });
             }
+        }
+        // Checkpoints from before the failure count existed start it from 0.
+        if w.has("nac.solve_failures", true) {
+            w.count("nac.solve_failures", &mut self.solve_failures)?;
         }
         let envs = self.envs;
         if w.has("nac.enac.psi_sums", self.enac.is_some()) {
