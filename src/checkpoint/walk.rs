@@ -87,7 +87,7 @@ impl<'a> Walk<'a> {
                 Free => 1,
             })
             .product();
-        let free = if known == 0 { 0 } else { len / known };
+        let free = len.checked_div(known).unwrap_or(0);
         let dims: Vec<usize> = shape
             .iter()
             .map(|d| match d {
