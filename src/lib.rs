@@ -6,7 +6,6 @@
 
 pub mod algo;
 pub mod bench;
-pub mod bench_learning;
 pub mod checkpoint;
 pub mod cli;
 pub mod config;

@@ -244,19 +244,3 @@ fn ppo_trains_the_linear_policy() {
     assert!(!t.iter().any(|(n, _)| n == "policy.l1.weight"));
     assert!(t.iter().any(|(n, _)| n == "value.l2.weight"));
 }
-
-/// `bench_update` times one NAC update on a real batch next to its simulation.
-#[test]
-fn bench_update_times_one_update() {
-    let cfg = walker::config::Config::parse(TINY_CG, "tiny").unwrap();
-    let plan = cfg
-        .plan(&walker::config::Overrides::default(), TINY_CG, "tiny")
-        .unwrap();
-    let t = walker::algo::nac::bench::bench_update(&plan, 3).unwrap();
-    assert_eq!(t.batch, 256);
-    assert!(t.sim_seconds > 0.0 && t.update_seconds > 0.0 && t.ratio().is_finite());
-    let ppo = walker::config::Config::default()
-        .plan(&walker::config::Overrides::default(), "", "default")
-        .unwrap();
-    assert!(walker::algo::nac::bench::bench_update(&ppo, 1).is_err());
-}

@@ -22,10 +22,8 @@
 //! - [`segments`], [`lstd_variant`], [`episodic`]: the rollout cut into per-env rows with state
 //!   features, and what LSTD-Q(λ) and eNAC carry between rollouts.
 //! - [`learner`]: [`Nac`], the update step of the training loop, and its checkpoint state.
-//! - [`bench`]: the cost of one NAC update next to the simulation of its batch.
 
 pub mod basis;
-pub mod bench;
 pub mod cg;
 pub mod enac;
 pub mod episodic;

@@ -4,8 +4,8 @@ use std::time::Instant;
 
 use anyhow::Context;
 
-use super::Nac;
 use crate::algo::agent::Agent;
+use crate::algo::nac::Nac;
 use crate::algo::rollout::{Collector, Rollout};
 use crate::config::{Algo, Plan};
 use crate::env::normalize::ObsNormalizer;
@@ -71,4 +71,50 @@ pub fn bench_update(plan: &Plan, reps: usize) -> anyhow::Result<UpdateTiming> {
             update_seconds: times[times.len() / 2],
         })
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{Config, Overrides};
+
+    /// NAC-CG on a tiny network: 2 envs × 128 steps per batch.
+    const TINY_CG: &str = r#"
+algo = "nac"
+[run]
+seed = 3
+envs = 2
+threads = 1
+[policy]
+hidden = [16, 16]
+value_hidden = [16, 16]
+[nac]
+variant = "cg"
+steps_per_env = 128
+kl_target = 0.002
+[nac.cg]
+fvp_subsample = 1.0
+value_minibatches = 4
+"#;
+
+    fn plan(text: &str) -> Plan {
+        let cfg = Config::parse(text, "tiny").unwrap();
+        cfg.plan(&Overrides::default(), text, "tiny").unwrap()
+    }
+
+    /// The timing is of the batch the plan asks for, and its ratio is update over simulation.
+    #[test]
+    fn bench_update_times_one_update_of_the_planned_batch() {
+        let t = bench_update(&plan(TINY_CG), 3).unwrap();
+        assert_eq!(t.batch, 2 * 128);
+        assert!(t.sim_seconds > 0.0 && t.update_seconds > 0.0, "{t:?}");
+        assert_eq!(t.ratio(), t.update_seconds / t.sim_seconds);
+    }
+
+    #[test]
+    fn bench_update_refuses_a_ppo_plan() {
+        let ppo = plan(crate::config::DEFAULT_CONFIG);
+        let e = bench_update(&ppo, 1).unwrap_err();
+        assert!(e.to_string().contains("algo = \"nac\""), "{e}");
+    }
 }

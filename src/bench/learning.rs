@@ -34,7 +34,7 @@ pub struct LearningReport {
     pub train_time_over_pool_time: f64,
     /// One NAC-CG update (configs/nac.toml, with a 768-step-per-env batch to keep the bench
     /// short) against the time to simulate its batch.
-    pub nac: crate::algo::nac::bench::UpdateTiming,
+    pub nac: super::nac::UpdateTiming,
     pub threads: usize,
 }
 
@@ -150,7 +150,7 @@ fn nac_update(
     spec: &EnvSpec,
     threads: usize,
     out: &std::path::Path,
-) -> anyhow::Result<crate::algo::nac::bench::UpdateTiming> {
+) -> anyhow::Result<super::nac::UpdateTiming> {
     use crate::config::{NAC_CONFIG, NAC_CONFIG_NAME};
     let mut cfg = Config::parse(NAC_CONFIG, NAC_CONFIG_NAME)?;
     cfg.nac.steps_per_env = 768;
@@ -161,5 +161,39 @@ fn nac_update(
         ..Overrides::default()
     };
     let plan = cfg.plan(&overrides, NAC_CONFIG, NAC_CONFIG_NAME)?;
-    crate::algo::nac::bench::bench_update(&plan, 3)
+    super::nac::bench_update(&plan, 3)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The learning figures are what their definitions say: samples through the update are the
+    /// default batch × epochs over its time, the training run's shares add up to one, and its
+    /// ratio to the pool is the quotient of the two rates.
+    #[test]
+    fn learning_figures_follow_from_their_measurements() {
+        let pool_rate = 10_000.0;
+        let r = run(
+            &EnvSpec::default(),
+            1,
+            Duration::from_millis(500),
+            pool_rate,
+        )
+        .unwrap();
+        let cfg = Config::parse(DEFAULT_CONFIG, DEFAULT_CONFIG_NAME).unwrap();
+        let samples = cfg.run.envs * cfg.ppo.steps_per_env * cfg.ppo.epochs;
+        assert!(r.act_samples_per_s > 0.0 && r.ppo_update_s > 0.0, "{r:?}");
+        assert_eq!(r.ppo_samples_per_s, samples as f64 / r.ppo_update_s);
+        assert!(r.train_steps_per_s > 0.0);
+        assert!(
+            r.train_sim_share > 0.0 && r.train_learn_share > 0.0,
+            "{r:?}"
+        );
+        assert!((r.train_sim_share + r.train_learn_share - 1.0).abs() < 1e-12);
+        assert_eq!(r.train_time_over_pool_time, pool_rate / r.train_steps_per_s);
+        let nac = Config::parse(crate::config::NAC_CONFIG, "nac").unwrap();
+        assert_eq!(r.nac.batch, nac.run.envs * 768);
+        assert_eq!(r.threads, 1);
+    }
 }

@@ -5,19 +5,27 @@
 //! with no env logic: the walker under random controls (changed every `frame_skip` steps, as an
 //! agent would) and reset when it falls, so both sides simulate the same mix of standing,
 //! falling and contact.
+//!
+//! - [`sim`]: the simulation measurements (raw MuJoCo, one env, the pool, reset).
+//! - [`learning`]: acting, one PPO update and a short training run.
+//! - [`nac`]: one NAC update next to the simulation of its batch.
+
+mod learning;
+mod nac;
+mod sim;
+
+pub use learning::LearningReport;
+pub use nac::{bench_update, UpdateTiming};
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use serde::Serialize;
 
-use faer::MatRef;
-
-use crate::algo::agent::ActScratch;
-use crate::env::{load_model, EnvPool, EnvSpec, WalkerEnv};
+use crate::env::{load_model, EnvSpec, WalkerEnv};
 use crate::eval::{load_policy, LoadedPolicy};
 use crate::mujoco::{Data, Model};
-use crate::rng::{Rng, Stream};
+use sim::{action_table, env_rate, policy_pool_rate, pool_rate, raw_rate, reset_rate, Until};
 
 /// What to measure and for how long.
 #[derive(Clone, Debug)]
@@ -71,7 +79,7 @@ pub struct BenchReport {
     /// The pool under a trained policy (with `--policy`).
     pub policy_pool: Option<PolicyPool>,
     /// Learning throughput (absent with `--no-learning`).
-    pub learning: Option<crate::bench_learning::LearningReport>,
+    pub learning: Option<LearningReport>,
 }
 
 /// The pool stepped by a checkpoint's policy, measured alternately with random controls.
@@ -90,12 +98,6 @@ pub struct PolicyPool {
     pub mean_episode_length: f64,
 }
 
-/// A fixed table of random controls in [-1, 1], shared by every measurement.
-fn action_table(seed: u64, nu: usize) -> Vec<f64> {
-    let mut rng = Rng::new(seed, Stream::Action, u64::MAX);
-    (0..4096 * nu).map(|_| rng.uniform_in(-1.0, 1.0)).collect()
-}
-
 fn rate((n, took): (u64, Duration)) -> f64 {
     n as f64 / took.as_secs_f64()
 }
@@ -103,174 +105,6 @@ fn rate((n, took): (u64, Duration)) -> f64 {
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
-}
-
-/// Median of three timed runs of `f`, each given `budget / 3`; `f` returns work units done.
-fn median_rate(budget: Duration, mut f: impl FnMut(Duration) -> (u64, Duration)) -> f64 {
-    let mut rates: Vec<f64> = (0..3)
-        .map(|_| {
-            let (n, took) = f(budget / 3);
-            n as f64 / took.as_secs_f64()
-        })
-        .collect();
-    rates.sort_by(f64::total_cmp);
-    rates[1]
-}
-
-/// Raw MuJoCo: `threads` threads, each stepping its own data for `dur`.
-fn raw_rate(
-    model: &Model,
-    spec: &EnvSpec,
-    table: &[f64],
-    threads: usize,
-    seed: u64,
-    dur: Duration,
-) -> (u64, Duration) {
-    let nu = model.nu();
-    let start = Instant::now();
-    let total: u64 = std::thread::scope(|s| {
-        let handles: Vec<_> = (0..threads)
-            .map(|t| {
-                s.spawn(move || {
-                    let mut d = Data::new(model).expect("mjData");
-                    // The env's reset rule and noise, written out: thread 0 follows exactly the
-                    // trajectory of the one-env measurement (same stream, same actions), so
-                    // their ratio is pure overhead; the others simulate the same mix of
-                    // standing, falling and lying.
-                    let mut rng = Rng::new(seed, Stream::Env, t as u64);
-                    let qpos0 = model.qpos0().to_vec();
-                    let noise = spec.reset_noise_scale;
-                    let mut reset = |d: &mut Data<'_>| {
-                        d.reset();
-                        for (q, q0) in d.qpos_mut().iter_mut().zip(&qpos0) {
-                            *q = q0 + rng.uniform_in(-noise, noise);
-                        }
-                        for v in d.qvel_mut() {
-                            *v = rng.uniform_in(-noise, noise);
-                        }
-                    };
-                    reset(&mut d);
-                    let ([zl, zh], [al, ah]) = (spec.healthy_z_range, spec.healthy_angle_range);
-                    let (mut steps, mut episode_steps) = (0u64, 0usize);
-                    let mut row = t * 97;
-                    let deadline = Instant::now() + dur;
-                    while Instant::now() < deadline {
-                        for _ in 0..64 {
-                            let a = &table[(row % 4096) * nu..(row % 4096 + 1) * nu];
-                            d.ctrl_mut().copy_from_slice(a);
-                            row += 1;
-                            // A failing step would be a bug in the model, not a measurement.
-                            d.step(spec.frame_skip).expect("mj_step");
-                            steps += spec.frame_skip as u64;
-                            episode_steps += 1;
-                            let (z, a) = (d.qpos()[1], d.qpos()[2]);
-                            let healthy = zl < z && z < zh && al < a && a < ah;
-                            if !healthy || episode_steps >= spec.max_episode_steps {
-                                reset(&mut d);
-                                episode_steps = 0;
-                            }
-                        }
-                    }
-                    steps
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("bench thread"))
-            .sum()
-    });
-    (total, start.elapsed())
-}
-
-/// One env on the calling thread.
-fn env_rate(
-    model: &Model,
-    spec: &EnvSpec,
-    table: &[f64],
-    seed: u64,
-    dur: Duration,
-) -> (u64, Duration) {
-    let nu = model.nu();
-    let mut env = WalkerEnv::new(model, spec, seed, 0).expect("env");
-    let mut obs = vec![0.0; env.obs_dim()];
-    env.reset(&mut obs);
-    let (mut steps, mut row) = (0u64, 0usize);
-    let start = Instant::now();
-    let deadline = start + dur;
-    while Instant::now() < deadline {
-        for _ in 0..64 {
-            let a = &table[(row % 4096) * nu..(row % 4096 + 1) * nu];
-            row += 1;
-            let s = env.step(a, &mut obs, 0).expect("finite actions");
-            if s.outcome.done() {
-                env.reset(&mut obs);
-            }
-            steps += 1;
-        }
-    }
-    (steps, start.elapsed())
-}
-
-/// The pool with `threads` workers.
-fn pool_rate(
-    model: &Model,
-    o: &BenchOptions,
-    table: &[f64],
-    threads: usize,
-    dur: Duration,
-) -> (u64, Duration) {
-    let nu = model.nu();
-    std::thread::scope(|s| {
-        let mut pool = EnvPool::new(s, model, &o.spec, o.envs, threads, o.seed).expect("pool");
-        let mut actions = vec![0.0; o.envs * nu];
-        let (mut steps, mut row) = (0u64, 0usize);
-        let start = Instant::now();
-        let deadline = start + dur;
-        while Instant::now() < deadline {
-            for a in actions.chunks_exact_mut(nu) {
-                a.copy_from_slice(&table[(row % 4096) * nu..(row % 4096 + 1) * nu]);
-                row += 1;
-            }
-            pool.step(&actions).expect("finite actions");
-            steps += o.envs as u64;
-        }
-        (steps, start.elapsed())
-    })
-}
-
-/// The pool with `threads` workers acting with `p`'s mean action; the time counted is that of
-/// `EnvPool::step` alone. Also returns the lengths of the episodes that ended.
-fn policy_pool_rate(
-    model: &Model,
-    o: &BenchOptions,
-    p: &LoadedPolicy,
-    threads: usize,
-    dur: Duration,
-) -> anyhow::Result<((u64, Duration), Vec<usize>)> {
-    std::thread::scope(|s| {
-        let mut pool = EnvPool::new(s, model, &o.spec, o.envs, threads, o.seed)?;
-        let (od, ad, n) = (pool.obs_dim(), pool.act_dim(), o.envs);
-        let (mut obs, mut mean, mut values) = (vec![0.0; n * od], vec![0.0; n * ad], vec![0.0; n]);
-        let mut scratch = ActScratch::default();
-        let (mut steps, mut stepping, mut lengths) = (0u64, Duration::ZERO, Vec::new());
-        let start = Instant::now();
-        while start.elapsed() < dur {
-            p.obs_norm.normalize(&pool.batch().obs, &mut obs);
-            let m = MatRef::from_column_major_slice(&obs, od, n);
-            p.agent.act_batch(m, &mut scratch, &mut mean, &mut values);
-            let t = Instant::now();
-            let b = pool.step(&mean)?;
-            stepping += t.elapsed();
-            steps += n as u64;
-            lengths.extend(
-                (0..n)
-                    .filter(|&e| b.outcome[e].done())
-                    .map(|e| b.episode_length[e]),
-            );
-        }
-        Ok(((steps, stepping), lengths))
-    })
 }
 
 /// Loads the checkpoint's policy and checks that it fits the benchmarked model.
@@ -290,19 +124,12 @@ fn checked_policy(path: &Path, model: &Model, spec: &EnvSpec) -> anyhow::Result<
     Ok(p)
 }
 
+/// Microseconds per reset: the median of three timed runs, each given `dur / 3`.
 fn reset_cost_us(model: &Model, spec: &EnvSpec, seed: u64, dur: Duration) -> f64 {
-    let mut env = WalkerEnv::new(model, spec, seed, 0).expect("env");
-    let mut obs = vec![0.0; env.obs_dim()];
-    1e6 / median_rate(dur, |d| {
-        let (mut n, start) = (0u64, Instant::now());
-        while start.elapsed() < d {
-            for _ in 0..256 {
-                env.reset(&mut obs);
-            }
-            n += 256;
-        }
-        (n, start.elapsed())
-    })
+    let rates: Vec<f64> = (0..3)
+        .map(|_| rate(reset_rate(model, spec, seed, Until::Elapsed(dur / 3))))
+        .collect();
+    1e6 / median(rates)
 }
 
 /// Runs every measurement. `progress` hears the name of each one as it starts.
@@ -320,6 +147,7 @@ pub fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::Result<B
     let total = Duration::from_secs_f64(o.seconds.max(0.3));
     let sim_budget = if o.learning { total / 2 } else { total };
     let slot = sim_budget / slots;
+    let third = Until::Elapsed(slot / 3);
     let mut rows = Vec::new();
     let mut raw1 = 0.0;
     let mut env_steps = 0.0;
@@ -328,11 +156,11 @@ pub fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::Result<B
         // Alternate the two so that a noisy neighbour slows both alike; median of three each.
         let (mut raw, mut pool, mut env) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..3 {
-            raw.push(rate(raw_rate(&model, &o.spec, &table, t, o.seed, slot / 3)));
+            raw.push(rate(raw_rate(&model, &o.spec, &table, t, o.seed, third)));
             if t == 1 {
-                env.push(rate(env_rate(&model, &o.spec, &table, o.seed, slot / 3)));
+                env.push(rate(env_rate(&model, &o.spec, &table, o.seed, third)));
             }
-            pool.push(rate(pool_rate(&model, o, &table, t, slot / 3)));
+            pool.push(rate(pool_rate(&model, o, &table, t, third)));
         }
         let (raw, pool) = (median(raw), median(pool));
         if t == 1 {
@@ -355,10 +183,10 @@ pub fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::Result<B
             ));
             let (mut under, mut random, mut lengths) = (Vec::new(), Vec::new(), Vec::new());
             for _ in 0..3 {
-                let (r, l) = policy_pool_rate(&model, o, &p, threads, slot / 3)?;
+                let (r, l) = policy_pool_rate(&model, o, &p, threads, third)?;
                 under.push(rate(r));
                 lengths.extend(l);
-                random.push(rate(pool_rate(&model, o, &table, threads, slot / 3)));
+                random.push(rate(pool_rate(&model, o, &table, threads, third)));
             }
             let (under, random) = (median(under), median(random));
             Some(PolicyPool {
@@ -382,7 +210,7 @@ pub fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::Result<B
     let learning = if o.learning {
         progress("learning: acting, one PPO update, a short training run");
         let pool_rate = rows.last().map_or(1.0, |r| r.pool_env_steps_per_s);
-        Some(crate::bench_learning::run(
+        Some(learning::run(
             &o.spec,
             threads,
             total - sim_budget,
@@ -493,5 +321,69 @@ impl std::fmt::Display for BenchReport {
             )?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every ratio in the report is the quotient of the rates it is made of, with one row per
+    /// thread count and the pool's threads clamped to its envs.
+    #[test]
+    fn report_ratios_are_the_quotients_of_its_rates() {
+        let o = BenchOptions {
+            seconds: 0.3,
+            threads: 3,
+            envs: 2,
+            spec: EnvSpec::default(),
+            seed: 1,
+            learning: false,
+            policy: None,
+        };
+        let mut heard = Vec::new();
+        let r = run(&o, |what| heard.push(what.to_string())).unwrap();
+        let fs = o.spec.frame_skip as f64;
+        assert_eq!(r.frame_skip, o.spec.frame_skip);
+        assert_eq!(r.envs, 2);
+        assert_eq!(r.threads.len(), 3);
+        for (i, row) in r.threads.iter().enumerate() {
+            assert_eq!((row.threads, row.pool_threads), (i + 1, (i + 1).min(2)));
+            assert!(row.raw_mj_steps_per_s > 0.0 && row.pool_env_steps_per_s > 0.0);
+            assert_eq!(
+                row.pool_ratio,
+                row.pool_env_steps_per_s * fs / row.raw_mj_steps_per_s
+            );
+        }
+        assert!(r.env_steps_per_s > 0.0);
+        assert_eq!(
+            r.env_ratio,
+            r.env_steps_per_s * fs / r.threads[0].raw_mj_steps_per_s
+        );
+        assert!(r.reset_us > 0.0 && r.reset_us.is_finite());
+        assert!(r.memory_per_env_bytes > 0);
+        assert!(r.policy_pool.is_none() && r.learning.is_none());
+        assert_eq!(
+            heard,
+            [
+                "raw mj_step and the pool, 1 thread(s)",
+                "raw mj_step and the pool, 2 thread(s)",
+                "raw mj_step and the pool, 3 thread(s)",
+                "reset"
+            ]
+        );
+        // The table prints the same figures: raw/frame_skip is the raw rate over frame_skip.
+        let text = r.to_string();
+        for row in &r.threads {
+            let line = format!(
+                "{:>7}  {:>13.0}  {:>14.0}  {:>26.0}  {:>8.3}",
+                row.threads,
+                row.raw_mj_steps_per_s,
+                row.raw_mj_steps_per_s / fs,
+                row.pool_env_steps_per_s,
+                row.pool_ratio
+            );
+            assert!(text.lines().any(|l| l == line), "{line:?} not in\n{text}");
+        }
     }
 }
