@@ -1,4 +1,4 @@
-//! `walker eval`: run checkpoints' policies for whole episodes and compare them.
+//! Evaluation: run checkpoints' policies for whole episodes and compare them (`walker eval`).
 //!
 //! A checkpoint alone rebuilds everything: the config (and so the env and the networks), the
 //! weights and the observation normaliser. Episodes run in parallel, one env each, with reset
@@ -12,7 +12,6 @@ use serde::Serialize;
 
 use crate::algo::agent::{ActScratch, Agent};
 use crate::checkpoint::TensorBag;
-use crate::cli::EvalArgs;
 use crate::config::{Config, Overrides};
 use crate::env::normalize::ObsNormalizer;
 use crate::env::{load_model, EnvPool};
@@ -133,63 +132,8 @@ pub fn evaluate(
     })
 }
 
-/// The `walker eval` command.
-pub fn command(a: EvalArgs) -> anyhow::Result<()> {
-    if a.episodes == 0 {
-        return Err(crate::error::UsageError("--episodes must be at least 1".into()).into());
-    }
-    let threads = a
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let mut results = Vec::new();
-    for c in &a.checkpoints {
-        results.push(evaluate(c, a.episodes, a.stochastic, a.seed, threads)?);
-    }
-    let plot = if results.len() > 1 {
-        let path = a
-            .plot
-            .clone()
-            .unwrap_or_else(|| PathBuf::from("eval-boxplot.svg"));
-        let svg = box_plot_svg(&results).map_err(anyhow::Error::msg)?;
-        crate::checkpoint::write_atomic(&path, svg.as_bytes())?;
-        Some(path)
-    } else {
-        None
-    };
-    if a.json {
-        println!("{}", serde_json::to_string_pretty(&results)?);
-        return Ok(());
-    }
-    let mode = if a.stochastic {
-        "stochastic"
-    } else {
-        "deterministic"
-    };
-    println!(
-        "{} episodes per checkpoint, {mode} actions, seed {}",
-        a.episodes, a.seed
-    );
-    println!(
-        "{:<50} {:>10} {:>9} {:>8} {:>9} {:>9} {:>7}",
-        "checkpoint", "env steps", "mean", "std", "min", "max", "length"
-    );
-    for r in &results {
-        println!(
-            "{:<50} {:>10} {:>9.1} {:>8.1} {:>9.1} {:>9.1} {:>7.0}",
-            r.checkpoint.display(),
-            r.env_steps,
-            r.mean,
-            r.std,
-            r.min,
-            r.max,
-            r.mean_length
-        );
-    }
-    if let Some(p) = plot {
-        println!("box plot: {}", p.display());
-    }
-    Ok(())
-}
+/// The colour of the box plot's boxes and whiskers.
+const BOX: RGBColor = RGBColor(40, 90, 170);
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
     let pos = q * (sorted.len() - 1) as f64;
@@ -235,7 +179,6 @@ pub fn box_plot_svg(results: &[EvalResult]) -> Result<String, String> {
             .y_desc("episode return")
             .draw()
             .map_err(|e| e.to_string())?;
-        let blue = RGBColor(40, 90, 170);
         for (i, r) in results.iter().enumerate() {
             let mut s = r.returns.clone();
             s.sort_by(f64::total_cmp);
@@ -247,7 +190,7 @@ pub fn box_plot_svg(results: &[EvalResult]) -> Result<String, String> {
                 chart
                     .draw_series(std::iter::once(Rectangle::new(
                         [(x - w, q1), (x + w, q3)],
-                        blue.mix(0.25).filled(),
+                        BOX.mix(0.25).filled(),
                     )))
                     .map(|_| ())
                     .map_err(|e| e.to_string()),
@@ -268,7 +211,7 @@ pub fn box_plot_svg(results: &[EvalResult]) -> Result<String, String> {
             ];
             for l in lines {
                 chart
-                    .draw_series(std::iter::once(PathElement::new(l, blue.stroke_width(2))))
+                    .draw_series(std::iter::once(PathElement::new(l, BOX.stroke_width(2))))
                     .map_err(|e| e.to_string())?;
             }
             chart
@@ -282,4 +225,71 @@ pub fn box_plot_svg(results: &[EvalResult]) -> Result<String, String> {
         root.present().map_err(|e| e.to_string())?;
     }
     Ok(svg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(env_steps: u64, returns: Vec<f64>) -> EvalResult {
+        let n = returns.len() as f64;
+        let mean = returns.iter().sum::<f64>() / n;
+        EvalResult {
+            checkpoint: PathBuf::from(format!("step-{env_steps}.safetensors")),
+            env_steps,
+            lengths: vec![100; returns.len()],
+            std: 0.0,
+            min: returns.iter().copied().fold(f64::INFINITY, f64::min),
+            max: returns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            mean,
+            mean_length: 100.0,
+            returns,
+        }
+    }
+
+    /// The `<rect>`s of a colour in an SVG, as (x, y, width, height).
+    fn rects(svg: &str, color: RGBColor) -> Vec<[f64; 4]> {
+        let fill = format!("fill=\"#{:02X}{:02X}{:02X}\"", color.0, color.1, color.2);
+        svg.lines()
+            .filter(|l| l.starts_with("<rect") && l.contains(&fill))
+            .map(|l| {
+                let attr = |name: &str| -> f64 {
+                    let start = l.find(&format!(" {name}=\"")).unwrap() + name.len() + 3;
+                    let len = l[start..].find('"').unwrap();
+                    l[start..start + len].parse().unwrap()
+                };
+                [attr("x"), attr("y"), attr("width"), attr("height")]
+            })
+            .collect()
+    }
+
+    /// One box per checkpoint, left to right in the order given, each with its mean marked and
+    /// its env steps on the axis; the wider spread draws the taller box.
+    #[test]
+    fn box_plot_draws_one_box_per_checkpoint() {
+        let results = [
+            result(256, vec![1.0, 5.0, 3.0]),
+            result(512, vec![10.0, 20.0, 12.0, 14.0]),
+            result(1024, vec![-4.0, 30.0, 8.0, 2.0, 6.0]),
+        ];
+        for n in 1..=results.len() {
+            let svg = box_plot_svg(&results[..n]).unwrap();
+            let boxes = rects(&svg, BOX);
+            assert_eq!(boxes.len(), n, "{svg}");
+            assert!(boxes.windows(2).all(|w| w[0][0] < w[1][0]), "{boxes:?}");
+            let means = svg
+                .matches("<polygon opacity=\"1\" fill=\"#FF0000\"")
+                .count();
+            assert_eq!(means, n);
+            for r in &results[..n] {
+                assert!(svg.contains(&format!("\n{}\n", r.env_steps)), "{svg}");
+            }
+        }
+        // Interquartile ranges 4 - 2 = 2 and 15.5 - 11.5 = 4 (the quartiles interpolate between
+        // samples): the second box is twice as tall, up to a pixel.
+        let svg = box_plot_svg(&results[..2]).unwrap();
+        let b = rects(&svg, BOX);
+        let ratio = b[1][3] / b[0][3];
+        assert!((ratio - 2.0).abs() < 0.1, "{b:?}");
+    }
 }

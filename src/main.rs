@@ -3,7 +3,7 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
-    let cli = walker::cli::Cli::parse();
+    let cli = walker::cmd::Cli::parse();
     match walker::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -248,29 +248,3 @@ pub fn read_curve(run_dir: &Path) -> anyhow::Result<Vec<(f64, f64)>> {
     }
     Ok(curve)
 }
-
-/// `walker plot`: several runs' reward curves in one SVG.
-pub fn plot_command(a: crate::cli::PlotArgs) -> anyhow::Result<()> {
-    let mut named = Vec::new();
-    for run in &a.runs {
-        let name = run.file_name().map_or_else(
-            || run.display().to_string(),
-            |n| n.to_string_lossy().into_owned(),
-        );
-        named.push((name, read_curve(run)?));
-    }
-    let series: Vec<(&str, &[(f64, f64)])> = named
-        .iter()
-        .map(|(n, c)| (n.as_str(), c.as_slice()))
-        .collect();
-    let svg = line_plot_svg(
-        &series,
-        "env steps",
-        "mean return (recent episodes)",
-        &a.title,
-    )
-    .map_err(anyhow::Error::msg)?;
-    crate::checkpoint::write_atomic(&a.out, svg.as_bytes())?;
-    println!("wrote {}", a.out.display());
-    Ok(())
-}

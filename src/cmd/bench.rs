@@ -1,0 +1,69 @@
+//! `walker bench`: measure simulation and learning speed against raw MuJoCo.
+
+use std::path::PathBuf;
+
+use crate::bench::BenchOptions;
+use crate::env::EnvSpec;
+use crate::error::UsageError;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Total time to spend measuring, in seconds.
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Largest thread count to measure (default: the number of cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Envs in the pool.
+    #[arg(long, default_value_t = 8)]
+    pub envs: usize,
+    /// MJCF model to benchmark (default: the built-in walker).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Seed of the random controls and reset noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print the report as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Measure simulation only (skip acting, the PPO update and the short training run).
+    #[arg(long)]
+    pub no_learning: bool,
+    /// Also time the pool stepped by this checkpoint's policy (mean actions), next to random
+    /// controls: a trained walker's contacts cost more physics per step than falling does.
+    #[arg(long, value_name = "CHECKPOINT")]
+    pub policy: Option<PathBuf>,
+}
+
+pub(crate) fn run(a: Args) -> anyhow::Result<()> {
+    if !(a.seconds > 0.0 && a.seconds.is_finite()) {
+        return Err(UsageError(format!("--seconds must be > 0, got {}", a.seconds)).into());
+    }
+    if a.envs == 0 {
+        return Err(UsageError("--envs must be at least 1".into()).into());
+    }
+    let opts = BenchOptions {
+        seconds: a.seconds,
+        threads: super::threads_or_cores(a.threads),
+        envs: a.envs,
+        spec: EnvSpec {
+            model: a.model,
+            ..EnvSpec::default()
+        },
+        seed: a.seed,
+        learning: !a.no_learning,
+        policy: a.policy,
+    };
+    let quiet = a.json;
+    let report = crate::bench::run(&opts, |what| {
+        if !quiet {
+            eprintln!("measuring {what} ...");
+        }
+    })?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("{report}");
+    }
+    Ok(())
+}

@@ -1,0 +1,86 @@
+//! `walker eval`: return statistics of checkpoints and, for several, a box plot.
+
+use std::path::PathBuf;
+
+use crate::error::UsageError;
+use crate::eval::{box_plot_svg, evaluate};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Checkpoints to evaluate.
+    #[arg(required = true)]
+    pub checkpoints: Vec<PathBuf>,
+    /// Episodes per checkpoint.
+    #[arg(long, short = 'n', default_value_t = 10)]
+    pub episodes: usize,
+    /// Sample actions from the policy instead of taking its mean.
+    #[arg(long)]
+    pub stochastic: bool,
+    /// Seed of the evaluation episodes' reset noise (and actions with --stochastic).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Worker threads (default: one per core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Where to write the box plot of several checkpoints (default: eval-boxplot.svg).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// Print the results as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub(crate) fn run(a: Args) -> anyhow::Result<()> {
+    if a.episodes == 0 {
+        return Err(UsageError("--episodes must be at least 1".into()).into());
+    }
+    let threads = super::threads_or_cores(a.threads);
+    let mut results = Vec::new();
+    for c in &a.checkpoints {
+        results.push(evaluate(c, a.episodes, a.stochastic, a.seed, threads)?);
+    }
+    let plot = if results.len() > 1 {
+        let path = a
+            .plot
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("eval-boxplot.svg"));
+        let svg = box_plot_svg(&results).map_err(anyhow::Error::msg)?;
+        crate::checkpoint::write_atomic(&path, svg.as_bytes())?;
+        Some(path)
+    } else {
+        None
+    };
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&results)?);
+        return Ok(());
+    }
+    let mode = if a.stochastic {
+        "stochastic"
+    } else {
+        "deterministic"
+    };
+    println!(
+        "{} episodes per checkpoint, {mode} actions, seed {}",
+        a.episodes, a.seed
+    );
+    println!(
+        "{:<50} {:>10} {:>9} {:>8} {:>9} {:>9} {:>7}",
+        "checkpoint", "env steps", "mean", "std", "min", "max", "length"
+    );
+    for r in &results {
+        println!(
+            "{:<50} {:>10} {:>9.1} {:>8.1} {:>9.1} {:>9.1} {:>7.0}",
+            r.checkpoint.display(),
+            r.env_steps,
+            r.mean,
+            r.std,
+            r.min,
+            r.max,
+            r.mean_length
+        );
+    }
+    if let Some(p) = plot {
+        println!("box plot: {}", p.display());
+    }
+    Ok(())
+}

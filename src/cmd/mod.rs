@@ -1,0 +1,48 @@
+//! The command line: `walker train`, `walker eval`, `walker plot`, `walker bench`.
+//!
+//! Each command is one file here: its clap `Args` and a `run(args)` that holds everything only
+//! the command line needs (argument checks, printing, Ctrl-C); the library does the work. A new
+//! command is a new file, its `mod` line and its variant in [`Command`].
+
+mod bench;
+mod eval;
+mod plot;
+mod progress;
+mod train;
+
+use clap::{Parser, Subcommand};
+
+/// Teach a simulated biped to walk: MuJoCo physics, PPO and the Natural Actor-Critic.
+#[derive(Debug, Parser)]
+#[command(name = "walker", version, about, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Train a policy; writes a run directory with config, metrics, curve and checkpoints.
+    Train(train::Args),
+    /// Evaluate one or more checkpoints: return statistics and, for several, a box plot.
+    Eval(eval::Args),
+    /// Draw the reward curves of several runs in one plot (from their metrics.csv).
+    Plot(plot::Args),
+    /// Measure simulation and learning speed against raw MuJoCo on this machine.
+    Bench(bench::Args),
+}
+
+/// Runs one command.
+pub(crate) fn run(command: Command) -> anyhow::Result<()> {
+    match command {
+        Command::Train(a) => train::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Plot(a) => plot::run(a),
+        Command::Bench(a) => bench::run(a),
+    }
+}
+
+/// `--threads`, else one per core.
+fn threads_or_cores(threads: Option<usize>) -> usize {
+    threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
