@@ -6,9 +6,9 @@
 //! agent would) and reset when it falls, so both sides simulate the same mix of standing,
 //! falling and contact.
 //!
-//! - [`sim`]: the simulation measurements (raw MuJoCo, one env, the pool, reset).
-//! - [`learning`]: acting, one PPO update and a short training run.
-//! - [`nac`]: one NAC update next to the simulation of its batch.
+//! - `sim`: the simulation measurements (raw MuJoCo, one env, the pool, reset).
+//! - `learning`: acting, one PPO update and a short training run.
+//! - `nac`: one NAC update next to the simulation of its batch.
 
 mod learning;
 mod nac;
