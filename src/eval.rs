@@ -11,10 +11,10 @@ use plotters::prelude::*;
 use serde::Serialize;
 
 use crate::algo::agent::{ActScratch, Agent};
-use crate::checkpoint::{TensorBag, Walk};
-use crate::config::{Config, Overrides};
+use crate::checkpoint::{embedded_config, TensorBag, Walk};
+use crate::config::Config;
 use crate::env::normalize::ObsNormalizer;
-use crate::env::{load_model, EnvPool};
+use crate::env::{load_model, EnvPool, EnvSpec};
 use crate::nn::gaussian;
 use crate::rng::{Rng, Stream};
 
@@ -35,6 +35,8 @@ pub struct EvalResult {
 /// A policy rebuilt from a checkpoint.
 pub struct LoadedPolicy {
     pub config: Config,
+    /// The task the policy was trained on.
+    pub env: EnvSpec,
     pub agent: Agent,
     pub obs_norm: ObsNormalizer,
     pub env_steps: u64,
@@ -43,18 +45,19 @@ pub struct LoadedPolicy {
 /// Rebuilds the policy a checkpoint holds.
 pub fn load_policy(path: &Path) -> anyhow::Result<LoadedPolicy> {
     let bag = TensorBag::load(path)?;
-    let text = bag.meta_str("config")?;
-    let file = format!("{} (embedded config)", path.display());
-    let config = Config::parse(text, &file)?;
+    let (config, source) = embedded_config(&bag)?;
     let od: usize = bag.meta_num("obs_dim")?;
     let ad: usize = bag.meta_num("act_dim")?;
-    let mut agent = Agent::new(&config.policy, od, ad, 0);
+    let env = config.env_spec(&source)?;
+    let precision = config.policy.precision.unwrap_or_default();
+    let mut agent = Agent::new(&config.policy, precision, od, ad, 0);
     let mut obs_norm = ObsNormalizer::new(od);
     let mut w = Walk::loading(&bag);
     w.params(&agent.layout, &mut agent.params)?;
     w.running_stats("obs_norm", od, &mut obs_norm.rms)?;
     Ok(LoadedPolicy {
         config,
+        env,
         agent,
         obs_norm,
         env_steps: bag.meta_num("env_steps")?,
@@ -70,17 +73,12 @@ pub fn evaluate(
     threads: usize,
 ) -> anyhow::Result<EvalResult> {
     let p = load_policy(path)?;
-    let text = p.config.to_toml();
-    let plan = p
-        .config
-        .clone()
-        .plan(&Overrides::default(), &text, "checkpoint config")?;
-    let model = load_model(&plan.env)?;
+    let model = load_model(&p.env)?;
     let (od, ad) = (p.agent.obs_dim(), p.agent.act_dim());
     let mut returns = vec![f64::NAN; episodes];
     let mut lengths = vec![0usize; episodes];
     std::thread::scope(|s| -> anyhow::Result<()> {
-        let mut pool = EnvPool::new(s, &model, &plan.env, episodes, threads, seed)?;
+        let mut pool = EnvPool::new(s, &model, &p.env, episodes, threads, seed)?;
         let mut rngs: Vec<Rng> = (0..episodes)
             .map(|i| Rng::new(seed, Stream::Eval, i as u64))
             .collect();

@@ -18,6 +18,7 @@ pub mod metrics;
 pub mod mujoco;
 pub mod nn;
 pub mod rng;
+mod run_dir;
 pub mod state;
 pub mod train;
 

@@ -12,9 +12,10 @@ use crate::algo::rollout::{Collector, Rollout};
 use crate::checkpoint::{TensorBag, Walk};
 use crate::config::Plan;
 use crate::env::normalize::{ObsNormalizer, RewardScaler};
-use crate::env::{load_model, EnvPool};
+use crate::env::EnvPool;
 use crate::error::Interrupted;
 use crate::metrics::{MetricsRow, MetricsWriter};
+use crate::mujoco::Model;
 use crate::state::{Counters, TrainState};
 
 /// Hears about each finished update (the CLI's progress bar; tests collect rows).
@@ -73,13 +74,14 @@ pub fn checkpoint_dir(run_dir: &Path) -> PathBuf {
 
 /// Trains according to `plan`, from scratch or from a checkpoint's state. `stop` is polled
 /// between updates: when set, a checkpoint is written and `Interrupted` returned.
+/// `model` is the one `plan.env` names, loaded once by the caller.
 pub fn run(
     plan: &Plan,
+    model: &Model,
     resume: Option<&TensorBag>,
     reporter: &mut dyn Reporter,
     stop: &AtomicBool,
 ) -> anyhow::Result<TrainSummary> {
-    let model = load_model(&plan.env)?;
     let cfg = &plan.config;
     let seed = cfg.run.seed;
     let n = cfg.run.envs;
@@ -91,9 +93,9 @@ pub fn run(
         .with_context(|| format!("cannot write {}", run_dir.join("config.toml").display()))?;
 
     std::thread::scope(|scope| -> anyhow::Result<TrainSummary> {
-        let mut pool = EnvPool::new(scope, &model, &plan.env, n, plan.threads, seed)?;
+        let mut pool = EnvPool::new(scope, model, &plan.env, n, plan.threads, seed)?;
         let (od, ad) = (pool.obs_dim(), pool.act_dim());
-        let agent = Agent::new(&cfg.policy, od, ad, seed);
+        let agent = Agent::new(&cfg.policy, plan.precision, od, ad, seed);
         let mut st = TrainState {
             learner: crate::algo::learner(plan, agent.params.len()),
             agent,

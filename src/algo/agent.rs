@@ -6,8 +6,8 @@ use std::ops::Range;
 
 use faer::MatRef;
 
-use crate::config::{Activation as ActivationConfig, PolicyConfig};
-use crate::nn::{Activation, Mlp, MlpScratch, MlpWorkspace, ParamLayout};
+use crate::config::PolicyConfig;
+use crate::nn::{Mlp, MlpScratch, MlpWorkspace, ParamLayout, Precision};
 use crate::rng::{Rng, Stream};
 
 /// Architecture and parameter locations; the parameters themselves are `Agent::params`.
@@ -25,12 +25,16 @@ pub struct Agent {
 impl Agent {
     /// Builds the networks for `obs_dim → act_dim` and initialises them from `(seed, Init)`:
     /// orthogonal weights with gain √2 on hidden layers, 0.01 on the policy head, 1 on the
-    /// value head, zero biases, log-std at `cfg.log_std_init`.
-    pub fn new(cfg: &PolicyConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Agent {
-        let act = match cfg.activation {
-            ActivationConfig::Tanh => Activation::Tanh,
-            ActivationConfig::Relu => Activation::Relu,
-        };
+    /// value head, zero biases, log-std at `cfg.log_std_init`. Both networks compute in
+    /// `precision`.
+    pub fn new(
+        cfg: &PolicyConfig,
+        precision: Precision,
+        obs_dim: usize,
+        act_dim: usize,
+        seed: u64,
+    ) -> Agent {
+        let act = cfg.activation;
         let mut layout = ParamLayout::new();
         let sizes = |hidden: &[usize], out: usize| {
             std::iter::once(obs_dim)
@@ -44,10 +48,10 @@ impl Agent {
             act,
             &mut layout,
         )
-        .with_precision(cfg.precision());
+        .with_precision(precision);
         let log_std = layout.push("policy.log_std", &[act_dim]);
         let value = Mlp::new("value", &sizes(&cfg.value_hidden, 1), act, &mut layout)
-            .with_precision(cfg.precision());
+            .with_precision(precision);
         let mut params = layout.zeros();
         let mut rng = Rng::new(seed, Stream::Init, 0);
         let root2 = std::f64::consts::SQRT_2;

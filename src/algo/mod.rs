@@ -5,16 +5,19 @@ pub mod agent;
 pub mod gae;
 pub mod nac;
 pub mod ppo;
+pub mod ppo_config;
 pub mod ppo_loss;
 pub mod rollout;
 pub mod value;
 
 use crate::checkpoint::{CheckpointError, Walk};
-use crate::config::{Algo, Plan};
+use crate::config::error::Invalid;
+use crate::config::{LearnerContext, Plan};
 use crate::metrics::Columns;
+use crate::nn::Precision;
 use agent::Agent;
-use nac::Nac;
-use ppo::Ppo;
+pub use nac::NacConfig;
+pub use ppo_config::PpoConfig;
 use rollout::Rollout;
 
 /// The pluggable update step of the one training loop. A learner owns its config section
@@ -56,15 +59,26 @@ impl Update {
     }
 }
 
+/// What every learner's config section answers: the sizes the training loop needs, its
+/// checks, and the learner it builds. Registered once in `config` (the `learners!` list).
+pub(crate) trait LearnerConfig {
+    /// Steps each env takes per update.
+    fn steps_per_env(&self) -> usize;
+    /// The discount, also used by the reward scaler.
+    fn gamma(&self) -> f64;
+    /// Whether rewards are scaled by the running std of the discounted return.
+    fn normalize_reward(&self) -> bool;
+    /// What the networks compute in when `[policy] precision` is left out.
+    fn default_precision(&self) -> Precision;
+    /// Checks every key of the section once, knowing the run's other sections and the model.
+    fn check(&self, cx: &LearnerContext<'_>) -> Result<(), Invalid>;
+    /// The learner, for a planned run and an agent of `n_params` parameters.
+    fn build(&self, plan: &Plan, n_params: usize) -> Box<dyn Learner>;
+}
+
 /// The learner the plan asks for, for an agent with `n_params` parameters.
 pub(crate) fn learner(plan: &Plan, n_params: usize) -> Box<dyn Learner> {
-    let cfg = &plan.config;
-    match cfg.algo {
-        Algo::Ppo => Box::new(
-            Ppo::new(&cfg.ppo, n_params, cfg.run.seed, plan.threads).with_minibatch(plan.minibatch),
-        ),
-        Algo::Nac => Box::new(Nac::new(plan)),
-    }
+    plan.config.algo.learner().build(plan, n_params)
 }
 
 /// What PPO's update computes. Fields that it does not compute are NaN.

@@ -13,7 +13,7 @@ use std::sync::mpsc::{channel, Receiver, Sender};
 
 use faer::{MatMut, MatRef};
 
-use crate::config::PpoConfig;
+use super::PpoConfig;
 use crate::handoff::{receive, receive_or_hang_up};
 use crate::nn::{self, adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
 use crate::rng::{Rng, Stream};
@@ -455,7 +455,8 @@ impl Learner for Ppo {
 #[cfg(test)]
 mod timing {
     use super::*;
-    use crate::config::{PolicyConfig, Precision};
+    use crate::config::PolicyConfig;
+    use crate::nn::Precision;
 
     /// Timing, not a test: `cargo test --release -- --ignored --nocapture ppo_update_time`.
     /// Prints the median and best of 30 default-sized PPO updates (2048 samples, 10 epochs of
@@ -484,7 +485,7 @@ mod timing {
                     precision: Some(precision),
                     ..PolicyConfig::default()
                 };
-                let mut agent = Agent::new(&cfg, od, ad, 0);
+                let mut agent = Agent::new(&cfg, precision, od, ad, 0);
                 let mut ppo = Ppo::new(&PpoConfig::default(), agent.params.len(), 1, threads);
                 let mut times: Vec<f64> = (0..30)
                     .map(|_| {

@@ -8,7 +8,7 @@
 
 use faer::MatRef;
 
-use crate::config::PpoConfig;
+use super::PpoConfig;
 use crate::nn::{adam, AdamConfig, Mlp, MlpWorkspace};
 use crate::rng::Rng;
 

@@ -9,9 +9,9 @@ use serde::Serialize;
 
 use crate::algo::agent::{ActScratch, Agent};
 use crate::algo::rollout::{Collector, Rollout};
-use crate::config::{Config, Overrides, DEFAULT_CONFIG, DEFAULT_CONFIG_NAME};
+use crate::config::{prepare, AlgoConfig, Overrides, RunHome, Source};
 use crate::env::normalize::ObsNormalizer;
-use crate::env::{load_model, EnvPool, EnvSpec};
+use crate::env::{EnvPool, EnvSpec};
 
 /// Learning throughput with the default config (`configs/ppo.toml`).
 #[derive(Clone, Debug, Serialize)]
@@ -49,8 +49,12 @@ pub fn run(
     budget: Duration,
     pool_rate: f64,
 ) -> anyhow::Result<LearningReport> {
-    let cfg = Config::parse(DEFAULT_CONFIG, DEFAULT_CONFIG_NAME)?;
-    let batch_steps = cfg.run.envs * cfg.ppo.steps_per_env;
+    let source = Source::default_config();
+    let cfg = source.parse()?;
+    let AlgoConfig::Ppo(ppo) = &cfg.algo else {
+        unreachable!("the default config is PPO's");
+    };
+    let (batch_steps, epochs) = (cfg.run.envs * ppo.steps_per_env, ppo.epochs);
     let out = temp_run_dir();
     let overrides = Overrides {
         threads: Some(threads),
@@ -60,16 +64,13 @@ pub fn run(
         total_steps: Some(batch_steps as u64),
         ..Overrides::default()
     };
-    let plan = cfg
-        .clone()
-        .plan(&overrides, DEFAULT_CONFIG, DEFAULT_CONFIG_NAME)?;
-    let model = load_model(&plan.env)?;
+    let (plan, model) = prepare(cfg.clone().with(&overrides), &source, RunHome::Fresh)?;
 
     // Acting forward and one update on a real batch.
     let (act, update_s) = std::thread::scope(|s| -> anyhow::Result<(f64, f64)> {
         let mut pool = EnvPool::new(s, &model, &plan.env, plan.config.run.envs, threads, 0)?;
         let (od, ad) = (pool.obs_dim(), pool.act_dim());
-        let mut agent = Agent::new(&plan.config.policy, od, ad, 0);
+        let mut agent = Agent::new(&plan.config.policy, plan.precision, od, ad, 0);
         let norm = ObsNormalizer::new(od);
         let mut rollout = Rollout::default();
         Collector::new(0, pool.n_envs()).collect(
@@ -115,10 +116,12 @@ pub fn run(
         total_steps: Some(updates * batch_steps as u64),
         ..overrides
     };
-    let mut plan = cfg.plan(&overrides, DEFAULT_CONFIG, DEFAULT_CONFIG_NAME)?;
-    plan.config.run.checkpoint_every = 0;
+    let mut cfg = cfg.with(&overrides);
+    cfg.run.checkpoint_every = 0;
+    let (plan, model) = prepare(cfg, &source, RunHome::Fresh)?;
     let summary = crate::train::run(
         &plan,
+        &model,
         None,
         &mut crate::train::Silent,
         &AtomicBool::new(false),
@@ -134,7 +137,7 @@ pub fn run(
     Ok(LearningReport {
         act_samples_per_s: act,
         ppo_update_s: update_s,
-        ppo_samples_per_s: (batch_steps * plan.config.ppo.epochs) as f64 / update_s,
+        ppo_samples_per_s: (batch_steps * epochs) as f64 / update_s,
         train_steps_per_s: train_rate,
         train_sim_share: sim / (sim + learn),
         train_learn_share: learn / (sim + learn),
@@ -151,16 +154,19 @@ fn nac_update(
     out: &std::path::Path,
 ) -> anyhow::Result<super::nac::UpdateTiming> {
     use crate::config::{NAC_CONFIG, NAC_CONFIG_NAME};
-    let mut cfg = Config::parse(NAC_CONFIG, NAC_CONFIG_NAME)?;
-    cfg.nac.steps_per_env = 768;
+    let source = Source::text(NAC_CONFIG, NAC_CONFIG_NAME);
     let overrides = Overrides {
         threads: Some(threads),
         out: Some(out.to_path_buf()),
         model: spec.model.clone(),
         ..Overrides::default()
     };
-    let plan = cfg.plan(&overrides, NAC_CONFIG, NAC_CONFIG_NAME)?;
-    super::nac::bench_update(&plan, 3)
+    let mut cfg = source.parse()?.with(&overrides);
+    if let AlgoConfig::Nac(nac) = &mut cfg.algo {
+        nac.steps_per_env = 768;
+    }
+    let (plan, model) = prepare(cfg, &source, RunHome::Fresh)?;
+    super::nac::bench_update(&plan, &model, 3)
 }
 
 #[cfg(test)]
@@ -180,8 +186,11 @@ mod tests {
             pool_rate,
         )
         .unwrap();
-        let cfg = Config::parse(DEFAULT_CONFIG, DEFAULT_CONFIG_NAME).unwrap();
-        let samples = cfg.run.envs * cfg.ppo.steps_per_env * cfg.ppo.epochs;
+        let cfg = Source::default_config().parse().unwrap();
+        let AlgoConfig::Ppo(ppo) = &cfg.algo else {
+            panic!("the default config is PPO's")
+        };
+        let samples = cfg.run.envs * ppo.steps_per_env * ppo.epochs;
         assert!(r.act_samples_per_s > 0.0 && r.ppo_update_s > 0.0, "{r:?}");
         assert_eq!(r.ppo_samples_per_s, samples as f64 / r.ppo_update_s);
         assert!(r.train_steps_per_s > 0.0);
@@ -191,7 +200,9 @@ mod tests {
         );
         assert!((r.train_sim_share + r.train_learn_share - 1.0).abs() < 1e-12);
         assert_eq!(r.train_time_over_pool_time, pool_rate / r.train_steps_per_s);
-        let nac = Config::parse(crate::config::NAC_CONFIG, "nac").unwrap();
+        let nac = Source::text(crate::config::NAC_CONFIG, "nac")
+            .parse()
+            .unwrap();
         assert_eq!(r.nac.batch, nac.run.envs * 768);
         assert_eq!(r.threads, 1);
     }

@@ -7,9 +7,10 @@ use anyhow::Context;
 use crate::algo::agent::Agent;
 use crate::algo::nac::Nac;
 use crate::algo::rollout::{Collector, Rollout};
-use crate::config::{Algo, Plan};
+use crate::config::{AlgoConfig, Plan};
 use crate::env::normalize::ObsNormalizer;
-use crate::env::{load_model, EnvPool};
+use crate::env::EnvPool;
+use crate::mujoco::Model;
 
 /// One NAC update timed on a real batch.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
@@ -33,18 +34,16 @@ impl UpdateTiming {
 /// observation normaliser), then runs `reps` NAC updates on it, each from the same learner and
 /// policy state, and reports the median. `plan` must have `algo = "nac"`, e.g. from
 /// [`crate::config::NAC_CONFIG`].
-pub fn bench_update(plan: &Plan, reps: usize) -> anyhow::Result<UpdateTiming> {
-    anyhow::ensure!(
-        plan.config.algo == Algo::Nac,
-        "bench_update needs a config with algo = \"nac\""
-    );
-    let model = load_model(&plan.env)?;
+pub fn bench_update(plan: &Plan, model: &Model, reps: usize) -> anyhow::Result<UpdateTiming> {
+    let AlgoConfig::Nac(cfg) = &plan.config.algo else {
+        anyhow::bail!("bench_update needs a config with algo = \"nac\"");
+    };
     let seed = plan.config.run.seed;
     let n = plan.config.run.envs;
     std::thread::scope(|s| -> anyhow::Result<UpdateTiming> {
-        let mut pool = EnvPool::new(s, &model, &plan.env, n, plan.threads, seed)?;
+        let mut pool = EnvPool::new(s, model, &plan.env, n, plan.threads, seed)?;
         let (od, ad) = (pool.obs_dim(), pool.act_dim());
-        let agent = Agent::new(&plan.config.policy, od, ad, seed);
+        let agent = Agent::new(&plan.config.policy, plan.precision, od, ad, seed);
         let mut norm = ObsNormalizer::new(od);
         let mut collector = Collector::new(seed, n);
         let mut rollout = Rollout::default();
@@ -55,7 +54,7 @@ pub fn bench_update(plan: &Plan, reps: usize) -> anyhow::Result<UpdateTiming> {
         let t = Instant::now();
         collector.collect(&mut pool, &agent, &norm, plan.steps_per_env, &mut rollout)?;
         let sim_seconds = t.elapsed().as_secs_f64();
-        let learner = Nac::new(plan);
+        let learner = Nac::new(cfg, plan);
         let mut times: Vec<f64> = (0..reps.max(1))
             .map(|_| {
                 let (mut l, mut a) = (learner.clone(), agent.clone());
@@ -76,7 +75,7 @@ pub fn bench_update(plan: &Plan, reps: usize) -> anyhow::Result<UpdateTiming> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{Config, Overrides};
+    use crate::config::{prepare, RunHome, Source};
 
     /// NAC-CG on a tiny network: 2 envs × 128 steps per batch.
     const TINY_CG: &str = r#"
@@ -97,15 +96,16 @@ fvp_subsample = 1.0
 value_minibatches = 4
 "#;
 
-    fn plan(text: &str) -> Plan {
-        let cfg = Config::parse(text, "tiny").unwrap();
-        cfg.plan(&Overrides::default(), text, "tiny").unwrap()
+    fn plan(text: &str) -> (Plan, Model) {
+        let source = Source::text(text, "tiny");
+        prepare(source.parse().unwrap(), &source, RunHome::Fresh).unwrap()
     }
 
     /// The timing is of the batch the plan asks for, and its ratio is update over simulation.
     #[test]
     fn bench_update_times_one_update_of_the_planned_batch() {
-        let t = bench_update(&plan(TINY_CG), 3).unwrap();
+        let (plan, model) = plan(TINY_CG);
+        let t = bench_update(&plan, &model, 3).unwrap();
         assert_eq!(t.batch, 2 * 128);
         assert!(t.sim_seconds > 0.0 && t.update_seconds > 0.0, "{t:?}");
         assert_eq!(t.ratio(), t.update_seconds / t.sim_seconds);
@@ -113,8 +113,8 @@ value_minibatches = 4
 
     #[test]
     fn bench_update_refuses_a_ppo_plan() {
-        let ppo = plan(crate::config::DEFAULT_CONFIG);
-        let e = bench_update(&ppo, 1).unwrap_err();
+        let (ppo, model) = plan(crate::config::DEFAULT_CONFIG);
+        let e = bench_update(&ppo, &model, 1).unwrap_err();
         assert!(e.to_string().contains("algo = \"nac\""), "{e}");
     }
 }

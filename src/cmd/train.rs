@@ -1,6 +1,6 @@
 //! `walker train`: a new run from a config, or `--resume` one from its checkpoint.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
@@ -50,18 +50,6 @@ fn interrupt_flag() -> Arc<AtomicBool> {
     .clone()
 }
 
-/// A run directory that does not exist yet: `dir`, else `dir-2`, `dir-3`, ...
-fn fresh_run_dir(dir: &Path) -> PathBuf {
-    if !dir.exists() {
-        return dir.to_path_buf();
-    }
-    let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("run");
-    (2..)
-        .map(|i| dir.with_file_name(format!("{name}-{i}")))
-        .find(|d| !d.exists())
-        .expect("some suffix is free")
-}
-
 pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     let overrides = config::Overrides {
         seed: a.seed,
@@ -71,7 +59,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         name: a.name.clone(),
         model: a.model.clone(),
     };
-    let (plan, resume) = match &a.resume {
+    let (plan, model, resume) = match &a.resume {
         Some(ckpt) => {
             if a.seed.is_some() || a.out.is_some() || a.name.is_some() || a.model.is_some() {
                 return Err(UsageError(
@@ -80,36 +68,20 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
                 .into());
             }
             let bag = checkpoint::TensorBag::load(ckpt)?;
-            let text = bag.meta_str("config")?.to_string();
-            let file = format!("{} (embedded config)", ckpt.display());
-            let mut cfg = config::Config::parse(&text, &file)?;
-            // Checkpoints from before `[policy] precision` existed were trained in f64 (eval
-            // reads them so too).
-            cfg.policy.precision.get_or_insert(config::Precision::F64);
-            let mut plan = cfg.plan(&overrides, &text, &file)?;
-            // The checkpoint lives in <run>/checkpoints/: continue in that run directory.
-            plan.run_dir = ckpt
-                .parent()
-                .and_then(Path::parent)
-                .map(Path::to_path_buf)
-                .unwrap_or_else(|| PathBuf::from("."));
-            (plan, Some(bag))
+            let (cfg, source) = checkpoint::embedded_config(&bag)?;
+            // Continue in the run directory the checkpoint lives in.
+            let home = config::RunHome::Existing(crate::run_dir::of_checkpoint(ckpt));
+            let (plan, model) = config::prepare(cfg.with(&overrides), &source, home)?;
+            (plan, model, Some(bag))
         }
         None => {
-            let (cfg, text, file) = match &a.config {
-                Some(p) => {
-                    let (cfg, text) = config::Config::load(p)?;
-                    (cfg, text, p.display().to_string())
-                }
-                None => (
-                    config::Config::parse(config::DEFAULT_CONFIG, config::DEFAULT_CONFIG_NAME)?,
-                    config::DEFAULT_CONFIG.to_string(),
-                    config::DEFAULT_CONFIG_NAME.to_string(),
-                ),
+            let source = match &a.config {
+                Some(p) => config::Source::read(p)?,
+                None => config::Source::default_config(),
             };
-            let mut plan = cfg.plan(&overrides, &text, &file)?;
-            plan.run_dir = fresh_run_dir(&plan.run_dir);
-            (plan, None)
+            let cfg = source.parse()?.with(&overrides);
+            let (plan, model) = config::prepare(cfg, &source, config::RunHome::Fresh)?;
+            (plan, model, None)
         }
     };
     let start = resume
@@ -127,7 +99,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     );
     let mut bar = ProgressReporter::new(&plan, start);
     let stop = interrupt_flag();
-    let result = crate::train::run(&plan, resume.as_ref(), &mut bar, &stop);
+    let result = crate::train::run(&plan, &model, resume.as_ref(), &mut bar, &stop);
     bar.finish();
     let summary = result?;
     let last = summary.rows.last();
@@ -145,22 +117,4 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         summary.final_checkpoint.display()
     );
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn fresh_run_dir_takes_the_first_free_suffix() {
-        let tmp = tempfile::tempdir().unwrap();
-        let run = tmp.path().join("tiny");
-        assert_eq!(fresh_run_dir(&run), run);
-        std::fs::create_dir(&run).unwrap();
-        assert_eq!(fresh_run_dir(&run), tmp.path().join("tiny-2"));
-        std::fs::create_dir(tmp.path().join("tiny-3")).unwrap();
-        assert_eq!(fresh_run_dir(&run), tmp.path().join("tiny-2"));
-        std::fs::create_dir(tmp.path().join("tiny-2")).unwrap();
-        assert_eq!(fresh_run_dir(&run), tmp.path().join("tiny-4"));
-    }
 }

@@ -9,6 +9,8 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
+use crate::config::error::{at_least_one, finite, Invalid};
+
 /// Named starting points for the `[env]` section; explicit keys override them.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -118,7 +120,7 @@ impl EnvSpec {
     }
 
     /// Applies the config's keys over its preset and checks the result. Errors name the key.
-    pub fn resolve(c: &EnvConfig) -> Result<EnvSpec, (&'static str, String)> {
+    pub(crate) fn resolve(c: &EnvConfig) -> Result<EnvSpec, Invalid> {
         let base = EnvSpec::preset(c.preset.unwrap_or_default());
         let s = EnvSpec {
             preset: base.preset,
@@ -146,39 +148,31 @@ impl EnvSpec {
         Ok(s)
     }
 
-    fn check(&self) -> Result<(), (&'static str, String)> {
-        let finite = |key: &'static str, v: f64| {
-            if v.is_finite() {
-                Ok(())
-            } else {
-                Err((key, format!("must be a finite number, got {v}")))
-            }
-        };
-        if self.frame_skip == 0 {
-            return Err(("frame_skip", "must be at least 1".into()));
-        }
-        if self.max_episode_steps == 0 {
-            return Err(("max_episode_steps", "must be at least 1".into()));
-        }
-        finite("forward_reward_weight", self.forward_reward_weight)?;
-        finite("healthy_reward", self.healthy_reward)?;
-        finite("ctrl_cost_weight", self.ctrl_cost_weight)?;
+    fn check(&self) -> Result<(), Invalid> {
+        at_least_one("env.frame_skip", self.frame_skip as u64)?;
+        at_least_one("env.max_episode_steps", self.max_episode_steps as u64)?;
+        finite("env.forward_reward_weight", self.forward_reward_weight)?;
+        finite("env.healthy_reward", self.healthy_reward)?;
+        finite("env.ctrl_cost_weight", self.ctrl_cost_weight)?;
         for (key, [lo, hi]) in [
-            ("healthy_z_range", self.healthy_z_range),
-            ("healthy_angle_range", self.healthy_angle_range),
+            ("env.healthy_z_range", self.healthy_z_range),
+            ("env.healthy_angle_range", self.healthy_angle_range),
         ] {
             if lo.is_nan() || hi.is_nan() || lo >= hi {
-                return Err((
+                return Err(Invalid::new(
                     key,
                     format!("needs [low, high] with low < high, got [{lo}, {hi}]"),
                 ));
             }
         }
         if !(self.reset_noise_scale >= 0.0 && self.reset_noise_scale.is_finite()) {
-            return Err(("reset_noise_scale", "must be a finite number ≥ 0".into()));
+            return Err(Invalid::new(
+                "env.reset_noise_scale",
+                "must be a finite number ≥ 0",
+            ));
         }
         if self.obs_velocity_clip.is_nan() || self.obs_velocity_clip <= 0.0 {
-            return Err(("obs_velocity_clip", "must be > 0".into()));
+            return Err(Invalid::new("env.obs_velocity_clip", "must be > 0"));
         }
         Ok(())
     }

@@ -38,8 +38,10 @@ use super::params::ParamLayout;
 use super::real::{Precision, Real};
 use crate::rng::Rng;
 
-/// Hidden-layer nonlinearity (the output layer is always the identity).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Hidden-layer nonlinearity (the output layer is always the identity). In a config:
+/// `activation = "tanh" | "relu"`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Activation {
     /// `tanh(x)`.
     Tanh,

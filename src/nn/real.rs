@@ -13,14 +13,16 @@ use std::ops::{Add, AddAssign, Mul, MulAssign, Sub};
 
 use faer::traits::{ComplexField, Conjugate, RealField};
 
-/// The floating-point type of one network's forward and backward passes.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+/// The floating-point type of one network's forward and backward passes. In a config:
+/// `precision = "f32" | "f64"`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Precision {
+    /// Weights, activations and gradients in `f32`; results returned as `f64`.
+    F32,
     /// `f64` throughout.
     #[default]
     F64,
-    /// Weights, activations and gradients in `f32`; results returned as `f64`.
-    F32,
 }
 
 /// What the kernels need of `f32` and `f64`.

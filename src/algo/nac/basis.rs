@@ -26,23 +26,57 @@ use super::{check_len, NacError};
 use crate::rng::{Rng, Stream};
 
 /// Which state features follow `[1, x̄, τ, τ², τ³]` (`kind` in `[nac.basis]`, §10).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum BasisKind {
     /// Nothing more: `m = 1 + o (+ 3)`.
     Linear,
     /// All products `x̄_i x̄_j`, `i ≤ j`: `m = 1 + o (+ 3) + o(o+1)/2` (171 + 3 for `o = 17`).
     Quadratic,
     /// `k` random Fourier features: `m = 1 + o (+ 3) + k` (277 for `o = 17`, `k = 256`).
+    #[default]
     Rff,
 }
 
-/// RFF bandwidth `ν` (`rff_bandwidth`, §10).
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// RFF bandwidth `ν` (`rff_bandwidth`, §10): in a config, `"auto"` or a number.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "BandwidthRepr", into = "BandwidthRepr")]
 pub enum Bandwidth {
     /// A given `ν > 0`.
     Fixed(f64),
     /// Mean pairwise distance of a sample of normalised observations ([`auto_bandwidth`]).
+    #[default]
     Auto,
+}
+
+/// How a bandwidth is written: a number, or the name "auto".
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(untagged)]
+enum BandwidthRepr {
+    Number(f64),
+    Name(String),
+}
+
+impl TryFrom<BandwidthRepr> for Bandwidth {
+    type Error = String;
+    fn try_from(r: BandwidthRepr) -> Result<Self, String> {
+        match r {
+            BandwidthRepr::Number(v) => Ok(Bandwidth::Fixed(v)),
+            BandwidthRepr::Name(s) if s == "auto" => Ok(Bandwidth::Auto),
+            BandwidthRepr::Name(s) => Err(format!(
+                "rff_bandwidth must be \"auto\" or a number > 0, got {s:?}"
+            )),
+        }
+    }
+}
+
+impl From<Bandwidth> for BandwidthRepr {
+    fn from(b: Bandwidth) -> Self {
+        match b {
+            Bandwidth::Auto => BandwidthRepr::Name("auto".into()),
+            Bandwidth::Fixed(v) => BandwidthRepr::Number(v),
+        }
+    }
 }
 
 /// Settings of [`Basis::new`]; [`Default`] is the §10 proposal for Walker (`o = 17`).

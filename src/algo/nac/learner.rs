@@ -20,15 +20,13 @@
 use faer::MatRef;
 
 use crate::checkpoint::{CheckpointError, Dim::Free, Dim::Is, Walk};
-use crate::config::{
-    BasisKindConfig, CriticKind, FisherKind, LstdUpdate, NacConfig, NacVariant, Plan, RffBandwidth,
-    StepRuleKind,
-};
+use crate::config::Plan;
 use crate::nn::{gaussian, AdamConfig, AdamState, Mlp};
 use crate::rng::{Rng, Stream};
 
-use super::basis::{Bandwidth, Basis, BasisConfig, BasisKind};
+use super::basis::{Basis, BasisConfig, BasisKind};
 use super::cg::conjugate_gradient;
+use super::config::{CriticKind, LstdUpdate, NacConfig, NacVariant};
 use super::episodic::EnacState;
 use super::lstd_variant::{env_rows, lstd_v, LstdqState};
 use super::lstdq::AngleTest;
@@ -139,14 +137,15 @@ struct Step {
 }
 
 impl Nac {
-    pub fn new(plan: &Plan) -> Nac {
+    pub fn new(cfg: &NacConfig, plan: &Plan) -> Nac {
         let seed = plan.config.run.seed;
+        let batch = plan.batch;
         Nac {
-            cfg: plan.config.nac.clone(),
+            cfg: cfg.clone(),
             threads: plan.threads.max(1),
             envs: plan.config.run.envs,
             horizon: plan.env.max_episode_steps,
-            minibatch: plan.minibatch,
+            minibatch: (batch / cfg.cg.value_minibatches).max(1),
             value_adam: AdamState::new(0),
             value_rng: Rng::new(seed, Stream::Shuffle, 0),
             subsample_rng: Rng::new(seed, Stream::Shuffle, 1),
@@ -197,19 +196,11 @@ impl Nac {
     }
 
     fn step_rule(&self) -> StepRule {
-        match self.cfg.step_rule {
-            StepRuleKind::Kl => StepRule::Kl {
-                kl_target: self.cfg.kl_target,
-            },
-            StepRuleKind::Fixed => StepRule::Fixed { lr: self.cfg.lr },
-        }
+        self.cfg.step_rule()
     }
 
     fn fisher(&self) -> Fisher {
-        match self.cfg.cg.fisher {
-            FisherKind::Analytic => Fisher::Analytic,
-            FisherKind::Sampled => Fisher::Sampled,
-        }
+        self.cfg.cg.fisher
     }
 
     /// `θ ← θ + α w` on the policy's parameters `pp` (`[n_μ + A]`), with `α` from `wfw = wᵀFw`,
@@ -260,17 +251,10 @@ impl Nac {
     fn basis_config(&self, obs_dim: usize) -> BasisConfig {
         let b = &self.cfg.basis;
         BasisConfig {
-            kind: match b.kind {
-                BasisKindConfig::Linear => BasisKind::Linear,
-                BasisKindConfig::Quadratic => BasisKind::Quadratic,
-                BasisKindConfig::Rff => BasisKind::Rff,
-            },
+            kind: b.kind,
             obs_dim,
             rff_features: b.rff_features,
-            rff_bandwidth: match b.rff_bandwidth {
-                RffBandwidth::Auto => Bandwidth::Auto,
-                RffBandwidth::Fixed(v) => Bandwidth::Fixed(v),
-            },
+            rff_bandwidth: b.rff_bandwidth,
             time_features: b.time_features,
             seed: b.seed,
         }

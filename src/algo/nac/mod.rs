@@ -25,6 +25,7 @@
 
 pub mod basis;
 pub mod cg;
+pub mod config;
 pub mod enac;
 pub mod episodic;
 pub mod learner;
@@ -35,6 +36,7 @@ pub mod policy;
 pub mod segments;
 pub mod step;
 
+pub use config::NacConfig;
 pub use learner::Nac;
 
 /// Everything that can go wrong in the NAC numerics. Each variant says what failed and why.

@@ -29,10 +29,12 @@ use crate::nn::{clear_upper_simd_state, gaussian, Mlp, MlpWorkspace};
 /// Columns per chunk of a half.
 pub const CHUNK: usize = 2048;
 
-/// Which Fisher matrix a product uses.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Which Fisher matrix a product uses (`[nac.cg] fisher = "analytic" | "sampled"`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Fisher {
     /// `F̄`: the expectation over actions in closed form.
+    #[default]
     Analytic,
     /// `F̂ = mean ψψᵀ` over the batch's own actions.
     Sampled,

@@ -9,6 +9,13 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::basis::{Bandwidth, BasisKind};
+use super::policy::Fisher;
+use crate::algo::{Learner, LearnerConfig};
+use crate::config::error::{at_least_one, divides, non_negative, positive, unit, Invalid};
+use crate::config::{LearnerContext, Plan, PolicyKind};
+use crate::nn::Precision;
+
 /// Which estimator of the natural gradient `w = F⁻¹∇J`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -33,17 +40,6 @@ pub enum StepRuleKind {
     Fixed,
 }
 
-/// Which Fisher matrix the CG solve multiplies by (§5.2).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum FisherKind {
-    /// The action expectation in closed form, `F̄ = mean Jᵀ diag(1/σ²) J ⊕ 2I`.
-    #[default]
-    Analytic,
-    /// The literal compatible normal equations, `F̂ = mean ψψᵀ`.
-    Sampled,
-}
-
 /// The state-value critic that NAC-CG's advantages come from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -65,59 +61,6 @@ pub enum LstdUpdate {
     Batch,
     /// When successive estimates of `w` agree within `angle_deg` (§3.3), or at the cap.
     Angle,
-}
-
-/// The state basis family (§6).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum BasisKindConfig {
-    /// `[1, x̄]` (plus time features).
-    Linear,
-    /// `[1, x̄, x̄_i x̄_j]` (plus time features).
-    Quadratic,
-    /// `[1, x̄, sin(pᵢᵀx̄/ν + cᵢ)]` (plus time features).
-    #[default]
-    Rff,
-}
-
-/// `rff_bandwidth`: `"auto"` or a number.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(try_from = "BandwidthRepr", into = "BandwidthRepr")]
-pub enum RffBandwidth {
-    /// The mean pairwise distance of the first batch's normalised observations.
-    #[default]
-    Auto,
-    /// A fixed ν.
-    Fixed(f64),
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-#[serde(untagged)]
-enum BandwidthRepr {
-    Number(f64),
-    Name(String),
-}
-
-impl TryFrom<BandwidthRepr> for RffBandwidth {
-    type Error = String;
-    fn try_from(r: BandwidthRepr) -> Result<Self, String> {
-        match r {
-            BandwidthRepr::Number(v) => Ok(RffBandwidth::Fixed(v)),
-            BandwidthRepr::Name(s) if s == "auto" => Ok(RffBandwidth::Auto),
-            BandwidthRepr::Name(s) => Err(format!(
-                "rff_bandwidth must be \"auto\" or a number > 0, got {s:?}"
-            )),
-        }
-    }
-}
-
-impl From<RffBandwidth> for BandwidthRepr {
-    fn from(b: RffBandwidth) -> Self {
-        match b {
-            RffBandwidth::Auto => BandwidthRepr::Name("auto".into()),
-            RffBandwidth::Fixed(v) => BandwidthRepr::Number(v),
-        }
-    }
 }
 
 /// `[nac]`.
@@ -174,7 +117,7 @@ impl Default for NacConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct NacCgConfig {
     /// "analytic" (default) or "sampled".
-    pub fisher: FisherKind,
+    pub fisher: Fisher,
     /// CG iterations at most. Default 10.
     pub iters: usize,
     /// ρ in `(F + ρI) w = ĝ`, absolute. Default 1e-3.
@@ -202,7 +145,7 @@ pub struct NacCgConfig {
 impl Default for NacCgConfig {
     fn default() -> Self {
         NacCgConfig {
-            fisher: FisherKind::Analytic,
+            fisher: Fisher::Analytic,
             iters: 10,
             damping: 1e-3,
             tol: 1e-10,
@@ -278,11 +221,11 @@ impl Default for NacEpisodicConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct NacBasisConfig {
     /// "linear", "quadratic" or "rff" (default).
-    pub kind: BasisKindConfig,
+    pub kind: BasisKind,
     /// Random Fourier features for kind = "rff". Default 256.
     pub rff_features: usize,
     /// ν: "auto" (default) or a number > 0.
-    pub rff_bandwidth: RffBandwidth,
+    pub rff_bandwidth: Bandwidth,
     /// Append τ, τ², τ³ with τ = t / max_episode_steps. Default true.
     pub time_features: bool,
     /// Seed of the random features. Default 12345.
@@ -292,9 +235,9 @@ pub struct NacBasisConfig {
 impl Default for NacBasisConfig {
     fn default() -> Self {
         NacBasisConfig {
-            kind: BasisKindConfig::Rff,
+            kind: BasisKind::Rff,
             rff_features: 256,
-            rff_bandwidth: RffBandwidth::Auto,
+            rff_bandwidth: Bandwidth::Auto,
             time_features: true,
             seed: 12345,
         }
@@ -306,9 +249,9 @@ impl NacBasisConfig {
     pub fn dim(&self, obs_dim: usize) -> usize {
         let base = 1 + obs_dim + if self.time_features { 3 } else { 0 };
         base + match self.kind {
-            BasisKindConfig::Linear => 0,
-            BasisKindConfig::Quadratic => obs_dim * (obs_dim + 1) / 2,
-            BasisKindConfig::Rff => self.rff_features,
+            BasisKind::Linear => 0,
+            BasisKind::Quadratic => obs_dim * (obs_dim + 1) / 2,
+            BasisKind::Rff => self.rff_features,
         }
     }
 }
@@ -316,69 +259,25 @@ impl NacBasisConfig {
 /// The largest `d = n_θ + m` dense LSTD-Q is allowed (§3.8, §10): A is `d × d`.
 pub const MAX_LSTD_DIM: usize = 2000;
 
-/// A failed check: `(section, key, reason)`.
-pub type Failure = (&'static str, &'static str, String);
-
-fn positive(section: &'static str, key: &'static str, v: f64) -> Result<(), Failure> {
-    if v > 0.0 && v.is_finite() {
-        Ok(())
-    } else {
-        Err((
-            section,
-            key,
-            format!("must be a finite number > 0, got {v}"),
-        ))
-    }
-}
-
-fn non_negative(section: &'static str, key: &'static str, v: f64) -> Result<(), Failure> {
-    if v >= 0.0 && v.is_finite() {
-        Ok(())
-    } else {
-        Err((
-            section,
-            key,
-            format!("must be a finite number ≥ 0, got {v}"),
-        ))
-    }
-}
-
-fn unit(section: &'static str, key: &'static str, v: f64) -> Result<(), Failure> {
-    if (0.0..=1.0).contains(&v) {
-        Ok(())
-    } else {
-        Err((section, key, format!("must be in [0, 1], got {v}")))
-    }
-}
-
-fn at_least_one(section: &'static str, key: &'static str, v: usize) -> Result<(), Failure> {
-    if v >= 1 {
-        Ok(())
-    } else {
-        Err((section, key, "must be at least 1".into()))
-    }
-}
-
-/// What the checks need to know beyond `[nac]`.
-pub struct NacContext {
-    pub envs: usize,
-    /// Policy parameters `n_θ` (mean network and log-std), when the env's sizes are known.
-    pub policy_params: Option<usize>,
-    pub obs_dim: Option<usize>,
-    pub log_std_init: f64,
-    /// Whether the policy is linear (for the suggestions in messages).
-    pub linear: bool,
-}
-
 impl NacConfig {
-    /// Checks every key once; a failure names its section and key and says what to use instead.
-    pub fn check(&self, cx: &NacContext) -> Result<(), Failure> {
-        at_least_one("nac", "steps_per_env", self.steps_per_env)?;
-        unit("nac", "gamma", self.gamma)?;
+    /// The step rule the `step_rule`, `kl_target` and `lr` keys describe.
+    pub(crate) fn step_rule(&self) -> super::step::StepRule {
+        use super::step::StepRule;
+        match self.step_rule {
+            StepRuleKind::Kl => StepRule::Kl {
+                kl_target: self.kl_target,
+            },
+            StepRuleKind::Fixed => StepRule::Fixed { lr: self.lr },
+        }
+    }
+
+    /// Checks every key once; a failure names its key and says what to use instead.
+    pub(crate) fn check(&self, cx: &LearnerContext<'_>) -> Result<(), Invalid> {
+        at_least_one("nac.steps_per_env", self.steps_per_env as u64)?;
+        unit("nac.gamma", self.gamma)?;
         if !(self.kl_target > 0.0 && self.kl_target.is_finite()) {
-            return Err((
-                "nac",
-                "kl_target",
+            return Err(Invalid::new(
+                "nac.kl_target",
                 format!(
                     "must be a finite number > 0 (the mean KL of one step; 0.01–0.05 is usual), \
                      got {}",
@@ -386,11 +285,10 @@ impl NacConfig {
                 ),
             ));
         }
-        positive("nac", "lr", self.lr)?;
+        positive("nac.lr", self.lr)?;
         if self.max_backtracks > 60 {
-            return Err((
-                "nac",
-                "max_backtracks",
+            return Err(Invalid::new(
+                "nac.max_backtracks",
                 format!(
                     "must be at most 60 (each halves the step), got {}",
                     self.max_backtracks
@@ -398,15 +296,14 @@ impl NacConfig {
             ));
         }
         if !self.log_std_min.is_finite() {
-            return Err(("nac", "log_std_min", "must be finite".into()));
+            return Err(Invalid::new("nac.log_std_min", "must be finite"));
         }
-        if cx.log_std_init < self.log_std_min {
-            return Err((
-                "nac",
-                "log_std_min",
+        if cx.policy.log_std_init < self.log_std_min {
+            return Err(Invalid::new(
+                "nac.log_std_min",
                 format!(
                     "is {} but policy.log_std_init is {}: the floor must not be above the start",
-                    self.log_std_min, cx.log_std_init
+                    self.log_std_min, cx.policy.log_std_init
                 ),
             ));
         }
@@ -416,69 +313,62 @@ impl NacConfig {
         self.check_variant(cx)
     }
 
-    fn check_cg(&self, cx: &NacContext) -> Result<(), Failure> {
+    fn check_cg(&self, cx: &LearnerContext<'_>) -> Result<(), Invalid> {
         let c = &self.cg;
-        const S: &str = "nac.cg";
         if !(1..=200).contains(&c.iters) {
-            return Err((S, "iters", format!("must be in 1..=200, got {}", c.iters)));
+            return Err(Invalid::new(
+                "nac.cg.iters",
+                format!("must be in 1..=200, got {}", c.iters),
+            ));
         }
-        non_negative(S, "damping", c.damping)?;
-        non_negative(S, "tol", c.tol)?;
+        non_negative("nac.cg.damping", c.damping)?;
+        non_negative("nac.cg.tol", c.tol)?;
         if !(c.fvp_subsample > 0.0 && c.fvp_subsample <= 1.0) {
-            return Err((
-                S,
-                "fvp_subsample",
+            return Err(Invalid::new(
+                "nac.cg.fvp_subsample",
                 format!("must be in (0, 1], got {}", c.fvp_subsample),
             ));
         }
-        unit(S, "gae_lambda", c.gae_lambda)?;
-        at_least_one(S, "value_epochs", c.value_epochs)?;
-        positive(S, "value_lr", c.value_lr)?;
-        at_least_one(S, "value_minibatches", c.value_minibatches)?;
+        unit("nac.cg.gae_lambda", c.gae_lambda)?;
+        at_least_one("nac.cg.value_epochs", c.value_epochs as u64)?;
+        positive("nac.cg.value_lr", c.value_lr)?;
+        at_least_one("nac.cg.value_minibatches", c.value_minibatches as u64)?;
         // Only NAC-CG with the value network cuts the batch into minibatches.
-        let fits_value = self.variant == NacVariant::Cg && c.critic == CriticKind::Mlp;
-        let batch = cx.envs * self.steps_per_env;
-        if fits_value && !batch.is_multiple_of(c.value_minibatches) {
-            return Err((
-                S,
-                "value_minibatches",
-                format!(
-                    "must divide the batch of {batch} steps (run.envs {} × nac.steps_per_env {}); \
-                     try a divisor such as {}",
-                    cx.envs,
-                    self.steps_per_env,
-                    super::nearest_divisor(batch, c.value_minibatches.max(1))
+        if self.variant == NacVariant::Cg && c.critic == CriticKind::Mlp {
+            divides(
+                "nac.cg.value_minibatches",
+                c.value_minibatches,
+                cx.envs * self.steps_per_env,
+                &format!(
+                    "run.envs {} × nac.steps_per_env {}",
+                    cx.envs, self.steps_per_env
                 ),
-            ));
+            )?;
         }
         Ok(())
     }
 
-    fn check_lstdq(&self, cx: &NacContext) -> Result<(), Failure> {
+    fn check_lstdq(&self, cx: &LearnerContext<'_>) -> Result<(), Invalid> {
         let l = &self.lstdq;
-        const S: &str = "nac.lstdq";
         if !(0.0..=1.0).contains(&l.trace_decay) {
-            return Err((
-                S,
-                "trace_decay",
+            return Err(Invalid::new(
+                "nac.lstdq.trace_decay",
                 format!(
                     "must be in [0, 1], got {} (it is Peters' λ_P = γ·λ, no γ factor applied)",
                     l.trace_decay
                 ),
             ));
         }
-        unit(S, "forget", l.forget)?;
+        unit("nac.lstdq.forget", l.forget)?;
         if !(l.angle_deg > 0.0 && l.angle_deg <= 180.0) {
-            return Err((
-                S,
-                "angle_deg",
+            return Err(Invalid::new(
+                "nac.lstdq.angle_deg",
                 format!("must be in (0, 180] degrees, got {}", l.angle_deg),
             ));
         }
         if l.check_every == 0 || !l.check_every.is_multiple_of(cx.envs) {
-            return Err((
-                S,
-                "check_every",
+            return Err(Invalid::new(
+                "nac.lstdq.check_every",
                 format!(
                     "must be a positive multiple of run.envs ({}), got {}",
                     cx.envs, l.check_every
@@ -486,39 +376,36 @@ impl NacConfig {
             ));
         }
         if l.max_steps_between_updates < l.check_every {
-            return Err((
-                S,
-                "max_steps_between_updates",
+            return Err(Invalid::new(
+                "nac.lstdq.max_steps_between_updates",
                 format!(
                     "must be at least check_every ({}), got {}",
                     l.check_every, l.max_steps_between_updates
                 ),
             ));
         }
-        non_negative(S, "ridge", l.ridge)
+        non_negative("nac.lstdq.ridge", l.ridge)
     }
 
-    fn check_basis(&self) -> Result<(), Failure> {
+    fn check_basis(&self) -> Result<(), Invalid> {
         let b = &self.basis;
-        const S: &str = "nac.basis";
-        if b.kind == BasisKindConfig::Rff && b.rff_features == 0 {
-            return Err((
-                S,
-                "rff_features",
-                "must be at least 1 for kind = \"rff\"".into(),
+        if b.kind == BasisKind::Rff && b.rff_features == 0 {
+            return Err(Invalid::new(
+                "nac.basis.rff_features",
+                "must be at least 1 for kind = \"rff\"",
             ));
         }
-        if let RffBandwidth::Fixed(v) = b.rff_bandwidth {
-            positive(S, "rff_bandwidth", v)
-                .map_err(|(s, k, r)| (s, k, format!("{r} (or \"auto\")")))?;
+        if let Bandwidth::Fixed(v) = b.rff_bandwidth {
+            positive("nac.basis.rff_bandwidth", v)
+                .map_err(|e| Invalid::new(e.key, format!("{} (or \"auto\")", e.reason)))?;
         }
         Ok(())
     }
 
-    fn check_variant(&self, cx: &NacContext) -> Result<(), Failure> {
-        let (Some(n), Some(o)) = (cx.policy_params, cx.obs_dim) else {
-            return Ok(());
-        };
+    fn check_variant(&self, cx: &LearnerContext<'_>) -> Result<(), Invalid> {
+        let n = cx.policy.policy_params(cx.obs_dim, cx.act_dim);
+        let o = cx.obs_dim;
+        let linear = cx.policy.kind == PolicyKind::Linear;
         match self.variant {
             NacVariant::Cg => Ok(()),
             NacVariant::Lstd => {
@@ -527,21 +414,21 @@ impl NacConfig {
                 if d <= MAX_LSTD_DIM {
                     return Ok(());
                 }
-                let hint = if cx.linear {
+                let hint = if linear {
                     "use a smaller [nac.basis] (fewer rff_features, or kind = \"linear\")"
                 } else {
                     "use variant = \"cg\" (the same natural gradient, solved matrix-free), or \
                      [policy] kind = \"linear\" or smaller hidden layers"
                 };
-                Err((
-                    "nac",
-                    "variant",
+                Err(Invalid::new(
+                    "nac.variant",
                     format!(
                         "dense LSTD-Q solves for d = n_θ + m = {n} + {m} = {d} unknowns, more \
-                         than the {MAX_LSTD_DIM} it allows (A alone would be {:.0} MB); {hint}",
+                         than the {MAX_LSTD_DIM} it allows (A alone would be {:.0} MB)",
                         (d * d * 8) as f64 / 1e6
                     ),
-                ))
+                )
+                .hint(hint))
             }
             NacVariant::Episodic => {
                 let k = if self.episodic.start_features {
@@ -553,31 +440,54 @@ impl NacConfig {
                 if self.episodic.episodes >= need {
                     return Ok(());
                 }
-                Err((
-                    "nac.episodic",
-                    "episodes",
+                Err(Invalid::new(
+                    "nac.episodic.episodes",
                     format!(
                         "is {} but eNAC regresses on n_θ + 1{} = {need} unknowns and needs at \
-                         least that many episodes per update (2–5× in practice); raise it, or \
-                         use variant = \"cg\"{}",
+                         least that many episodes per update (2–5× in practice)",
                         self.episodic.episodes,
                         if k > 0 { " + start features" } else { "" },
-                        if cx.linear {
-                            ""
-                        } else {
-                            " (or [policy] kind = \"linear\")"
-                        }
                     ),
-                ))
+                )
+                .hint(format!(
+                    "raise it, or use variant = \"cg\"{}",
+                    if linear {
+                        ""
+                    } else {
+                        " (or [policy] kind = \"linear\")"
+                    }
+                )))
             }
         }
+    }
+}
+
+impl LearnerConfig for NacConfig {
+    fn steps_per_env(&self) -> usize {
+        self.steps_per_env
+    }
+    fn gamma(&self) -> f64 {
+        self.gamma
+    }
+    fn normalize_reward(&self) -> bool {
+        self.normalize_reward
+    }
+    /// f64: the solvers work with small differences of Fisher-vector products.
+    fn default_precision(&self) -> Precision {
+        Precision::F64
+    }
+    fn check(&self, cx: &LearnerContext<'_>) -> Result<(), Invalid> {
+        NacConfig::check(self, cx)
+    }
+    fn build(&self, plan: &Plan, _n_params: usize) -> Box<dyn Learner> {
+        Box::new(super::Nac::new(self, plan))
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{Config, Overrides, PolicyKind, NAC_CONFIG};
+    use crate::config::{prepare, AlgoConfig, Config, RunHome, Source, NAC_CONFIG};
 
     /// Every key path of a TOML table, `section.sub.key`.
     fn keys(t: &toml::Table, prefix: &str, out: &mut Vec<String>) {
@@ -597,31 +507,42 @@ mod tests {
         out
     }
 
+    fn plan(text: &str, name: &str) -> Plan {
+        let source = Source::text(text, name);
+        prepare(source.parse().unwrap(), &source, RunHome::Fresh)
+            .unwrap()
+            .0
+    }
+
+    fn nac(c: &Config) -> &NacConfig {
+        match &c.algo {
+            AlgoConfig::Nac(n) => n,
+            other => panic!("not NAC: {other:?}"),
+        }
+    }
+
     /// `configs/nac.toml` writes out every key the resolved config has, and its `[nac]`
     /// values are the defaults documented on the structs.
     #[test]
     fn nac_toml_lists_every_key_and_the_defaults() {
-        let cfg = Config::parse(NAC_CONFIG, "nac.toml").unwrap();
+        let cfg = Source::text(NAC_CONFIG, "nac.toml").parse().unwrap();
         assert_eq!(key_set(NAC_CONFIG), key_set(&cfg.to_toml()));
-        assert_eq!(cfg.nac, NacConfig::default());
-        let plan = cfg
-            .plan(&Overrides::default(), NAC_CONFIG, "nac.toml")
-            .unwrap();
-        assert_eq!((plan.batch, plan.minibatch), (16384, 256));
+        assert_eq!(nac(&cfg), &NacConfig::default());
+        let plan = plan(NAC_CONFIG, "nac.toml");
+        assert_eq!(plan.batch, 16384);
         assert_eq!((plan.gamma, plan.steps_per_env), (0.995, 2048));
     }
 
     /// `configs/nac-linear.toml` is a valid plan: LSTD-Q on the linear policy, d = 114 + 277.
     #[test]
     fn nac_linear_toml_plans() {
-        let text = include_str!("../../configs/nac-linear.toml");
-        let cfg = Config::parse(text, "nac-linear.toml").unwrap();
+        let text = include_str!("../../../configs/nac-linear.toml");
+        let plan = plan(text, "nac-linear.toml");
+        let cfg = &plan.config;
         assert_eq!(cfg.policy.kind, PolicyKind::Linear);
         assert_eq!(cfg.policy.policy_params(17, 6), 114);
-        assert_eq!(cfg.nac.basis.dim(17), 277);
-        assert_eq!(cfg.nac.variant, NacVariant::Lstd);
-        cfg.plan(&Overrides::default(), text, "nac-linear.toml")
-            .unwrap();
+        assert_eq!(nac(cfg).basis.dim(17), 277);
+        assert_eq!(nac(cfg).variant, NacVariant::Lstd);
     }
 
     /// Parameter counts of §1: 5 708 for the 64-64 MLP, 396 for 17-16-6, 114 for linear.

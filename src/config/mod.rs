@@ -1,0 +1,592 @@
+//! The TOML run configuration: parsed once, checked once into a [`Plan`], never changed after.
+//!
+//! Every key has a default, so an empty file is a valid config (the built-in default is
+//! `configs/ppo.toml`, compiled in). Unknown keys are errors, and so is a section of a learner
+//! that `algo` does not select. Every check returns the one error shape of [`error`]: file,
+//! line, key path, reason and a hint.
+//!
+//! The sections `[run]`, `[env]` and `[policy]` belong to every run; each learner owns its own
+//! section, deserialized straight into the types it uses and registered once in
+//! [`learners!`](self) below.
+
+use std::path::{Path, PathBuf};
+
+use serde::ser::SerializeStruct;
+use serde::{Deserialize, Serialize};
+
+use crate::algo::LearnerConfig;
+use crate::env::{EnvConfig, EnvSpec};
+use crate::mujoco::Model;
+use crate::nn::{Activation, Precision};
+
+pub mod error;
+
+pub use error::ConfigError;
+use error::{at_least_one, finite, line_of, locate_section, Invalid};
+
+/// The built-in default config: the same text as `configs/ppo.toml`.
+pub const DEFAULT_CONFIG: &str = include_str!("../../configs/ppo.toml");
+/// How the built-in config is named in messages.
+pub const DEFAULT_CONFIG_NAME: &str = "<built-in configs/ppo.toml>";
+/// The NAC-CG config for the MLP policy: the same text as `configs/nac.toml`.
+pub const NAC_CONFIG: &str = include_str!("../../configs/nac.toml");
+/// How [`NAC_CONFIG`] is named in messages.
+pub const NAC_CONFIG_NAME: &str = "<built-in configs/nac.toml>";
+
+/// Registers the learners: one line each, `Variant(section): ConfigType`, the first the
+/// default. It generates the `algo` key's enum, [`AlgoConfig`] holding the selected section,
+/// the file's shape with one optional section per learner, the check that only the selected
+/// learner's section is present, and the resolved config's serialization.
+macro_rules! learners {
+    ($first:ident($first_key:ident): $first_ty:ty $(, $v:ident($key:ident): $ty:ty)* $(,)?) => {
+        /// Which learner updates the policy: the `algo` key.
+        #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+        #[serde(rename_all = "lowercase")]
+        pub enum Algo {
+            #[default]
+            $first,
+            $($v,)*
+        }
+
+        /// The selected learner's section.
+        #[derive(Clone, Debug, PartialEq)]
+        pub enum AlgoConfig {
+            $first($first_ty),
+            $($v($ty),)*
+        }
+
+        impl AlgoConfig {
+            /// The learner's name as written in `algo` (and in checkpoints).
+            pub fn name(&self) -> &'static str {
+                match self {
+                    AlgoConfig::$first(_) => stringify!($first_key),
+                    $(AlgoConfig::$v(_) => stringify!($key),)*
+                }
+            }
+
+            /// The `algo` key of this section.
+            pub fn algo(&self) -> Algo {
+                match self {
+                    AlgoConfig::$first(_) => Algo::$first,
+                    $(AlgoConfig::$v(_) => Algo::$v,)*
+                }
+            }
+
+            /// What every learner's section answers.
+            pub(crate) fn learner(&self) -> &dyn LearnerConfig {
+                match self {
+                    AlgoConfig::$first(c) => c,
+                    $(AlgoConfig::$v(c) => c,)*
+                }
+            }
+
+            /// Writes the section under its own name.
+            fn serialize_into<S: SerializeStruct>(&self, s: &mut S) -> Result<(), S::Error> {
+                match self {
+                    AlgoConfig::$first(c) => s.serialize_field(stringify!($first_key), c),
+                    $(AlgoConfig::$v(c) => s.serialize_field(stringify!($key), c),)*
+                }
+            }
+        }
+
+        impl Default for AlgoConfig {
+            fn default() -> Self {
+                AlgoConfig::$first(Default::default())
+            }
+        }
+
+        /// The file as written: every section optional.
+        #[derive(Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct ConfigFile {
+            #[serde(default)]
+            algo: Algo,
+            #[serde(default)]
+            run: RunConfig,
+            #[serde(default)]
+            env: EnvConfig,
+            #[serde(default)]
+            policy: PolicyConfig,
+            $first_key: Option<$first_ty>,
+            $($key: Option<$ty>,)*
+        }
+
+        impl ConfigFile {
+            /// The selected learner's section (its defaults if the file has none). Another
+            /// learner's section is an error: it would be silently ignored.
+            fn select(self, text: &str, file: &str) -> Result<Config, ConfigError> {
+                let own = self.algo;
+                let stray = |key: &str| ConfigError {
+                    file: file.to_string(),
+                    line: locate_section(text, key),
+                    key: Some(key.to_string()),
+                    reason: format!(
+                        "a [{key}] section configures algo = \"{key}\", but algo is \"{}\"",
+                        Config::name_of(own)
+                    ),
+                    hint: Some(format!("set algo = \"{key}\" or remove the section")),
+                };
+                if own != Algo::$first && self.$first_key.is_some() {
+                    return Err(stray(stringify!($first_key)));
+                }
+                $(if own != Algo::$v && self.$key.is_some() {
+                    return Err(stray(stringify!($key)));
+                })*
+                let algo = match own {
+                    Algo::$first => AlgoConfig::$first(self.$first_key.unwrap_or_default()),
+                    $(Algo::$v => AlgoConfig::$v(self.$key.unwrap_or_default()),)*
+                };
+                Ok(Config {
+                    algo,
+                    run: self.run,
+                    env: self.env,
+                    policy: self.policy,
+                })
+            }
+        }
+
+        impl Config {
+            fn name_of(a: Algo) -> &'static str {
+                match a {
+                    Algo::$first => stringify!($first_key),
+                    $(Algo::$v => stringify!($key),)*
+                }
+            }
+        }
+    };
+}
+
+learners! {
+    Ppo(ppo): crate::algo::PpoConfig,
+    Nac(nac): crate::algo::NacConfig,
+}
+
+/// A whole config: the shared sections and the selected learner's.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Config {
+    /// The learner and its section (`algo` plus `[ppo]` or `[nac]`).
+    pub algo: AlgoConfig,
+    pub run: RunConfig,
+    pub env: EnvConfig,
+    pub policy: PolicyConfig,
+}
+
+/// The resolved config's TOML: `algo`, the shared sections, then the learner's.
+impl Serialize for Config {
+    fn serialize<S: serde::Serializer>(&self, ser: S) -> Result<S::Ok, S::Error> {
+        let mut s = ser.serialize_struct("Config", 5)?;
+        s.serialize_field("algo", &self.algo.algo())?;
+        s.serialize_field("run", &self.run)?;
+        s.serialize_field("env", &self.env)?;
+        s.serialize_field("policy", &self.policy)?;
+        self.algo.serialize_into(&mut s)?;
+        s.end()
+    }
+}
+
+/// `[run]`: how long, how wide, where to write.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Run name; the run directory is `<out>/<name>`. Default "walker-ppo".
+    pub name: String,
+    /// Directory that holds run directories. Default "runs".
+    pub out: PathBuf,
+    /// Seed of every random stream. Default 1.
+    pub seed: u64,
+    /// Env steps to train for (rounded up to whole updates). Default 1_000_000.
+    pub total_steps: u64,
+    /// Envs stepped in parallel. Default 8.
+    pub envs: usize,
+    /// Worker threads; 0 means one per core. Results do not depend on it. Default 0.
+    pub threads: usize,
+    /// Write a checkpoint every this many updates (0: only final and best). Default 50.
+    pub checkpoint_every: u64,
+    /// Episodes over which the "recent return" of the progress bar and metrics is averaged. Default 20.
+    pub return_window: usize,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            name: "walker-ppo".into(),
+            out: "runs".into(),
+            seed: 1,
+            total_steps: 1_000_000,
+            envs: 8,
+            threads: 0,
+            checkpoint_every: 50,
+            return_window: 20,
+        }
+    }
+}
+
+/// The policy's mean function.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PolicyKind {
+    /// An MLP with the `hidden` layers.
+    #[default]
+    Mlp,
+    /// `μ = W x̄ + b` on the normalised observation (an MLP with no hidden layer).
+    Linear,
+}
+
+/// `[policy]`: the networks.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyConfig {
+    /// The mean function: "mlp" (default) or "linear" (which ignores `hidden`).
+    pub kind: PolicyKind,
+    /// Hidden layer widths of the policy mean network. Default [64, 64].
+    pub hidden: Vec<usize>,
+    /// Hidden layer widths of the value network. Default [64, 64].
+    pub value_hidden: Vec<usize>,
+    /// Hidden activation: "tanh" (default) or "relu".
+    pub activation: Activation,
+    /// Initial log standard deviation of the Gaussian policy. Default 0.0.
+    pub log_std_init: f64,
+    /// Running mean/std observation normalisation (clipped to ±10), saved with the policy.
+    /// Default true.
+    pub normalize_obs: bool,
+    /// What the networks compute in: "f32" or "f64" (parameters, optimiser state and
+    /// checkpoints are f64 either way). Left out, the learner chooses: "f32" for PPO (what
+    /// PyTorch trains in, twice as fast here), "f64" for NAC (its solvers work with small
+    /// differences of Fisher-vector products). A planned config always has it set.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub precision: Option<Precision>,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        PolicyConfig {
+            kind: PolicyKind::Mlp,
+            hidden: vec![64, 64],
+            value_hidden: vec![64, 64],
+            activation: Activation::Tanh,
+            log_std_init: 0.0,
+            normalize_obs: true,
+            precision: None,
+        }
+    }
+}
+
+impl PolicyConfig {
+    /// Hidden widths of the mean network as built: none for the linear policy.
+    pub fn mean_hidden(&self) -> &[usize] {
+        match self.kind {
+            PolicyKind::Mlp => &self.hidden,
+            PolicyKind::Linear => &[],
+        }
+    }
+
+    /// Policy parameters `n_θ` (mean network and log-std) for these observation and action sizes.
+    pub fn policy_params(&self, obs_dim: usize, act_dim: usize) -> usize {
+        let sizes: Vec<usize> = std::iter::once(obs_dim)
+            .chain(self.mean_hidden().iter().copied())
+            .chain(std::iter::once(act_dim))
+            .collect();
+        sizes.windows(2).map(|w| (w[0] + 1) * w[1]).sum::<usize>() + act_dim
+    }
+
+    fn check(&self) -> Result<(), Invalid> {
+        if self.hidden.contains(&0) || self.value_hidden.contains(&0) {
+            return Err(Invalid::new(
+                "policy.hidden",
+                "layer widths must be at least 1",
+            ));
+        }
+        finite("policy.log_std_init", self.log_std_init)
+            .map_err(|e| Invalid::new(e.key, "must be finite"))
+    }
+}
+
+/// Overrides from the command line, applied before the config is checked.
+#[derive(Clone, Debug, Default)]
+pub struct Overrides {
+    pub seed: Option<u64>,
+    pub threads: Option<usize>,
+    pub total_steps: Option<u64>,
+    pub out: Option<PathBuf>,
+    pub name: Option<String>,
+    pub model: Option<PathBuf>,
+}
+
+/// Config text and the name it goes by in messages (a path, or a built-in's name).
+#[derive(Clone, Debug)]
+pub struct Source {
+    pub text: String,
+    pub name: String,
+}
+
+impl Source {
+    /// Reads a config file.
+    pub fn read(path: &Path) -> Result<Source, ConfigError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: name.clone(),
+            line: None,
+            key: None,
+            reason: format!("cannot read it: {e}"),
+            hint: None,
+        })?;
+        Ok(Source { text, name })
+    }
+
+    /// The built-in default config (`configs/ppo.toml`).
+    pub fn default_config() -> Source {
+        Source {
+            text: DEFAULT_CONFIG.to_string(),
+            name: DEFAULT_CONFIG_NAME.to_string(),
+        }
+    }
+
+    /// In-memory text named `name`.
+    pub fn text(text: &str, name: &str) -> Source {
+        Source {
+            text: text.to_string(),
+            name: name.to_string(),
+        }
+    }
+
+    /// Parses the text.
+    pub fn parse(&self) -> Result<Config, ConfigError> {
+        let file: ConfigFile = toml::from_str(&self.text).map_err(|e| ConfigError {
+            file: self.name.clone(),
+            line: e.span().map(|s| line_of(&self.text, s.start)),
+            key: None,
+            reason: e.message().trim().to_string(),
+            hint: None,
+        })?;
+        file.select(&self.text, &self.name)
+    }
+
+    fn error(&self, e: Invalid) -> ConfigError {
+        e.locate(&self.text, &self.name)
+    }
+}
+
+/// Where a planned run writes.
+#[derive(Clone, Debug)]
+pub enum RunHome {
+    /// A new directory: `<out>/<name>`, or `<name>-2`, `<name>-3`, … if that exists.
+    Fresh,
+    /// An existing run directory (resuming).
+    Existing(PathBuf),
+}
+
+/// The checked config plus everything derived from it. Built once by [`Config::plan`] and
+/// never changed afterwards; derived values live only here.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    /// The config as checked, with `[policy] precision` resolved.
+    pub config: Config,
+    pub env: EnvSpec,
+    /// What the networks compute in.
+    pub precision: Precision,
+    pub threads: usize,
+    /// Observation and action sizes of the model.
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// Steps each env takes per update (the learner's `steps_per_env`).
+    pub steps_per_env: usize,
+    /// Env steps per update: `envs × steps_per_env`.
+    pub batch: usize,
+    /// The learner's discount (also used by the reward scaler).
+    pub gamma: f64,
+    /// Whether rewards are scaled by the running std of the discounted return.
+    pub normalize_reward: bool,
+    pub updates: u64,
+    pub run_dir: PathBuf,
+}
+
+/// What a learner's checks know beyond its own section.
+pub(crate) struct LearnerContext<'a> {
+    pub(crate) envs: usize,
+    pub(crate) policy: &'a PolicyConfig,
+    pub(crate) obs_dim: usize,
+    pub(crate) act_dim: usize,
+}
+
+impl Config {
+    /// The learner's name as written in `algo`.
+    pub fn algo_name(&self) -> &'static str {
+        self.algo.name()
+    }
+
+    /// The config as TOML, every key of the selected learner written out, no other learner's
+    /// section (the run directory's `config.toml`, and a checkpoint's `config`).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a config always serialises")
+    }
+
+    /// The same config with the command line's overrides applied.
+    pub fn with(mut self, o: &Overrides) -> Config {
+        let r = &mut self.run;
+        if let Some(s) = o.seed {
+            r.seed = s;
+        }
+        if let Some(t) = o.threads {
+            r.threads = t;
+        }
+        if let Some(n) = o.total_steps {
+            r.total_steps = n;
+        }
+        if let Some(out) = &o.out {
+            r.out = out.clone();
+        }
+        if let Some(n) = &o.name {
+            r.name = n.clone();
+        }
+        if let Some(m) = &o.model {
+            self.env.model = Some(m.clone());
+        }
+        self
+    }
+
+    /// The task `[env]` describes, checked; `source` is the text the config came from.
+    pub fn env_spec(&self, source: &Source) -> Result<EnvSpec, ConfigError> {
+        let env = EnvSpec::resolve(&self.env).map_err(|e| source.error(e))?;
+        if let Some(m) = &env.model {
+            if !m.is_file() {
+                return Err(source.error(
+                    Invalid::new("env.model", format!("no model file at {}", m.display()))
+                        .hint("leave the key out to use the built-in walker"),
+                ));
+            }
+        }
+        Ok(env)
+    }
+
+    /// Checks every value against the loaded `model` and derives the sizes.
+    pub fn plan(
+        mut self,
+        source: &Source,
+        env: EnvSpec,
+        model: &Model,
+        home: RunHome,
+    ) -> Result<Plan, ConfigError> {
+        let fail = |e: Invalid| source.error(e);
+        let r = &self.run;
+        if r.name.is_empty() || r.name.contains(['/', '\\']) {
+            return Err(fail(Invalid::new(
+                "run.name",
+                "must be a non-empty name without slashes",
+            )));
+        }
+        at_least_one("run.envs", r.envs as u64).map_err(fail)?;
+        at_least_one("run.total_steps", r.total_steps).map_err(fail)?;
+        at_least_one("run.return_window", r.return_window as u64).map_err(fail)?;
+        self.policy.check().map_err(fail)?;
+        let learner = self.algo.learner();
+        let (obs_dim, act_dim) = (model.nq() - 1 + model.nv(), model.nu());
+        let cx = LearnerContext {
+            envs: r.envs,
+            policy: &self.policy,
+            obs_dim,
+            act_dim,
+        };
+        learner.check(&cx).map_err(fail)?;
+        let precision = *self
+            .policy
+            .precision
+            .get_or_insert(learner.default_precision());
+        let r = &self.run;
+        let steps_per_env = learner.steps_per_env();
+        let batch = r.envs * steps_per_env;
+        let threads = if r.threads == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            r.threads
+        };
+        let run_dir = match home {
+            RunHome::Fresh => crate::run_dir::fresh(&r.out.join(&r.name)),
+            RunHome::Existing(dir) => dir,
+        };
+        Ok(Plan {
+            env,
+            precision,
+            threads,
+            obs_dim,
+            act_dim,
+            steps_per_env,
+            batch,
+            gamma: learner.gamma(),
+            normalize_reward: learner.normalize_reward(),
+            updates: r.total_steps.div_ceil(batch as u64),
+            run_dir,
+            config: self,
+        })
+    }
+}
+
+/// Loads the model `config`'s `[env]` names (once: its errors are the user's to see) and
+/// plans the run. `source` is the text `config` was parsed from, for messages.
+pub fn prepare(config: Config, source: &Source, home: RunHome) -> anyhow::Result<(Plan, Model)> {
+    let env = config.env_spec(source)?;
+    let model = crate::env::load_model(&env)?;
+    let plan = config.plan(source, env, &model, home)?;
+    Ok((plan, model))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn planned(text: &str) -> Plan {
+        let source = Source::text(text, "t.toml");
+        prepare(source.parse().unwrap(), &source, RunHome::Fresh)
+            .unwrap()
+            .0
+    }
+
+    /// `[policy] precision` left out resolves per learner (f32 for PPO, f64 for NAC) and is
+    /// then written into the resolved config; set, it is kept.
+    #[test]
+    fn precision_resolves_per_learner() {
+        let ppo = planned("algo = \"ppo\"\n");
+        assert_eq!(ppo.precision, Precision::F32);
+        assert!(
+            ppo.config.to_toml().contains("precision = \"f32\""),
+            "{}",
+            ppo.config.to_toml()
+        );
+        assert_eq!(planned("algo = \"nac\"\n").precision, Precision::F64);
+        assert_eq!(
+            planned("[policy]\nprecision = \"f64\"\n").precision,
+            Precision::F64
+        );
+        assert_eq!(
+            planned("algo = \"nac\"\n[policy]\nprecision = \"f32\"\n").precision,
+            Precision::F32
+        );
+    }
+
+    /// Only the selected learner's section may appear; the error names it and its line.
+    #[test]
+    fn another_learners_section_is_refused() {
+        let text = "algo = \"ppo\"\n[run]\nseed = 2\n[nac.cg]\niters = 3\n";
+        let e = Source::text(text, "t.toml").parse().unwrap_err();
+        assert_eq!(e.line, Some(4));
+        assert_eq!(e.key.as_deref(), Some("nac"));
+        assert!(e.to_string().contains("set algo = \"nac\""), "{e}");
+    }
+
+    /// The resolved TOML parses back to the same config, and holds only the selected
+    /// learner's section.
+    #[test]
+    fn resolved_toml_round_trips() {
+        for text in [DEFAULT_CONFIG, NAC_CONFIG, "algo = \"nac\"\n"] {
+            let plan = planned(text);
+            let toml = plan.config.to_toml();
+            let back = Source::text(&toml, "resolved").parse().unwrap();
+            assert_eq!(back, plan.config);
+            let other = if plan.config.algo_name() == "ppo" {
+                "[nac"
+            } else {
+                "[ppo"
+            };
+            assert!(!toml.contains(other), "{toml}");
+        }
+    }
+}
