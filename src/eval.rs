@@ -11,7 +11,7 @@ use plotters::prelude::*;
 use serde::Serialize;
 
 use crate::algo::agent::{ActScratch, Agent};
-use crate::checkpoint::{embedded_config, TensorBag, Walk};
+use crate::checkpoint::{TensorBag, Walk};
 use crate::config::Config;
 use crate::env::normalize::ObsNormalizer;
 use crate::env::{load_model, EnvPool, EnvSpec};
@@ -45,7 +45,7 @@ pub struct LoadedPolicy {
 /// Rebuilds the policy a checkpoint holds.
 pub fn load_policy(path: &Path) -> anyhow::Result<LoadedPolicy> {
     let bag = TensorBag::load(path)?;
-    let (config, source) = embedded_config(&bag)?;
+    let (config, source) = crate::config::embedded(&bag)?;
     let od: usize = bag.meta_num("obs_dim")?;
     let ad: usize = bag.meta_num("act_dim")?;
     let env = config.env_spec(&source)?;

@@ -7,6 +7,7 @@
 
 pub mod algo;
 pub mod bench;
+pub mod check;
 pub mod checkpoint;
 pub mod cmd;
 pub mod config;

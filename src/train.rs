@@ -97,7 +97,7 @@ pub fn run(
         let (od, ad) = (pool.obs_dim(), pool.act_dim());
         let agent = Agent::new(&cfg.policy, plan.precision, od, ad, seed);
         let mut st = TrainState {
-            learner: crate::algo::learner(plan, agent.params.len()),
+            learner: plan.learner(agent.params.len()),
             agent,
             obs_norm: ObsNormalizer::new(od),
             reward_scaler: RewardScaler::new(n, plan.gamma),

@@ -6,9 +6,91 @@ use std::ops::Range;
 
 use faer::MatRef;
 
-use crate::config::PolicyConfig;
-use crate::nn::{Mlp, MlpScratch, MlpWorkspace, ParamLayout, Precision};
+use serde::{Deserialize, Serialize};
+
+use crate::check::{finite, Invalid};
+use crate::nn::{Activation, Mlp, MlpScratch, MlpWorkspace, ParamLayout, Precision};
 use crate::rng::{Rng, Stream};
+
+/// The policy's mean function.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PolicyKind {
+    /// An MLP with the `hidden` layers.
+    #[default]
+    Mlp,
+    /// `μ = W x̄ + b` on the normalised observation (an MLP with no hidden layer).
+    Linear,
+}
+
+/// `[policy]`: the networks.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyConfig {
+    /// The mean function: "mlp" (default) or "linear" (which ignores `hidden`).
+    pub kind: PolicyKind,
+    /// Hidden layer widths of the policy mean network. Default [64, 64].
+    pub hidden: Vec<usize>,
+    /// Hidden layer widths of the value network. Default [64, 64].
+    pub value_hidden: Vec<usize>,
+    /// Hidden activation: "tanh" (default) or "relu".
+    pub activation: Activation,
+    /// Initial log standard deviation of the Gaussian policy. Default 0.0.
+    pub log_std_init: f64,
+    /// Running mean/std observation normalisation (clipped to ±10), saved with the policy.
+    /// Default true.
+    pub normalize_obs: bool,
+    /// What the networks compute in: "f32" or "f64" (parameters, optimiser state and
+    /// checkpoints are f64 either way). Left out, the learner chooses: "f32" for PPO (what
+    /// PyTorch trains in, twice as fast here), "f64" for NAC (its solvers work with small
+    /// differences of Fisher-vector products). A planned config always has it set.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub precision: Option<Precision>,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        PolicyConfig {
+            kind: PolicyKind::Mlp,
+            hidden: vec![64, 64],
+            value_hidden: vec![64, 64],
+            activation: Activation::Tanh,
+            log_std_init: 0.0,
+            normalize_obs: true,
+            precision: None,
+        }
+    }
+}
+
+impl PolicyConfig {
+    /// Hidden widths of the mean network as built: none for the linear policy.
+    pub fn mean_hidden(&self) -> &[usize] {
+        match self.kind {
+            PolicyKind::Mlp => &self.hidden,
+            PolicyKind::Linear => &[],
+        }
+    }
+
+    /// Policy parameters `n_θ` (mean network and log-std) for these observation and action sizes.
+    pub fn policy_params(&self, obs_dim: usize, act_dim: usize) -> usize {
+        let sizes: Vec<usize> = std::iter::once(obs_dim)
+            .chain(self.mean_hidden().iter().copied())
+            .chain(std::iter::once(act_dim))
+            .collect();
+        sizes.windows(2).map(|w| (w[0] + 1) * w[1]).sum::<usize>() + act_dim
+    }
+
+    pub(crate) fn check(&self) -> Result<(), Invalid> {
+        if self.hidden.contains(&0) || self.value_hidden.contains(&0) {
+            return Err(Invalid::new(
+                "policy.hidden",
+                "layer widths must be at least 1",
+            ));
+        }
+        finite("policy.log_std_init", self.log_std_init)
+            .map_err(|e| Invalid::new(e.key, "must be finite"))
+    }
+}
 
 /// Architecture and parameter locations; the parameters themselves are `Agent::params`.
 #[derive(Clone, Debug)]

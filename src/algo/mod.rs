@@ -10,9 +10,8 @@ pub mod ppo_loss;
 pub mod rollout;
 pub mod value;
 
+use crate::check::Invalid;
 use crate::checkpoint::{CheckpointError, Walk};
-use crate::config::error::Invalid;
-use crate::config::{LearnerContext, Plan};
 use crate::metrics::Columns;
 use crate::nn::Precision;
 use agent::Agent;
@@ -72,13 +71,28 @@ pub(crate) trait LearnerConfig {
     fn default_precision(&self) -> Precision;
     /// Checks every key of the section once, knowing the run's other sections and the model.
     fn check(&self, cx: &LearnerContext<'_>) -> Result<(), Invalid>;
-    /// The learner, for a planned run and an agent of `n_params` parameters.
-    fn build(&self, plan: &Plan, n_params: usize) -> Box<dyn Learner>;
+    /// The learner, for a run set up as `setup` and an agent of `n_params` parameters.
+    fn build(&self, setup: &Setup, n_params: usize) -> Box<dyn Learner>;
 }
 
-/// The learner the plan asks for, for an agent with `n_params` parameters.
-pub(crate) fn learner(plan: &Plan, n_params: usize) -> Box<dyn Learner> {
-    plan.config.algo.learner().build(plan, n_params)
+/// What a learner's checks know beyond its own section.
+pub(crate) struct LearnerContext<'a> {
+    pub(crate) envs: usize,
+    pub(crate) policy: &'a agent::PolicyConfig,
+    pub(crate) obs_dim: usize,
+    pub(crate) act_dim: usize,
+}
+
+/// What a learner is built for: the run's sizes and seed, from its plan.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Setup {
+    pub(crate) seed: u64,
+    /// Threads the learner may use besides the caller's (results never depend on it).
+    pub(crate) threads: usize,
+    pub(crate) envs: usize,
+    /// Env steps per update.
+    pub(crate) batch: usize,
+    pub(crate) max_episode_steps: usize,
 }
 
 /// What PPO's update computes. Fields that it does not compute are NaN.

@@ -2,9 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::algo::{Learner, LearnerConfig};
-use crate::config::error::{at_least_one, divides, positive, unit, Invalid};
-use crate::config::{LearnerContext, Plan};
+use crate::algo::{Learner, LearnerConfig, LearnerContext, Setup};
+use crate::check::{at_least_one, divides, non_negative, positive, unit, Invalid};
 use crate::nn::Precision;
 
 /// `[ppo]`: the learner's knobs, with CleanRL's MuJoCo defaults.
@@ -94,7 +93,7 @@ impl LearnerConfig for PpoConfig {
             ("ppo.max_grad_norm", self.max_grad_norm),
             ("ppo.target_kl", self.target_kl),
         ] {
-            crate::config::error::non_negative(key, v)?;
+            non_negative(key, v)?;
         }
         at_least_one("ppo.steps_per_env", self.steps_per_env as u64)?;
         at_least_one("ppo.epochs", self.epochs as u64)?;
@@ -108,10 +107,10 @@ impl LearnerConfig for PpoConfig {
             ),
         )
     }
-    fn build(&self, plan: &Plan, n_params: usize) -> Box<dyn Learner> {
-        let minibatch = plan.batch / self.minibatches;
+    fn build(&self, setup: &Setup, n_params: usize) -> Box<dyn Learner> {
+        let minibatch = setup.batch / self.minibatches;
         Box::new(
-            super::ppo::Ppo::new(self, n_params, plan.config.run.seed, plan.threads)
+            super::ppo::Ppo::new(self, n_params, setup.seed, setup.threads)
                 .with_minibatch(minibatch),
         )
     }

@@ -93,7 +93,7 @@ pub fn run(
             reps += 100;
         }
         let act = (reps * n as u64) as f64 / start.elapsed().as_secs_f64();
-        let mut learner = crate::algo::learner(&plan, agent.params.len());
+        let mut learner = plan.learner(agent.params.len());
         let rewards = rollout.rewards.clone();
         let mut times = Vec::new();
         let start = Instant::now();

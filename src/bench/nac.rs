@@ -54,7 +54,7 @@ pub fn bench_update(plan: &Plan, model: &Model, reps: usize) -> anyhow::Result<U
         let t = Instant::now();
         collector.collect(&mut pool, &agent, &norm, plan.steps_per_env, &mut rollout)?;
         let sim_seconds = t.elapsed().as_secs_f64();
-        let learner = Nac::new(cfg, plan);
+        let learner = Nac::new(cfg, &plan.setup());
         let mut times: Vec<f64> = (0..reps.max(1))
             .map(|_| {
                 let (mut l, mut a) = (learner.clone(), agent.clone());

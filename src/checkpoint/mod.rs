@@ -20,25 +20,6 @@ pub const FORMAT: &str = "walker-checkpoint";
 /// Bumped whenever the set or meaning of tensors changes.
 pub const FORMAT_VERSION: &str = "1";
 
-/// The config a checkpoint was trained with, as the text it embeds (named after the file in
-/// messages) and parsed.
-///
-/// Compatibility: checkpoints from before `[policy] precision` existed were trained in f64,
-/// so a missing precision reads as f64 here (where a user's config leaves it to the learner).
-pub fn embedded_config(
-    bag: &TensorBag,
-) -> anyhow::Result<(crate::config::Config, crate::config::Source)> {
-    let text = bag.meta_str("config")?;
-    let source =
-        crate::config::Source::text(text, &format!("{} (embedded config)", bag.origin.display()));
-    let mut config = source.parse()?;
-    config
-        .policy
-        .precision
-        .get_or_insert(crate::nn::Precision::F64);
-    Ok((config, source))
-}
-
 /// A checkpoint that cannot be read or used.
 #[derive(Debug, thiserror::Error)]
 #[error("checkpoint {path}: {reason}")]

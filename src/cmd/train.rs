@@ -68,7 +68,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
                 .into());
             }
             let bag = checkpoint::TensorBag::load(ckpt)?;
-            let (cfg, source) = checkpoint::embedded_config(&bag)?;
+            let (cfg, source) = config::embedded(&bag)?;
             // Continue in the run directory the checkpoint lives in.
             let home = config::RunHome::Existing(crate::run_dir::of_checkpoint(ckpt));
             let (plan, model) = config::prepare(cfg.with(&overrides), &source, home)?;

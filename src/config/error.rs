@@ -1,8 +1,7 @@
-//! The one shape of a config error, and the checks every section shares.
-//!
-//! A check deep in a learner's section knows the key path and the reason; only the config
-//! loader knows the file and can find the line. So checks return [`Invalid`] (key path, reason,
-//! hint), and [`Invalid::locate`] turns it into a [`ConfigError`] that names the file and line.
+//! A config error as the user reads it: file, line, key path, reason, hint. Checks return
+//! [`Invalid`] (key path, reason, hint); [`locate`] finds the line in the config's text.
+
+use crate::check::Invalid;
 
 /// A config that cannot be used: which file, which line, which key, why, and what to do.
 #[derive(Debug, thiserror::Error)]
@@ -33,121 +32,18 @@ impl std::fmt::Display for ConfigError {
     }
 }
 
-/// A value that fails a check: the key path (`section.sub.key`), why, and a hint.
-#[derive(Clone, Debug, PartialEq)]
-pub(crate) struct Invalid {
-    pub(crate) key: String,
-    pub(crate) reason: String,
-    pub(crate) hint: Option<String>,
-}
-
-impl Invalid {
-    pub(crate) fn new(key: impl Into<String>, reason: impl Into<String>) -> Invalid {
-        Invalid {
-            key: key.into(),
-            reason: reason.into(),
-            hint: None,
-        }
+/// The error for the config `text` read from `file`, with the line where the key is set
+/// (or where its section starts).
+pub(crate) fn locate(e: Invalid, text: &str, file: &str) -> ConfigError {
+    let (section, key) = e.key.rsplit_once('.').unwrap_or(("", &e.key));
+    let line = key_line(text, section, key).or_else(|| locate_section(text, &e.key));
+    ConfigError {
+        file: file.to_string(),
+        line,
+        key: Some(e.key.clone()),
+        reason: e.reason,
+        hint: e.hint,
     }
-
-    /// The same failure with a suggestion of what to use instead.
-    pub(crate) fn hint(self, hint: impl Into<String>) -> Invalid {
-        Invalid {
-            hint: Some(hint.into()),
-            ..self
-        }
-    }
-
-    /// The error for the config `text` read from `file`, with the line where the key is set
-    /// (or where its section starts).
-    pub(crate) fn locate(self, text: &str, file: &str) -> ConfigError {
-        let (section, key) = self.key.rsplit_once('.').unwrap_or(("", &self.key));
-        let line = locate(text, section, key).or_else(|| locate_section(text, &self.key));
-        ConfigError {
-            file: file.to_string(),
-            line,
-            key: Some(self.key),
-            reason: self.reason,
-            hint: self.hint,
-        }
-    }
-}
-
-/// `Err` unless `v` is a finite number > 0.
-pub(crate) fn positive(key: &str, v: f64) -> Result<(), Invalid> {
-    if v > 0.0 && v.is_finite() {
-        Ok(())
-    } else {
-        Err(Invalid::new(
-            key,
-            format!("must be a finite number > 0, got {v}"),
-        ))
-    }
-}
-
-/// `Err` unless `v` is a finite number ≥ 0.
-pub(crate) fn non_negative(key: &str, v: f64) -> Result<(), Invalid> {
-    if v >= 0.0 && v.is_finite() {
-        Ok(())
-    } else {
-        Err(Invalid::new(
-            key,
-            format!("must be a finite number ≥ 0, got {v}"),
-        ))
-    }
-}
-
-/// `Err` unless `v` is finite.
-pub(crate) fn finite(key: &str, v: f64) -> Result<(), Invalid> {
-    if v.is_finite() {
-        Ok(())
-    } else {
-        Err(Invalid::new(
-            key,
-            format!("must be a finite number, got {v}"),
-        ))
-    }
-}
-
-/// `Err` unless `v ∈ [0, 1]`.
-pub(crate) fn unit(key: &str, v: f64) -> Result<(), Invalid> {
-    if (0.0..=1.0).contains(&v) {
-        Ok(())
-    } else {
-        Err(Invalid::new(key, format!("must be in [0, 1], got {v}")))
-    }
-}
-
-/// `Err` unless `v ≥ 1`.
-pub(crate) fn at_least_one(key: &str, v: impl Into<u64>) -> Result<(), Invalid> {
-    if v.into() >= 1 {
-        Ok(())
-    } else {
-        Err(Invalid::new(key, "must be at least 1"))
-    }
-}
-
-/// `Err` unless `parts` divides `batch`, suggesting the nearest divisor.
-pub(crate) fn divides(key: &str, parts: usize, batch: usize, of: &str) -> Result<(), Invalid> {
-    if parts > 0 && batch.is_multiple_of(parts) {
-        return Ok(());
-    }
-    Err(Invalid::new(
-        key,
-        format!("must divide the batch of {batch} steps ({of})"),
-    )
-    .hint(format!(
-        "try a divisor such as {}",
-        nearest_divisor(batch, parts)
-    )))
-}
-
-/// The divisor of `n` nearest to `want`.
-pub(crate) fn nearest_divisor(n: usize, want: usize) -> usize {
-    (1..=n)
-        .filter(|d| n.is_multiple_of(*d))
-        .min_by_key(|&d| d.abs_diff(want))
-        .unwrap_or(1)
 }
 
 /// The line of the first header of `[section]` or of one of its subsections (`[section.sub]`),
@@ -173,7 +69,7 @@ pub(crate) fn line_of(text: &str, at: usize) -> usize {
 }
 
 /// The line where `key` is set inside `[section]` (or at top level when `section` is empty).
-fn locate(text: &str, section: &str, key: &str) -> Option<usize> {
+fn key_line(text: &str, section: &str, key: &str) -> Option<usize> {
     let mut current = String::new();
     for (i, raw) in text.lines().enumerate() {
         let line = raw.trim();
@@ -194,36 +90,40 @@ fn locate(text: &str, section: &str, key: &str) -> Option<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::check::divides;
 
     /// A key path finds its line inside its (sub)section; a section without the key finds the
     /// section's header; the hint follows the reason.
     #[test]
     fn invalid_locates_key_and_section() {
         let text = "algo = \"nac\"\n[nac]\ngamma = 2\n[nac.cg]\niters = 0\n";
-        let e = Invalid::new("nac.cg.iters", "must be in 1..=200, got 0").locate(text, "c.toml");
+        let e = locate(
+            Invalid::new("nac.cg.iters", "must be in 1..=200, got 0"),
+            text,
+            "c.toml",
+        );
         assert_eq!(e.line, Some(5));
         assert_eq!(
             e.to_string(),
             "config c.toml, line 5, key `nac.cg.iters`: must be in 1..=200, got 0"
         );
-        let e = Invalid::new("nac.gamma", "must be in [0, 1], got 2").locate(text, "c.toml");
+        let e = locate(
+            Invalid::new("nac.gamma", "must be in [0, 1], got 2"),
+            text,
+            "c.toml",
+        );
         assert_eq!(e.line, Some(3));
-        let e = Invalid::new("algo", "bad").locate(text, "c.toml");
+        let e = locate(Invalid::new("algo", "bad"), text, "c.toml");
         assert_eq!(e.line, Some(1));
-        let e = divides("ppo.minibatches", 7, 30, "3 × 10")
-            .unwrap_err()
-            .locate("", "x");
+        let e = locate(
+            divides("ppo.minibatches", 7, 30, "3 × 10").unwrap_err(),
+            "",
+            "x",
+        );
         assert_eq!(
             e.to_string(),
             "config x, key `ppo.minibatches`: must divide the batch of 30 steps (3 × 10); \
              try a divisor such as 6"
         );
-    }
-
-    #[test]
-    fn nearest_divisor_prefers_the_closest() {
-        assert_eq!(nearest_divisor(30, 7), 6);
-        assert_eq!(nearest_divisor(2048, 32), 32);
-        assert_eq!(nearest_divisor(7, 3), 1);
     }
 }

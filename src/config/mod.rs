@@ -14,15 +14,18 @@ use std::path::{Path, PathBuf};
 use serde::ser::SerializeStruct;
 use serde::{Deserialize, Serialize};
 
-use crate::algo::LearnerConfig;
+use crate::algo::{Learner, LearnerConfig, LearnerContext, Setup};
+use crate::checkpoint::TensorBag;
 use crate::env::{EnvConfig, EnvSpec};
 use crate::mujoco::Model;
-use crate::nn::{Activation, Precision};
+use crate::nn::Precision;
 
 pub mod error;
 
+pub use crate::algo::agent::{PolicyConfig, PolicyKind};
+use crate::check::{at_least_one, Invalid};
 pub use error::ConfigError;
-use error::{at_least_one, finite, line_of, locate_section, Invalid};
+use error::{line_of, locate_section};
 
 /// The built-in default config: the same text as `configs/ppo.toml`.
 pub const DEFAULT_CONFIG: &str = include_str!("../../configs/ppo.toml");
@@ -221,86 +224,6 @@ impl Default for RunConfig {
     }
 }
 
-/// The policy's mean function.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum PolicyKind {
-    /// An MLP with the `hidden` layers.
-    #[default]
-    Mlp,
-    /// `μ = W x̄ + b` on the normalised observation (an MLP with no hidden layer).
-    Linear,
-}
-
-/// `[policy]`: the networks.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PolicyConfig {
-    /// The mean function: "mlp" (default) or "linear" (which ignores `hidden`).
-    pub kind: PolicyKind,
-    /// Hidden layer widths of the policy mean network. Default [64, 64].
-    pub hidden: Vec<usize>,
-    /// Hidden layer widths of the value network. Default [64, 64].
-    pub value_hidden: Vec<usize>,
-    /// Hidden activation: "tanh" (default) or "relu".
-    pub activation: Activation,
-    /// Initial log standard deviation of the Gaussian policy. Default 0.0.
-    pub log_std_init: f64,
-    /// Running mean/std observation normalisation (clipped to ±10), saved with the policy.
-    /// Default true.
-    pub normalize_obs: bool,
-    /// What the networks compute in: "f32" or "f64" (parameters, optimiser state and
-    /// checkpoints are f64 either way). Left out, the learner chooses: "f32" for PPO (what
-    /// PyTorch trains in, twice as fast here), "f64" for NAC (its solvers work with small
-    /// differences of Fisher-vector products). A planned config always has it set.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub precision: Option<Precision>,
-}
-
-impl Default for PolicyConfig {
-    fn default() -> Self {
-        PolicyConfig {
-            kind: PolicyKind::Mlp,
-            hidden: vec![64, 64],
-            value_hidden: vec![64, 64],
-            activation: Activation::Tanh,
-            log_std_init: 0.0,
-            normalize_obs: true,
-            precision: None,
-        }
-    }
-}
-
-impl PolicyConfig {
-    /// Hidden widths of the mean network as built: none for the linear policy.
-    pub fn mean_hidden(&self) -> &[usize] {
-        match self.kind {
-            PolicyKind::Mlp => &self.hidden,
-            PolicyKind::Linear => &[],
-        }
-    }
-
-    /// Policy parameters `n_θ` (mean network and log-std) for these observation and action sizes.
-    pub fn policy_params(&self, obs_dim: usize, act_dim: usize) -> usize {
-        let sizes: Vec<usize> = std::iter::once(obs_dim)
-            .chain(self.mean_hidden().iter().copied())
-            .chain(std::iter::once(act_dim))
-            .collect();
-        sizes.windows(2).map(|w| (w[0] + 1) * w[1]).sum::<usize>() + act_dim
-    }
-
-    fn check(&self) -> Result<(), Invalid> {
-        if self.hidden.contains(&0) || self.value_hidden.contains(&0) {
-            return Err(Invalid::new(
-                "policy.hidden",
-                "layer widths must be at least 1",
-            ));
-        }
-        finite("policy.log_std_init", self.log_std_init)
-            .map_err(|e| Invalid::new(e.key, "must be finite"))
-    }
-}
-
 /// Overrides from the command line, applied before the config is checked.
 #[derive(Clone, Debug, Default)]
 pub struct Overrides {
@@ -362,7 +285,7 @@ impl Source {
     }
 
     fn error(&self, e: Invalid) -> ConfigError {
-        e.locate(&self.text, &self.name)
+        error::locate(e, &self.text, &self.name)
     }
 }
 
@@ -398,14 +321,6 @@ pub struct Plan {
     pub normalize_reward: bool,
     pub updates: u64,
     pub run_dir: PathBuf,
-}
-
-/// What a learner's checks know beyond its own section.
-pub(crate) struct LearnerContext<'a> {
-    pub(crate) envs: usize,
-    pub(crate) policy: &'a PolicyConfig,
-    pub(crate) obs_dim: usize,
-    pub(crate) act_dim: usize,
 }
 
 impl Config {
@@ -518,6 +433,37 @@ impl Config {
             config: self,
         })
     }
+}
+
+impl Plan {
+    /// The learner this plan asks for, for an agent with `n_params` parameters.
+    pub(crate) fn learner(&self, n_params: usize) -> Box<dyn Learner> {
+        self.config.algo.learner().build(&self.setup(), n_params)
+    }
+
+    /// What the learner is built for.
+    pub(crate) fn setup(&self) -> Setup {
+        Setup {
+            seed: self.config.run.seed,
+            threads: self.threads,
+            envs: self.config.run.envs,
+            batch: self.batch,
+            max_episode_steps: self.env.max_episode_steps,
+        }
+    }
+}
+
+/// The config a checkpoint was trained with, as the text it embeds (named after the file in
+/// messages) and parsed.
+///
+/// Compatibility: checkpoints from before `[policy] precision` existed were trained in f64,
+/// so a missing precision reads as f64 here (where a user's config leaves it to the learner).
+pub fn embedded(bag: &TensorBag) -> anyhow::Result<(Config, Source)> {
+    let text = bag.meta_str("config")?;
+    let source = Source::text(text, &format!("{} (embedded config)", bag.origin.display()));
+    let mut config = source.parse()?;
+    config.policy.precision.get_or_insert(Precision::F64);
+    Ok((config, source))
 }
 
 /// Loads the model `config`'s `[env]` names (once: its errors are the user's to see) and

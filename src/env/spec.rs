@@ -9,7 +9,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::error::{at_least_one, finite, Invalid};
+use crate::check::{at_least_one, finite, Invalid};
 
 /// Named starting points for the `[env]` section; explicit keys override them.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

@@ -11,9 +11,9 @@ use serde::{Deserialize, Serialize};
 
 use super::basis::{Bandwidth, BasisKind};
 use super::policy::Fisher;
-use crate::algo::{Learner, LearnerConfig};
-use crate::config::error::{at_least_one, divides, non_negative, positive, unit, Invalid};
-use crate::config::{LearnerContext, Plan, PolicyKind};
+use crate::algo::agent::PolicyKind;
+use crate::algo::{Learner, LearnerConfig, LearnerContext, Setup};
+use crate::check::{at_least_one, divides, non_negative, positive, unit, Invalid};
 use crate::nn::Precision;
 
 /// Which estimator of the natural gradient `w = F⁻¹∇J`.
@@ -479,15 +479,15 @@ impl LearnerConfig for NacConfig {
     fn check(&self, cx: &LearnerContext<'_>) -> Result<(), Invalid> {
         NacConfig::check(self, cx)
     }
-    fn build(&self, plan: &Plan, _n_params: usize) -> Box<dyn Learner> {
-        Box::new(super::Nac::new(self, plan))
+    fn build(&self, setup: &Setup, _n_params: usize) -> Box<dyn Learner> {
+        Box::new(super::Nac::new(self, setup))
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{prepare, AlgoConfig, Config, RunHome, Source, NAC_CONFIG};
+    use crate::config::{prepare, AlgoConfig, Config, Plan, RunHome, Source, NAC_CONFIG};
 
     /// Every key path of a TOML table, `section.sub.key`.
     fn keys(t: &toml::Table, prefix: &str, out: &mut Vec<String>) {

@@ -19,8 +19,8 @@
 
 use faer::MatRef;
 
+use crate::algo::Setup;
 use crate::checkpoint::{CheckpointError, Dim::Free, Dim::Is, Walk};
-use crate::config::Plan;
 use crate::nn::{gaussian, AdamConfig, AdamState, Mlp};
 use crate::rng::{Rng, Stream};
 
@@ -137,14 +137,14 @@ struct Step {
 }
 
 impl Nac {
-    pub fn new(cfg: &NacConfig, plan: &Plan) -> Nac {
-        let seed = plan.config.run.seed;
-        let batch = plan.batch;
+    pub(crate) fn new(cfg: &NacConfig, setup: &Setup) -> Nac {
+        let seed = setup.seed;
+        let batch = setup.batch;
         Nac {
             cfg: cfg.clone(),
-            threads: plan.threads.max(1),
-            envs: plan.config.run.envs,
-            horizon: plan.env.max_episode_steps,
+            threads: setup.threads.max(1),
+            envs: setup.envs,
+            horizon: setup.max_episode_steps,
             minibatch: (batch / cfg.cg.value_minibatches).max(1),
             value_adam: AdamState::new(0),
             value_rng: Rng::new(seed, Stream::Shuffle, 0),

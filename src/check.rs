@@ -1,0 +1,119 @@
+//! The one shape of a failed check, and the checks every config section shares.
+//!
+//! A check deep in a section knows the key path and the reason, but not the file or the line;
+//! the config loader turns an [`Invalid`] into a located `config::ConfigError`.
+
+/// A value that fails a check: the key path (`section.sub.key`), why, and a hint.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Invalid {
+    pub(crate) key: String,
+    pub(crate) reason: String,
+    pub(crate) hint: Option<String>,
+}
+
+impl Invalid {
+    pub(crate) fn new(key: impl Into<String>, reason: impl Into<String>) -> Invalid {
+        Invalid {
+            key: key.into(),
+            reason: reason.into(),
+            hint: None,
+        }
+    }
+
+    /// The same failure with a suggestion of what to use instead.
+    pub(crate) fn hint(self, hint: impl Into<String>) -> Invalid {
+        Invalid {
+            hint: Some(hint.into()),
+            ..self
+        }
+    }
+}
+
+/// `Err` unless `v` is a finite number > 0.
+pub(crate) fn positive(key: &str, v: f64) -> Result<(), Invalid> {
+    if v > 0.0 && v.is_finite() {
+        Ok(())
+    } else {
+        Err(Invalid::new(
+            key,
+            format!("must be a finite number > 0, got {v}"),
+        ))
+    }
+}
+
+/// `Err` unless `v` is a finite number ≥ 0.
+pub(crate) fn non_negative(key: &str, v: f64) -> Result<(), Invalid> {
+    if v >= 0.0 && v.is_finite() {
+        Ok(())
+    } else {
+        Err(Invalid::new(
+            key,
+            format!("must be a finite number ≥ 0, got {v}"),
+        ))
+    }
+}
+
+/// `Err` unless `v` is finite.
+pub(crate) fn finite(key: &str, v: f64) -> Result<(), Invalid> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(Invalid::new(
+            key,
+            format!("must be a finite number, got {v}"),
+        ))
+    }
+}
+
+/// `Err` unless `v ∈ [0, 1]`.
+pub(crate) fn unit(key: &str, v: f64) -> Result<(), Invalid> {
+    if (0.0..=1.0).contains(&v) {
+        Ok(())
+    } else {
+        Err(Invalid::new(key, format!("must be in [0, 1], got {v}")))
+    }
+}
+
+/// `Err` unless `v ≥ 1`.
+pub(crate) fn at_least_one(key: &str, v: impl Into<u64>) -> Result<(), Invalid> {
+    if v.into() >= 1 {
+        Ok(())
+    } else {
+        Err(Invalid::new(key, "must be at least 1"))
+    }
+}
+
+/// `Err` unless `parts` divides `batch`, suggesting the nearest divisor.
+pub(crate) fn divides(key: &str, parts: usize, batch: usize, of: &str) -> Result<(), Invalid> {
+    if parts > 0 && batch.is_multiple_of(parts) {
+        return Ok(());
+    }
+    Err(Invalid::new(
+        key,
+        format!("must divide the batch of {batch} steps ({of})"),
+    )
+    .hint(format!(
+        "try a divisor such as {}",
+        nearest_divisor(batch, parts)
+    )))
+}
+
+/// The divisor of `n` nearest to `want`.
+pub(crate) fn nearest_divisor(n: usize, want: usize) -> usize {
+    (1..=n)
+        .filter(|d| n.is_multiple_of(*d))
+        .min_by_key(|&d| d.abs_diff(want))
+        .unwrap_or(1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_divisor_prefers_the_closest() {
+        assert_eq!(nearest_divisor(30, 7), 6);
+        assert_eq!(nearest_divisor(2048, 32), 32);
+        assert_eq!(nearest_divisor(7, 3), 1);
+    }
+}
