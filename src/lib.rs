@@ -21,6 +21,8 @@ pub mod nn;
 pub mod rng;
 mod run_dir;
 pub mod state;
+#[cfg(test)]
+mod test_util;
 pub mod train;
 
 /// Runs one command line.

@@ -10,6 +10,3 @@ pub use spec::{EnvConfig, EnvSpec, Preset, ProgressReward};
 pub use walker::{
     load_model, EnvError, EnvState, Outcome, Step, WalkerEnv, BUILTIN_MODEL_NAME, BUILTIN_MODEL_XML,
 };
-
-#[cfg(test)]
-mod tests;

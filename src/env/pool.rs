@@ -399,3 +399,130 @@ fn run_job(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::{EnvSpec, Outcome, BUILTIN_MODEL_XML};
+    use crate::mujoco::Model;
+    use crate::test_util::builtin_model;
+
+    #[test]
+    fn absurd_gear_diverges_and_the_pool_carries_on() {
+        let xml = BUILTIN_MODEL_XML.replace("gear=\"100\"", "gear=\"1e30\"");
+        let m = Model::from_xml_str(&xml, "absurd-gear.xml").unwrap();
+        let spec = EnvSpec::default();
+        std::thread::scope(|s| {
+            let mut pool = EnvPool::new(s, &m, &spec, 3, 2, 9).unwrap();
+            let mut actions = vec![0.0; 3 * 6];
+            // Env 1 pushes with full force; envs 0 and 2 stay passive and healthy for a while.
+            actions[6..12].fill(1.0);
+            let b = pool.step(&actions).unwrap();
+            assert_eq!(b.outcome[1], Outcome::Diverged);
+            assert_eq!(b.outcome[0], Outcome::Running);
+            assert_eq!(b.outcome[2], Outcome::Running);
+            assert!(b.obs.iter().all(|x| x.is_finite()));
+            for _ in 0..5 {
+                pool.step(&[0.0; 18]).unwrap();
+            }
+            assert_eq!(pool.counters().diverged, 1);
+            assert_eq!(pool.counters().steps, 18);
+        });
+    }
+
+    fn rollout(threads: usize, envs: usize, steps: usize) -> (Vec<f64>, Vec<f64>, Vec<Outcome>) {
+        rollout_resting(threads, envs, steps, usize::MAX)
+    }
+
+    /// [`rollout`], with [`EnvPool::rest`] after every `rest_every`-th step (checked to leave the
+    /// batch as it was).
+    fn rollout_resting(
+        threads: usize,
+        envs: usize,
+        steps: usize,
+        rest_every: usize,
+    ) -> (Vec<f64>, Vec<f64>, Vec<Outcome>) {
+        let m = builtin_model();
+        let spec = EnvSpec {
+            max_episode_steps: 40,
+            ..EnvSpec::default()
+        };
+        std::thread::scope(|s| {
+            let mut pool = EnvPool::new(s, &m, &spec, envs, threads, 11).unwrap();
+            let mut rng = crate::rng::Rng::new(11, crate::rng::Stream::Action, 0);
+            let (mut obs, mut rew, mut out) = (pool.batch().obs.clone(), vec![], vec![]);
+            for t in 1..=steps {
+                let a: Vec<f64> = (0..envs * 6).map(|_| rng.uniform_in(-1.5, 1.5)).collect();
+                let b = pool.step(&a).unwrap().clone();
+                if t % rest_every == 0 {
+                    let before = (b.obs.clone(), b.final_obs.clone(), b.reward.clone());
+                    pool.rest().unwrap();
+                    let after = pool.batch();
+                    assert_eq!(
+                        before,
+                        (
+                            after.obs.clone(),
+                            after.final_obs.clone(),
+                            after.reward.clone()
+                        )
+                    );
+                }
+                obs.extend_from_slice(&b.obs);
+                obs.extend_from_slice(&b.final_obs);
+                rew.extend_from_slice(&b.reward);
+                out.extend_from_slice(&b.outcome);
+            }
+            (obs, rew, out)
+        })
+    }
+
+    #[test]
+    fn same_seed_gives_identical_batches_for_1_2_and_4_threads() {
+        let one = rollout(1, 5, 120);
+        assert!(
+            one.2.iter().any(|o| o.done()),
+            "episodes should end within the test"
+        );
+        for t in [2, 4] {
+            let other = rollout(t, 5, 120);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&one.0), bits(&other.0), "{t} threads: observations");
+            assert_eq!(bits(&one.1), bits(&other.1), "{t} threads: rewards");
+            assert_eq!(one.2, other.2, "{t} threads: outcomes");
+        }
+    }
+
+    /// Resting the workers between steps (as training does before each update) changes no bit.
+    #[test]
+    fn resting_the_workers_changes_nothing() {
+        let plain = rollout(1, 5, 60);
+        let resting = rollout_resting(2, 5, 60, 7);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&plain.0), bits(&resting.0));
+        assert_eq!(bits(&plain.1), bits(&resting.1));
+        assert_eq!(plain.2, resting.2);
+    }
+
+    #[test]
+    fn pool_state_round_trip_continues_bit_for_bit() {
+        let m = builtin_model();
+        let spec = EnvSpec::default();
+        std::thread::scope(|s| {
+            let mut a = EnvPool::new(s, &m, &spec, 3, 2, 12).unwrap();
+            let act: Vec<f64> = (0..18).map(|i| ((i * 7 % 11) as f64 / 5.5) - 1.0).collect();
+            for _ in 0..10 {
+                a.step(&act).unwrap();
+            }
+            let states = a.states().unwrap();
+            let mut b = EnvPool::new(s, &m, &spec, 3, 1, 99).unwrap();
+            b.restore(&states).unwrap();
+            assert_eq!(a.batch().obs, b.batch().obs);
+            for _ in 0..30 {
+                let ra = a.step(&act).unwrap().clone();
+                let rb = b.step(&act).unwrap().clone();
+                assert_eq!(ra.obs, rb.obs);
+                assert_eq!(ra.reward, rb.reward);
+            }
+        });
+    }
+}

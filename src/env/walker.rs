@@ -289,3 +289,175 @@ impl<'m> WalkerEnv<'m> {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::{EnvSpec, Preset};
+    use crate::test_util::builtin_model;
+
+    #[test]
+    fn builtin_model_has_walker2d_sizes_and_finite_observation() {
+        let m = builtin_model();
+        assert_eq!((m.nq(), m.nv(), m.nu()), (9, 9, 6));
+        assert_eq!(m.timestep(), 0.002);
+        assert_eq!(m.integrator(), "RK4");
+        let mut env = WalkerEnv::new(&m, &EnvSpec::default(), 0, 0).unwrap();
+        let mut obs = vec![f64::NAN; env.obs_dim()];
+        assert_eq!(obs.len(), 17);
+        env.reset(&mut obs);
+        assert!(obs.iter().all(|x| x.is_finite()));
+        // Torso height starts at 1.25 within the reset noise.
+        assert!((obs[0] - 1.25).abs() <= 0.005);
+    }
+
+    #[test]
+    fn zero_control_falls_and_terminates() {
+        let m = builtin_model();
+        let mut env = WalkerEnv::new(&m, &EnvSpec::default(), 1, 0).unwrap();
+        let mut obs = vec![0.0; 17];
+        env.reset(&mut obs);
+        let zero = [0.0; 6];
+        for t in 1..=1000 {
+            let s = env.step(&zero, &mut obs, 0).unwrap();
+            if s.outcome.done() {
+                assert_eq!(s.outcome, Outcome::Terminated, "step {t}");
+                assert!(!env.healthy());
+                assert!(t < 1000);
+                return;
+            }
+        }
+        panic!("a walker with no control should fall within 1000 steps");
+    }
+
+    #[test]
+    fn step_limit_truncates_instead_of_terminating() {
+        let m = builtin_model();
+        // Never unhealthy: the only way out is the step limit.
+        let spec = EnvSpec {
+            max_episode_steps: 25,
+            healthy_z_range: [-1e9, 1e9],
+            healthy_angle_range: [-1e9, 1e9],
+            ..EnvSpec::default()
+        };
+        let mut env = WalkerEnv::new(&m, &spec, 2, 0).unwrap();
+        let mut obs = vec![0.0; 17];
+        env.reset(&mut obs);
+        for t in 1..=25 {
+            let s = env.step(&[0.0; 6], &mut obs, 0).unwrap();
+            let want = if t == 25 {
+                Outcome::Truncated
+            } else {
+                Outcome::Running
+            };
+            assert_eq!(s.outcome, want, "step {t}");
+        }
+    }
+
+    #[test]
+    fn reward_is_forward_velocity_plus_healthy_minus_control_cost() {
+        let m = builtin_model();
+        let spec = EnvSpec::default();
+        let mut env = WalkerEnv::new(&m, &spec, 3, 0).unwrap();
+        let mut obs = vec![0.0; 17];
+        env.reset(&mut obs);
+        let x0 = env.data().qpos()[0];
+        // Out-of-range actions are clipped before the cost is computed: cost = 0.001 * 6 * 1.
+        let s = env
+            .step(&[2.0, -3.0, 1.0, 1.5, -1.0, 7.0], &mut obs, 0)
+            .unwrap();
+        assert!(env.data().ctrl().iter().all(|c| c.abs() == 1.0));
+        let dx = env.data().qpos()[0] - x0;
+        let want = dx / 0.008 + 1.0 - 0.006;
+        assert!((s.reward - want).abs() < 1e-12, "{} vs {want}", s.reward);
+    }
+
+    #[test]
+    fn non_finite_action_is_an_error_and_leaves_the_state_alone() {
+        let m = builtin_model();
+        let mut env = WalkerEnv::new(&m, &EnvSpec::default(), 4, 0).unwrap();
+        let mut obs = vec![0.0; 17];
+        env.reset(&mut obs);
+        let before = env.state();
+        let err = env
+            .step(&[0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0], &mut obs, 7)
+            .unwrap_err();
+        assert!(
+            matches!(
+                err,
+                EnvError::NonFiniteAction {
+                    env: 7,
+                    index: 1,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        assert_eq!(env.state(), before);
+    }
+
+    #[test]
+    fn reset_noise_stays_within_its_bounds() {
+        let m = builtin_model();
+        let spec = EnvSpec {
+            reset_noise_scale: 0.1,
+            ..EnvSpec::default()
+        };
+        let mut env = WalkerEnv::new(&m, &spec, 5, 0).unwrap();
+        let mut obs = vec![0.0; 17];
+        let qpos0 = m.qpos0().to_vec();
+        let mut widest = 0.0f64;
+        for _ in 0..200 {
+            env.reset(&mut obs);
+            for (q, q0) in env.data().qpos().iter().zip(&qpos0) {
+                let d = (q - q0).abs();
+                assert!(d <= 0.1);
+                widest = widest.max(d);
+            }
+            for v in env.data().qvel() {
+                assert!(v.abs() <= 0.1);
+                widest = widest.max(v.abs());
+            }
+        }
+        // The noise really is there and spans most of its range.
+        assert!(widest > 0.09, "widest deviation {widest}");
+    }
+
+    #[test]
+    fn charaja_preset_falls_at_fifty_degrees() {
+        let m = builtin_model();
+        let spec = EnvSpec::preset(Preset::Charaja);
+        assert!((spec.healthy_angle_range[1] - 50f64.to_radians()).abs() < 1e-15);
+        let mut env = WalkerEnv::new(&m, &spec, 6, 0).unwrap();
+        let mut obs = vec![0.0; 17];
+        for (angle, falls) in [(49.5f64, false), (50.5, true), (-50.5, true)] {
+            env.reset(&mut obs);
+            env.data_mut().qpos_mut()[2] = angle.to_radians();
+            env.data_mut().qvel_mut().fill(0.0);
+            let s = env.step(&[0.0; 6], &mut obs, 0).unwrap();
+            assert_eq!(s.outcome == Outcome::Terminated, falls, "angle {angle}");
+        }
+        // v4 would call 50.5° healthy (its limit is 1 rad = 57.3°).
+        let mut v4 = WalkerEnv::new(&m, &EnvSpec::default(), 6, 0).unwrap();
+        v4.reset(&mut obs);
+        v4.data_mut().qpos_mut()[2] = 50.5f64.to_radians();
+        v4.data_mut().qvel_mut().fill(0.0);
+        assert_eq!(
+            v4.step(&[0.0; 6], &mut obs, 0).unwrap().outcome,
+            Outcome::Running
+        );
+    }
+
+    #[test]
+    fn injected_non_finite_velocity_ends_the_episode_as_diverged() {
+        let m = builtin_model();
+        let mut env = WalkerEnv::new(&m, &EnvSpec::default(), 8, 0).unwrap();
+        let mut obs = vec![0.0; 17];
+        env.reset(&mut obs);
+        env.data_mut().qvel_mut()[3] = f64::NAN;
+        let s = env.step(&[0.0; 6], &mut obs, 0).unwrap();
+        assert_eq!(s.outcome, Outcome::Diverged);
+        assert_eq!(s.reward, 0.0);
+        assert!(obs.iter().all(|x| x.is_finite()));
+    }
+}

@@ -170,13 +170,14 @@ impl<'m> Data<'m> {
             || s.ctrl.len() != nu
             || s.qacc_warmstart.len() != nv
         {
-            return Err(MujocoError::Engine {
-                call: "restore",
-                message: format!(
-                    "state has sizes qpos {} qvel {} ctrl {} warmstart {}, the model needs {nq}, {nv}, {nu}, {nv}",
-                    s.qpos.len(), s.qvel.len(), s.ctrl.len(), s.qacc_warmstart.len()
-                ),
-            });
+            return Err(MujocoError::StateShape(format!(
+                "it has sizes qpos {} qvel {} ctrl {} warmstart {}, the model needs {nq}, {nv}, \
+                 {nu}, {nv}",
+                s.qpos.len(),
+                s.qvel.len(),
+                s.ctrl.len(),
+                s.qacc_warmstart.len()
+            )));
         }
         self.reset();
         self.qpos_mut().copy_from_slice(&s.qpos);
@@ -216,5 +217,55 @@ impl Drop for Data<'_> {
     fn drop(&mut self) {
         // SAFETY: the pointer is valid and owned by this value.
         unsafe { sys::mj_deleteData(self.ptr.as_ptr()) }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::BUILTIN_MODEL_XML;
+    use crate::test_util::builtin_model;
+
+    #[test]
+    fn mujoco_error_becomes_a_rust_error_not_an_exit() {
+        // A stack far too small for one step makes mj_step call mju_error ("Stack overflow"),
+        // whose default handler waits for Enter and calls exit(1).
+        let xml = BUILTIN_MODEL_XML.replace(
+            "<size njmax=\"100\" nconmax=\"25\"/>",
+            "<size njmax=\"100\" nconmax=\"25\" nstack=\"600\"/>",
+        );
+        let m = Model::from_xml_str(&xml, "tiny-stack.xml").unwrap();
+        let mut d = Data::new(&m).unwrap();
+        d.qpos_mut()[1] = 0.3;
+        let err = d.step(1).unwrap_err();
+        assert!(err.to_string().contains("mj_step"), "{err}");
+        // The simulation was reset, and the process and MuJoCo both carry on.
+        assert_eq!(d.qpos()[1], m.qpos0()[1]);
+        assert_eq!(d.time(), 0.0);
+        let ok = builtin_model();
+        let mut d2 = Data::new(&ok).unwrap();
+        d2.step(3).unwrap();
+        assert!(!std::path::Path::new("MUJOCO_LOG.TXT").exists());
+    }
+
+    #[test]
+    fn memory_per_env_is_under_one_megabyte() {
+        let m = builtin_model();
+        let d = Data::new(&m).unwrap();
+        assert!(d.memory_bytes() < 1 << 20, "{} bytes", d.memory_bytes());
+    }
+
+    /// A state of other sizes is refused before MuJoCo sees it, and names the sizes.
+    #[test]
+    fn restoring_a_state_of_other_sizes_is_refused() {
+        let m = builtin_model();
+        let mut d = Data::new(&m).unwrap();
+        let mut s = d.snapshot();
+        s.qvel.pop();
+        let e = d.restore(&s).unwrap_err().to_string();
+        assert!(
+            e.contains("does not fit the model") && e.contains("qvel 8"),
+            "{e}"
+        );
     }
 }

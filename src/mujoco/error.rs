@@ -24,6 +24,10 @@ pub enum MujocoError {
     /// MuJoCo raised an error inside a call; the simulation it ran on has been reset.
     #[error("MuJoCo error in {call}: {message}")]
     Engine { call: &'static str, message: String },
+    /// A simulation state whose sizes are not the model's (a caller's mistake, caught before
+    /// MuJoCo sees it: nothing was changed).
+    #[error("simulation state does not fit the model: {0}")]
+    StateShape(String),
     /// The library that was loaded is not the one walker was built against.
     #[error(
         "MuJoCo library version {library} does not match the headers walker was built with ({header}); \

@@ -193,3 +193,31 @@ impl std::fmt::Debug for Model {
             .finish()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn missing_and_malformed_models_return_mujoco_messages() {
+        let missing =
+            Model::from_file(std::path::Path::new("/nonexistent/walker.xml")).unwrap_err();
+        assert!(
+            missing.to_string().contains("/nonexistent/walker.xml"),
+            "{missing}"
+        );
+        let bad = Model::from_xml_str("<mujoco><worldbody><body>", "broken.xml").unwrap_err();
+        let text = bad.to_string();
+        assert!(
+            text.contains("broken.xml") && text.contains("XML"),
+            "{text}"
+        );
+        let unknown = Model::from_xml_str(
+            "<mujoco><actuator><motor joint=\"nope\"/></actuator></mujoco>",
+            "unknown-joint.xml",
+        )
+        .unwrap_err();
+        assert!(unknown.to_string().contains("nope"), "{unknown}");
+        assert!(!std::path::Path::new("MUJOCO_LOG.TXT").exists());
+    }
+}

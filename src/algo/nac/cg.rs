@@ -196,14 +196,7 @@ mod tests {
     use super::*;
     use crate::rng::{Rng, Stream};
 
-    fn max_rel_diff(a: &[f64], b: &[f64]) -> f64 {
-        let scale = b.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f64::max)
-            / scale
-    }
+    use crate::test_util::max_rel_diff;
 
     /// A fixed synthetic batch: `N × n` scores with unequal column scales, advantages.
     fn batch(big_n: usize, n: usize, seed: u64) -> (Mat<f64>, Vec<f64>) {

@@ -188,14 +188,7 @@ mod tests {
     use super::super::step::kl_step_size;
     use super::*;
     use crate::rng::{Rng, Stream};
-
-    fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
-        assert_eq!(a.len(), b.len());
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f64::max)
-    }
+    use crate::test_util::max_abs_diff;
 
     /// The §8 T3 bandit: one-step episodes, `u ~ N(μ, diag σ²)`, `r = −Σ c_i (u_i − u*_i)²`.
     /// Returns `M × 2D` scores `[ψ_μ, ψ_s]` and the rewards (plus `noise` · N(0,1)).

@@ -650,17 +650,7 @@ mod tests {
 
     const GAMMA: f64 = 0.9;
 
-    fn random_mat(rng: &mut Rng, r: usize, c: usize) -> Mat<f64> {
-        Mat::from_fn(r, c, |_, _| rng.normal())
-    }
-
-    fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
-        assert_eq!(a.len(), b.len());
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f64::max)
-    }
+    use crate::test_util::{max_abs_diff, random_mat};
 
     /// The T5 values `v = (−P, −C)`, `w` at k = −0.5, σ = 0.5.
     fn t5_truth(l: &ScalarLqr) -> ([f64; 2], [f64; 2]) {
