@@ -130,26 +130,41 @@ impl MetricsWriter {
     ) -> std::io::Result<Self> {
         let csv = run_dir.join("metrics.csv");
         let mut curve = Vec::new();
-        let mut lines = vec![header(columns)];
+        let head = header(columns);
+        let names: Vec<&str> = head.split(',').collect();
+        let mut lines = vec![head.clone()];
         if let (Some(keep), Ok(text)) = (keep_through, std::fs::read_to_string(&csv)) {
-            for line in text.lines().skip(1) {
-                let mut cols = line.split(',');
-                let update: u64 = match cols.next().and_then(|u| u.parse().ok()) {
+            let mut rows = text.lines();
+            let old: Vec<&str> = rows.next().unwrap_or("").split(',').collect();
+            // A file written by an older walker may name its columns otherwise: its rows are
+            // kept by column name, NaN where it has no such column.
+            let position: Vec<Option<usize>> = names
+                .iter()
+                .map(|n| old.iter().position(|o| o == n))
+                .collect();
+            for line in rows {
+                let cols: Vec<&str> = line.split(',').collect();
+                let update: u64 = match cols.first().and_then(|u| u.parse().ok()) {
                     Some(u) => u,
                     None => continue,
                 };
                 if update > keep {
                     break;
                 }
-                let cols: Vec<&str> = line.split(',').collect();
-                if let (Some(s), Some(r)) = (cols.get(1), cols.get(4)) {
-                    if let (Ok(s), Ok(r)) = (s.parse::<f64>(), r.parse::<f64>()) {
-                        if r.is_finite() {
-                            curve.push((s, r));
-                        }
+                let row: Vec<&str> = position
+                    .iter()
+                    .map(|p| p.and_then(|i| cols.get(i).copied()).unwrap_or("NaN"))
+                    .collect();
+                if let (Ok(s), Ok(r)) = (row[1].parse::<f64>(), row[4].parse::<f64>()) {
+                    if r.is_finite() {
+                        curve.push((s, r));
                     }
                 }
-                lines.push(line.to_string());
+                lines.push(if old == names {
+                    line.to_string()
+                } else {
+                    row.join(",")
+                });
             }
         }
         let mut text = lines.join("\n");

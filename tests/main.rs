@@ -3,5 +3,6 @@
 mod cli_errors;
 mod cli_nac;
 mod cli_train;
+mod compat;
 mod learning;
 mod support;
