@@ -35,13 +35,13 @@ fn main() {
         .header_contents("walker_mujoco.h", "#include <mujoco/mujoco.h>\n")
         .clang_arg(format!("-I{include_dir}"))
         // The allowlist is required: without it libc's math.h constants are defined twice.
-        .allowlist_function("mj_.*|mju_.*")
+        .allowlist_function("mj_.*|mju_.*|mjv_.*|mjr_.*")
         .allowlist_type("mj.*")
         .allowlist_var("mj.*|mju_user_.*|mjcb_.*")
         .default_enum_style(bindgen::EnumVariation::ModuleConsts)
         // Our error handler unwinds out of MuJoCo, so every MuJoCo function must allow unwinding.
         .override_abi(bindgen::Abi::CUnwind, "mj.*")
-        .no_copy("mjData_|mjModel_")
+        .no_copy("mjData_|mjModel_|mjvScene_|mjrContext_")
         .generate_comments(false)
         .layout_tests(true)
         .parse_callbacks(Box::new(bindgen::CargoCallbacks::new()))

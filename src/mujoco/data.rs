@@ -72,6 +72,11 @@ impl<'m> Data<'m> {
         self.model
     }
 
+    /// For the renderer, which reads the state through MuJoCo calls that take `mjData*`.
+    pub(crate) fn as_mut_ptr(&mut self) -> *mut sys::mjData {
+        self.ptr.as_ptr()
+    }
+
     fn raw(&self) -> &sys::mjData {
         // SAFETY: `ptr` is valid and exclusively owned for the life of `self`.
         unsafe { self.ptr.as_ref() }

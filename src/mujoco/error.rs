@@ -30,6 +30,19 @@ pub enum MujocoError {
          reinstall libmujoco-dev and rebuild walker"
     )]
     Version { library: i32, header: i32 },
+    /// No library for a headless OpenGL context could be loaded.
+    #[error("cannot render: {tried}; install the libraries with `apt-get install {packages}`")]
+    GlMissing {
+        tried: String,
+        packages: &'static str,
+    },
+    /// The GL library loaded, but it would not make a headless context.
+    #[error("cannot create a headless {backend} OpenGL context: {message}{hint}")]
+    GlContext {
+        backend: &'static str,
+        message: String,
+        hint: &'static str,
+    },
 }
 
 /// What an error handler hands to the wrapper: it travels as an unwinding payload.

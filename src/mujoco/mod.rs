@@ -1,19 +1,24 @@
 //! The safe face of MuJoCo 2.2: the only module of walker that contains `unsafe`.
 //!
 //! [`Model`] is a compiled model, shared read-only between threads; [`Data`] is one simulation
-//! of it, which cannot outlive it. MuJoCo errors come back as [`MujocoError`] rather than
+//! of it, which cannot outlive it. [`GlContext`] and [`Renderer`] draw a simulation headless
+//! with MuJoCo's own OpenGL renderer. MuJoCo errors come back as [`MujocoError`] rather than
 //! MuJoCo's default `exit()`, and warnings are counted, never printed.
 #![allow(unsafe_code)]
 #![deny(clippy::undocumented_unsafe_blocks)]
 
 mod data;
 mod error;
+mod gl;
 mod model;
+mod render;
 mod sys;
 
 pub use data::{Data, Instability, SimState};
 pub use error::{take_last_warning, warning_count, MujocoError};
+pub use gl::{GlBackend, GlContext, GL_PACKAGES};
 pub use model::Model;
+pub use render::{Quality, Rect, Renderer, View};
 
 /// The MuJoCo version of the headers walker was compiled against (222 for 2.2.2).
 pub const HEADER_VERSION: i32 = sys::mjVERSION_HEADER as i32;
