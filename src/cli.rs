@@ -22,6 +22,8 @@ pub enum Command {
     Plot(PlotArgs),
     /// Measure simulation and learning speed against raw MuJoCo on this machine.
     Bench(BenchArgs),
+    /// Render checkpoints walking to an MP4, a GIF or PNG frames, headless.
+    Render(crate::render::command::RenderArgs),
 }
 
 #[derive(Debug, Args)]
@@ -104,6 +106,9 @@ pub struct EvalArgs {
     /// Print the results as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Also render each checkpoint's first episode to DIR/<run>-<checkpoint>.mp4.
+    #[arg(long, value_name = "DIR")]
+    pub video: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

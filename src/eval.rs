@@ -156,6 +156,12 @@ pub fn command(a: EvalArgs) -> anyhow::Result<()> {
     } else {
         None
     };
+    if let Some(dir) = &a.video {
+        for c in &a.checkpoints {
+            let out = crate::render::command::eval_video(c, dir, a.seed, a.stochastic)?;
+            eprintln!("video: {}", out.display());
+        }
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&results)?);
         return Ok(());

@@ -18,6 +18,7 @@ pub mod metrics;
 pub mod mujoco;
 pub mod nn;
 pub mod progress;
+pub mod render;
 pub mod rng;
 pub mod state;
 pub mod train;
@@ -36,6 +37,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(a) => eval::command(a),
         Command::Plot(a) => metrics::plot_command(a),
         Command::Bench(a) => bench_command(a),
+        Command::Render(a) => render::command::run(a),
     }
 }
 

@@ -1,0 +1,197 @@
+//! `walker render`: the command line over [`crate::render::render`].
+
+use std::path::{Path, PathBuf};
+
+use clap::{Args, ValueEnum};
+
+use super::{render, CameraKind, RenderJob, RenderReport};
+use crate::error::UsageError;
+use crate::mujoco::{GlBackend, Quality};
+
+#[derive(Debug, Args)]
+pub struct RenderArgs {
+    /// Checkpoints to render; several play side by side in one video, each labelled.
+    #[arg(required = true)]
+    pub checkpoints: Vec<PathBuf>,
+    /// Output: OUT.mp4 (H.264), OUT.gif, or a directory for numbered PNGs.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Episodes per checkpoint, one after another.
+    #[arg(long, short = 'n', default_value_t = 1)]
+    pub episodes: usize,
+    /// Seed of the episodes' reset noise (and actions with --stochastic), as in `walker eval`.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Sample actions from the policy instead of taking its mean.
+    #[arg(long)]
+    pub stochastic: bool,
+    /// At most this many env steps per episode (default: until it ends; 1000 for Walker2d).
+    #[arg(long, conflicts_with = "seconds")]
+    pub steps: Option<usize>,
+    /// At most this many simulated seconds per episode (0.008 s per env step for Walker2d).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// Width of one checkpoint's picture, in pixels.
+    #[arg(long, default_value_t = 480)]
+    pub width: usize,
+    /// Height of one checkpoint's picture, in pixels.
+    #[arg(long, default_value_t = 480)]
+    pub height: usize,
+    /// Frames per second (default: real time; one frame per env step for MP4 and PNG, 25 for GIF).
+    #[arg(long)]
+    pub fps: Option<f64>,
+    /// Camera: `track` follows the torso from the side; `wide` is a fixed view of the first 10 m.
+    #[arg(long, value_enum, default_value_t = CameraArg::Track)]
+    pub camera: CameraArg,
+    /// `fast`: no shadows, reflections, skybox or multisampling; `full`: all of them.
+    #[arg(long, value_enum, default_value_t = QualityArg::Fast)]
+    pub quality: QualityArg,
+    /// Headless OpenGL (default: $MUJOCO_GL if set, else EGL, then OSMesa if libEGL is missing).
+    #[arg(long, value_enum)]
+    pub gl: Option<GlArg>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum CameraArg {
+    Track,
+    Wide,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum QualityArg {
+    Fast,
+    Full,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum GlArg {
+    Egl,
+    Osmesa,
+}
+
+/// `--gl`, else `MUJOCO_GL` (`egl` or `osmesa`; other values are for windowed renderers).
+pub fn gl_backend(arg: Option<GlArg>) -> Result<Option<GlBackend>, UsageError> {
+    if let Some(g) = arg {
+        return Ok(Some(match g {
+            GlArg::Egl => GlBackend::Egl,
+            GlArg::Osmesa => GlBackend::OsMesa,
+        }));
+    }
+    match std::env::var("MUJOCO_GL") {
+        Ok(v) if v.is_empty() => Ok(None),
+        Ok(v) => GlBackend::parse(&v).map(Some).ok_or_else(|| {
+            UsageError(format!(
+                "MUJOCO_GL={v} is not a headless backend; walker renders with MUJOCO_GL=egl or \
+                 MUJOCO_GL=osmesa (or unset it, or pass --gl)"
+            ))
+        }),
+        Err(_) => Ok(None),
+    }
+}
+
+/// The `walker render` command.
+pub fn run(a: RenderArgs) -> anyhow::Result<()> {
+    // Walker2d's env step; a checkpoint with another frame skip still plays `seconds` of its
+    // own steps approximately, which is what a length limit needs.
+    const WALKER_DT: f64 = 0.008;
+    let max_steps = match a.seconds {
+        Some(s) if !(s > 0.0 && s.is_finite()) => {
+            return Err(UsageError(format!("--seconds must be > 0, got {s}")).into())
+        }
+        Some(s) => Some(((s / WALKER_DT).round() as usize).max(1)),
+        None => a.steps,
+    };
+    let job = RenderJob {
+        checkpoints: a.checkpoints,
+        out: a.out,
+        episodes: a.episodes,
+        seed: a.seed,
+        stochastic: a.stochastic,
+        max_steps,
+        width: a.width,
+        height: a.height,
+        fps: a.fps,
+        camera: match a.camera {
+            CameraArg::Track => CameraKind::Track,
+            CameraArg::Wide => CameraKind::Wide,
+        },
+        quality: match a.quality {
+            QualityArg::Fast => Quality::Fast,
+            QualityArg::Full => Quality::Full,
+        },
+        gl: gl_backend(a.gl)?,
+    };
+    let report = render(&job)?;
+    print_report(&report);
+    Ok(())
+}
+
+/// The summary `walker render` prints.
+pub fn print_report(r: &RenderReport) {
+    let t = &r.timing;
+    println!(
+        "wrote {}: {} frames of {}×{} at {} fps ({:.2} s of video), rendered with {}",
+        r.out.display(),
+        r.frames,
+        r.width,
+        r.height,
+        trim(r.fps),
+        r.frames as f64 / r.fps,
+        r.backend.name()
+    );
+    for tile in &r.tiles {
+        for (e, (ret, len)) in tile.returns.iter().zip(&tile.lengths).enumerate() {
+            println!(
+                "  {}: episode {} return {:.1} over {} steps",
+                tile.label,
+                e + 1,
+                ret,
+                len
+            );
+        }
+    }
+    println!(
+        "speed: {:.0} frames/s ({} frames in {:.2} s): physics+policy {:.2} s, render {:.2} s, \
+         readback {:.2} s; encode {:.2} s on its own thread; setup {:.2} s",
+        r.frames_per_second(),
+        r.frames,
+        t.wall,
+        t.simulate,
+        t.render,
+        t.readback,
+        t.encode,
+        t.setup
+    );
+}
+
+fn trim(x: f64) -> String {
+    let s = format!("{x:.3}");
+    s.trim_end_matches('0').trim_end_matches('.').to_string()
+}
+
+/// `walker eval --video DIR`: checkpoint `c`'s first evaluation episode as `DIR/<run>-<name>.mp4`.
+pub fn eval_video(c: &Path, dir: &Path, seed: u64, stochastic: bool) -> anyhow::Result<PathBuf> {
+    let run = c
+        .parent()
+        .filter(|p| p.file_name().is_some_and(|n| n == "checkpoints"))
+        .and_then(Path::parent)
+        .and_then(Path::file_name)
+        .map(|n| format!("{}-", n.to_string_lossy()))
+        .unwrap_or_default();
+    let stem = c.file_stem().unwrap_or_default().to_string_lossy();
+    let job = RenderJob {
+        checkpoints: vec![c.to_path_buf()],
+        out: dir.join(format!("{run}{stem}.mp4")),
+        episodes: 1,
+        seed,
+        stochastic,
+        max_steps: None,
+        width: 480,
+        height: 480,
+        fps: None,
+        camera: CameraKind::Track,
+        quality: Quality::Fast,
+        gl: gl_backend(None)?,
+    };
+    Ok(render(&job)?.out)
+}

@@ -1,0 +1,142 @@
+//! Video outputs behind one small trait: frames go in one at a time and nothing keeps them.
+//!
+//! - `.mp4`: H.264 (OpenH264, Cisco's encoder compiled from its bundled source by the
+//!   `openh264` crate) in an MP4 file (`mp4` crate). Plays in browsers.
+//! - `.gif`: the `gif` crate, one 256-colour palette for the whole clip (NeuQuant on the first
+//!   frame) so each frame is a table look-up.
+//! - any other path without an extension: a directory of numbered PNGs (`png` crate).
+//!
+//! MP4 and GIF are written to `OUT.part` and renamed into place when finished, so a failed
+//! render never leaves a truncated video under the asked-for name.
+
+mod gif;
+mod mp4;
+mod png;
+
+use std::path::{Path, PathBuf};
+
+use crate::error::UsageError;
+
+/// A video being written. Frames are RGB, `[height, width, 3]`, rows from the top.
+pub trait Encoder: Send {
+    /// Appends one frame.
+    fn push(&mut self, rgb: &[u8]) -> anyhow::Result<()>;
+    /// Completes the file (or directory) and returns where it is.
+    fn finish(self: Box<Self>) -> anyhow::Result<PathBuf>;
+    /// Gives up: removes a partial file (a PNG directory keeps the frames it has).
+    fn abort(self: Box<Self>) {}
+}
+
+/// The kind of output a path asks for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    Mp4,
+    Gif,
+    PngDir,
+}
+
+/// GIF delays count hundredths of a second, and browsers slow any delay under 2/100 s to 1/10 s.
+pub const GIF_MAX_FPS: f64 = 50.0;
+
+impl Format {
+    /// `.mp4`, `.gif`, or a directory (a path with no extension, or one that is a directory).
+    pub fn from_path(path: &Path) -> Result<Format, UsageError> {
+        if path.is_dir() {
+            return Ok(Format::PngDir);
+        }
+        match path.extension().and_then(|e| e.to_str()) {
+            Some(e) if e.eq_ignore_ascii_case("mp4") => Ok(Format::Mp4),
+            Some(e) if e.eq_ignore_ascii_case("gif") => Ok(Format::Gif),
+            None => Ok(Format::PngDir),
+            Some(e) => Err(UsageError(format!(
+                "cannot write {}: an output ending in .{e} is not a video walker writes; \
+                 use OUT.mp4, OUT.gif, or a directory for numbered PNGs",
+                path.display()
+            ))),
+        }
+    }
+
+    /// The frame rate that plays `dt`-second env steps in real time in this format: one frame
+    /// per step, except GIF, which gets one frame per 0.04 s (a step of 0.008 s, every fifth).
+    pub fn default_fps(self, dt: f64) -> f64 {
+        match self {
+            Format::Gif => 25.0,
+            Format::Mp4 | Format::PngDir => 1.0 / dt,
+        }
+    }
+
+    /// Checks what this format can hold before any work is done.
+    pub fn check(self, width: usize, height: usize, fps: f64) -> Result<(), UsageError> {
+        if !(fps > 0.0 && fps.is_finite()) {
+            return Err(UsageError(format!("--fps must be > 0, got {fps}")));
+        }
+        match self {
+            Format::Mp4 if width % 2 == 1 || height % 2 == 1 => Err(UsageError(format!(
+                "an MP4 (H.264, 4:2:0) frame needs an even width and height, got {width}×{height}; \
+                 use --width {} --height {}",
+                width + width % 2,
+                height + height % 2
+            ))),
+            Format::Mp4 if width > 4096 || height > 2304 => Err(UsageError(format!(
+                "an MP4 frame of {width}×{height} is larger than H.264 level 5.1 allows (4096×2304); \
+                 use a smaller --width/--height or fewer checkpoints"
+            ))),
+            Format::Gif if width > 65535 || height > 65535 => Err(UsageError(format!(
+                "a GIF frame of {width}×{height} is too large (at most 65535 on a side)"
+            ))),
+            Format::Gif if fps > GIF_MAX_FPS => Err(UsageError(format!(
+                "--fps {fps} is too fast for a GIF: its delays count 1/100 s and browsers slow \
+                 anything under 2/100 s; use --fps {GIF_MAX_FPS} or less (the default 25 is real time)"
+            ))),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// Opens the output `path` for frames of `width` × `height` at `fps`.
+pub fn open(
+    format: Format,
+    path: &Path,
+    width: usize,
+    height: usize,
+    fps: f64,
+) -> anyhow::Result<Box<dyn Encoder>> {
+    format.check(width, height, fps)?;
+    Ok(match format {
+        Format::Mp4 => Box::new(mp4::Mp4Encoder::create(path, width, height, fps)?),
+        Format::Gif => Box::new(gif::GifEncoder::create(path, width, height, fps)?),
+        Format::PngDir => Box::new(png::PngDirEncoder::create(path, width, height)?),
+    })
+}
+
+/// `OUT.part` beside `OUT`.
+fn part_path(path: &Path) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".part");
+    path.with_file_name(name)
+}
+
+/// Creates `path`'s `.part` file, with an error that names the path.
+fn create_part(path: &Path) -> anyhow::Result<(std::fs::File, PathBuf)> {
+    let part = part_path(path);
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("cannot create directory {}: {e}", dir.display()))?;
+    }
+    let f = std::fs::File::create(&part)
+        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", part.display()))?;
+    Ok((f, part))
+}
+
+/// Moves a finished `.part` file into place.
+fn commit(part: &Path, path: &Path) -> anyhow::Result<PathBuf> {
+    std::fs::rename(part, path).map_err(|e| {
+        anyhow::anyhow!("cannot move {} to {}: {e}", part.display(), path.display())
+    })?;
+    Ok(path.to_path_buf())
+}
+
+/// Frame `i`'s start in ticks of `1 / timescale` s, rounded so durations add up exactly.
+fn tick(i: u64, fps: f64, timescale: f64) -> u64 {
+    (i as f64 * timescale / fps).round() as u64
+}

@@ -1,0 +1,348 @@
+//! Videos of policies walking: `walker render` and `walker eval --video`.
+//!
+//! One thread owns the GL context. For each frame it steps every checkpoint's episode
+//! ([`episode`]), draws each into its tile of one offscreen buffer ([`tile`]) with MuJoCo's
+//! renderer and its text overlay, and reads the frame back. The frame then goes through a
+//! two-slot channel to an encoder thread ([`encode`]), which hands the buffer back when done,
+//! so drawing the next frame overlaps encoding this one and memory stays flat however long
+//! the video is. Nothing here is used by `train`: GL is loaded only when a render starts.
+//!
+//! Frame timing: a video plays in real time at `fps` frames per second. Frame `j` of an
+//! episode shows the state after env step `round((j + 1) · s)`, where `s = 1 / (fps · dt)` is
+//! the number of env steps per frame (`dt` = 0.008 s for Walker2d); when the episode ends
+//! between two frames, one last frame shows its final state.
+
+pub mod command;
+pub mod encode;
+mod episode;
+pub mod scene;
+pub mod tile;
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
+use std::time::Instant;
+
+use crate::config::Overrides;
+use crate::error::UsageError;
+use crate::eval::{load_policy, LoadedPolicy};
+use crate::mujoco::{GlBackend, GlContext, Quality, Renderer};
+
+pub use encode::Format;
+pub use episode::Episode;
+pub use scene::CameraKind;
+pub use tile::Layout;
+
+/// What to render.
+#[derive(Clone, Debug)]
+pub struct RenderJob {
+    /// One tile per checkpoint, in order.
+    pub checkpoints: Vec<PathBuf>,
+    /// `.mp4`, `.gif`, or a directory for numbered PNGs.
+    pub out: PathBuf,
+    /// Episodes per checkpoint, one after another.
+    pub episodes: usize,
+    /// The episodes' seed, as `walker eval --seed`.
+    pub seed: u64,
+    /// Sample actions instead of taking the policy's mean.
+    pub stochastic: bool,
+    /// At most this many env steps per episode (default: until the episode ends).
+    pub max_steps: Option<usize>,
+    /// One tile's size in pixels.
+    pub width: usize,
+    pub height: usize,
+    /// Frames per second (default: real time, see [`Format::default_fps`]).
+    pub fps: Option<f64>,
+    pub camera: CameraKind,
+    pub quality: Quality,
+    /// The GL backend (default: EGL, then OSMesa).
+    pub gl: Option<GlBackend>,
+}
+
+/// One checkpoint's episodes as rendered.
+#[derive(Clone, Debug)]
+pub struct TileResult {
+    pub checkpoint: PathBuf,
+    pub label: String,
+    pub returns: Vec<f64>,
+    pub lengths: Vec<usize>,
+}
+
+/// Seconds spent in each part of the frame loop.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Timing {
+    /// GL context and MuJoCo render context creation.
+    pub setup: f64,
+    /// Physics and policy.
+    pub simulate: f64,
+    /// `mjv_updateScene`, `mjr_render`, the overlay, and `glFinish`.
+    pub render: f64,
+    /// `mjr_readPixels` and the row flip.
+    pub readback: f64,
+    /// Encoding and writing, on the encoder thread (overlaps the three above).
+    pub encode: f64,
+    /// The frame loop from first step to finished file.
+    pub wall: f64,
+}
+
+/// What a render produced.
+#[derive(Clone, Debug)]
+pub struct RenderReport {
+    pub out: PathBuf,
+    pub format: Format,
+    pub backend: GlBackend,
+    pub width: usize,
+    pub height: usize,
+    pub fps: f64,
+    pub frames: u64,
+    pub env_steps: u64,
+    pub tiles: Vec<TileResult>,
+    pub timing: Timing,
+}
+
+impl RenderReport {
+    /// Frames rendered and encoded per second of wall time.
+    pub fn frames_per_second(&self) -> f64 {
+        self.frames as f64 / self.timing.wall.max(1e-9)
+    }
+}
+
+/// How a checkpoint is named in its tile: `<run> <file stem> (<env steps>)`.
+pub fn label(path: &Path, env_steps: u64) -> String {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let run = path
+        .parent()
+        .filter(|p| p.file_name().is_some_and(|n| n == "checkpoints"))
+        .and_then(Path::parent)
+        .and_then(Path::file_name)
+        .map(|n| format!("{} ", n.to_string_lossy()))
+        .unwrap_or_default();
+    let steps = match env_steps {
+        s if s >= 1_000_000 => format!("{:.2}M", s as f64 / 1e6),
+        s if s >= 1_000 => format!("{}k", s / 1_000),
+        s => s.to_string(),
+    };
+    format!("{run}{stem} ({steps})")
+}
+
+/// Renders the job's episodes to its output.
+pub fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
+    let format = Format::from_path(&job.out)?;
+    if job.checkpoints.is_empty() {
+        return Err(UsageError("give at least one checkpoint to render".into()).into());
+    }
+    if job.episodes == 0 {
+        return Err(UsageError("--episodes must be at least 1".into()).into());
+    }
+    if job.max_steps == Some(0) {
+        return Err(UsageError("--steps must be at least 1".into()).into());
+    }
+    if job.width < 16 || job.height < 16 {
+        return Err(UsageError(format!(
+            "a frame of {}×{} is too small to see; use at least --width 16 --height 16",
+            job.width, job.height
+        ))
+        .into());
+    }
+    let policies: Vec<LoadedPolicy> = job
+        .checkpoints
+        .iter()
+        .map(|c| load_policy(c))
+        .collect::<anyhow::Result<_>>()?;
+    let mut specs = Vec::new();
+    for p in &policies {
+        let text = p.config.to_toml();
+        let plan = p
+            .config
+            .clone()
+            .plan(&Overrides::default(), &text, "checkpoint config")?;
+        specs.push(plan.env);
+    }
+    for (c, s) in job.checkpoints.iter().zip(&specs).skip(1) {
+        if s.model != specs[0].model || s.frame_skip != specs[0].frame_skip {
+            return Err(UsageError(format!(
+                "{} simulates another model or frame skip than {}: render them separately",
+                c.display(),
+                job.checkpoints[0].display()
+            ))
+            .into());
+        }
+    }
+    let mut model = scene::render_model(&specs[0])?;
+    let dt = specs[0].frame_skip as f64 * model.timestep();
+    let fps = job.fps.unwrap_or_else(|| format.default_fps(dt));
+    let layout = Layout::for_tiles(policies.len(), job.width, job.height);
+    let (fw, fh) = layout.frame_size();
+    format.check(fw, fh, fps)?;
+    let labels: Vec<String> = job
+        .checkpoints
+        .iter()
+        .zip(&policies)
+        .map(|(c, p)| label(c, p.env_steps))
+        .collect();
+
+    let t_setup = Instant::now();
+    model.prepare_offscreen(fw, fh, job.quality)?;
+    let model = model;
+    let gl = GlContext::new(job.gl)?;
+    let font = if job.width >= 800 { 150 } else { 100 };
+    let mut renderer = Renderer::new(&model, &gl, job.quality, font)?;
+    let encoder = encode::open(format, &job.out, fw, fh, fps)?;
+    let mut timing = Timing {
+        setup: t_setup.elapsed().as_secs_f64(),
+        ..Timing::default()
+    };
+
+    let steps_per_frame = 1.0 / (fps * dt);
+    let mut tiles: Vec<TileResult> = job
+        .checkpoints
+        .iter()
+        .zip(&labels)
+        .map(|(c, l)| TileResult {
+            checkpoint: c.clone(),
+            label: l.clone(),
+            returns: Vec::new(),
+            lengths: Vec::new(),
+        })
+        .collect();
+    let (mut frames, mut env_steps) = (0u64, 0u64);
+    let t_wall = Instant::now();
+    let (out, encode_seconds) = std::thread::scope(|s| -> anyhow::Result<(PathBuf, f64)> {
+        let (frame_tx, frame_rx) = sync_channel::<Frame>(2);
+        let (spare_tx, spare_rx) = sync_channel::<Vec<u8>>(3);
+        let encoding = s.spawn(move || encode_all(encoder, frame_rx, spare_tx));
+        // Draws every tile, reads the frame back and sends it; false if the encoder has
+        // stopped (its error is collected when it is joined).
+        let mut emit = |eps: &mut [Episode<'_, '_>], e: usize, timing: &mut Timing| {
+            let t = Instant::now();
+            for (i, ep) in eps.iter_mut().enumerate() {
+                let view = job.camera.view(ep.data());
+                let counter = (job.episodes > 1).then_some((e, job.episodes));
+                let (l, r) = ep.overlay(&labels[i], counter);
+                renderer.draw(ep.data_mut(), view, layout.rect(i), Some((&l, &r)))?;
+            }
+            renderer.finish();
+            let t2 = Instant::now();
+            timing.render += (t2 - t).as_secs_f64();
+            let mut buf = spare_rx.try_recv().unwrap_or_else(|_| vec![0; 3 * fw * fh]);
+            renderer.read_rgb(&mut buf)?;
+            timing.readback += t2.elapsed().as_secs_f64();
+            frames += 1;
+            anyhow::Ok(frame_tx.send(Frame::Rgb(buf)).is_ok())
+        };
+        let result = (|| -> anyhow::Result<()> {
+            for e in 0..job.episodes {
+                let mut eps = Vec::with_capacity(policies.len());
+                for (p, spec) in policies.iter().zip(&specs) {
+                    eps.push(Episode::new(&model, spec, p, job.seed, e, job.stochastic)?);
+                }
+                let (mut k, mut j, mut shown) = (0usize, 0usize, 0usize);
+                loop {
+                    let running = eps.iter().any(|ep| ep.end().is_none());
+                    if !running || job.max_steps.is_some_and(|m| k >= m) {
+                        break;
+                    }
+                    let t = Instant::now();
+                    for ep in &mut eps {
+                        ep.step()?;
+                    }
+                    timing.simulate += t.elapsed().as_secs_f64();
+                    k += 1;
+                    while ((j + 1) as f64 * steps_per_frame).round() as usize <= k {
+                        if !emit(&mut eps, e, &mut timing)? {
+                            return Ok(());
+                        }
+                        (j, shown) = (j + 1, k);
+                    }
+                }
+                if shown < k && !emit(&mut eps, e, &mut timing)? {
+                    return Ok(());
+                }
+                env_steps += k as u64;
+                for (t, ep) in tiles.iter_mut().zip(&eps) {
+                    t.returns.push(ep.episode_return());
+                    t.lengths.push(ep.steps());
+                }
+            }
+            Ok(())
+        })();
+        // Finish the file only if every frame was made; otherwise the encoder drops it.
+        if result.is_ok() {
+            let _ = frame_tx.send(Frame::End);
+        }
+        drop(frame_tx);
+        let encoded = encoding.join().expect("the encoder thread does not panic");
+        result?;
+        encoded
+    })?;
+    timing.encode = encode_seconds;
+    timing.wall = t_wall.elapsed().as_secs_f64();
+    Ok(RenderReport {
+        out,
+        format,
+        backend: gl.backend(),
+        width: fw,
+        height: fh,
+        fps,
+        frames,
+        env_steps,
+        tiles,
+        timing,
+    })
+}
+
+/// What the frame loop sends the encoder thread.
+enum Frame {
+    Rgb(Vec<u8>),
+    /// Every frame has been sent: complete the file.
+    End,
+}
+
+/// The encoder thread: encodes frames until told to finish, handing each buffer back. If the
+/// channel closes without [`Frame::End`] the render failed, and the partial output is removed.
+fn encode_all(
+    mut encoder: Box<dyn encode::Encoder>,
+    frames: Receiver<Frame>,
+    spare: SyncSender<Vec<u8>>,
+) -> anyhow::Result<(PathBuf, f64)> {
+    let mut busy = 0.0;
+    for frame in frames {
+        match frame {
+            Frame::Rgb(rgb) => {
+                let t = Instant::now();
+                if let Err(e) = encoder.push(&rgb) {
+                    encoder.abort();
+                    return Err(e);
+                }
+                busy += t.elapsed().as_secs_f64();
+                let _ = spare.try_send(rgb);
+            }
+            Frame::End => {
+                let t = Instant::now();
+                let out = encoder.finish()?;
+                return Ok((out, busy + t.elapsed().as_secs_f64()));
+            }
+        }
+    }
+    encoder.abort();
+    Err(anyhow::anyhow!(
+        "the render stopped before the video was complete"
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn labels_name_the_run_the_checkpoint_and_its_steps() {
+        let p = Path::new("runs/ppo-seed1/checkpoints/final.safetensors");
+        assert_eq!(label(p, 1_000_448), "ppo-seed1 final (1.00M)");
+        assert_eq!(
+            label(Path::new("x/step-300.safetensors"), 300_000),
+            "step-300 (300k)"
+        );
+    }
+}
