@@ -147,8 +147,15 @@ fn open<T>(
     Ok(Loaded { api, _lib: lib })
 }
 
-fn one_line(e: &dyn std::fmt::Display) -> String {
-    e.to_string().replace('\n', " ")
+/// The error and its sources on one line (libloading puts dlerror's text in the source).
+fn one_line(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        text = format!("{text}: {s}");
+        source = s.source();
+    }
+    text.replace('\n', " ")
 }
 
 fn load_egl(file: &str) -> Result<Loaded<EglApi>, String> {

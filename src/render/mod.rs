@@ -106,7 +106,8 @@ impl RenderReport {
     }
 }
 
-/// How a checkpoint is named in its tile: `<run> <file stem> (<env steps>)`.
+/// How a checkpoint is named in its tile: `<run> <file stem> (<env steps>)`, or
+/// `<run> <env steps> steps` for a periodic `step-…` checkpoint.
 pub fn label(path: &Path, env_steps: u64) -> String {
     let stem = path
         .file_stem()
@@ -124,7 +125,12 @@ pub fn label(path: &Path, env_steps: u64) -> String {
         s if s >= 1_000 => format!("{}k", s / 1_000),
         s => s.to_string(),
     };
-    format!("{run}{stem} ({steps})")
+    // Periodic checkpoints are named by their step count already: say it once, readably.
+    if stem.starts_with("step-") {
+        format!("{run}{steps} steps")
+    } else {
+        format!("{run}{stem} ({steps})")
+    }
 }
 
 /// Renders the job's episodes to its output.
@@ -341,8 +347,13 @@ mod tests {
         let p = Path::new("runs/ppo-seed1/checkpoints/final.safetensors");
         assert_eq!(label(p, 1_000_448), "ppo-seed1 final (1.00M)");
         assert_eq!(
-            label(Path::new("x/step-300.safetensors"), 300_000),
-            "step-300 (300k)"
+            label(Path::new("x/best.safetensors"), 300_000),
+            "best (300k)"
         );
+        let p = Path::new("runs/nac/checkpoints/step-000000102400.safetensors");
+        assert_eq!(label(p, 102_400), "nac 102k steps");
     }
 }
+
+#[cfg(test)]
+mod gl_tests;

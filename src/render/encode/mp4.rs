@@ -9,7 +9,7 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use openh264::encoder::{
-    Encoder as H264, EncoderConfig, FrameRate, FrameType, IntraFramePeriod, QpRange,
+    Complexity, Encoder as H264, EncoderConfig, FrameRate, FrameType, IntraFramePeriod, QpRange,
     RateControlMode, UsageType,
 };
 use openh264::formats::{RgbSliceU8, YUVBuffer};
@@ -61,6 +61,7 @@ impl Mp4Encoder {
             .usage_type(UsageType::CameraVideoRealTime)
             .skip_frames(false)
             .intra_frame_period(IntraFramePeriod::from_num_frames((2.0 * fps).ceil() as u32))
+            .complexity(Complexity::Low)
             .num_threads(1);
         let h264 = H264::with_api_config(OpenH264API::from_source(), config).map_err(h264_error)?;
         let brand = |s: &str| s.parse::<::mp4::FourCC>().expect("four ASCII letters");
