@@ -2,6 +2,7 @@
 
 mod cli_errors;
 mod cli_nac;
+mod cli_render;
 mod cli_train;
 mod learning;
 mod support;
