@@ -8,9 +8,10 @@ use color_quant::NeuQuant;
 
 use super::{commit, create_part, tick, Encoder};
 
-/// NeuQuant's sampling factor: 1 looks at every pixel, 30 at one in 30. 10 is its
-/// recommended balance.
-const NEUQUANT_SAMPLE: i32 = 10;
+/// NeuQuant's sampling factor: 1 learns from every pixel. Its usual 10 lets small areas
+/// lose their colour (the walker's left leg came out grey); every pixel of one frame costs
+/// tens of milliseconds, once.
+const NEUQUANT_SAMPLE: i32 = 1;
 
 pub(super) struct GifEncoder {
     path: PathBuf,
