@@ -153,6 +153,38 @@ fn an_mp4_has_one_h264_track_with_a_sample_per_frame() {
         (seconds - n as f64 * 0.008).abs() < 1e-3,
         "{seconds} s for {n} frames"
     );
+    // The stream decodes: every sample gives a 96×64 picture (OpenH264's decoder, fed
+    // Annex-B: the parameter sets, then each sample's NAL units with start codes).
+    let (sps, pps) = (
+        track.sequence_parameter_set().unwrap().to_vec(),
+        track.picture_parameter_set().unwrap().to_vec(),
+    );
+    let mut reader = reader;
+    let mut dec = openh264::decoder::Decoder::new().unwrap();
+    let mut decoded = 0;
+    for id in 1..=n as u32 {
+        let sample = reader.read_sample(1, id).unwrap().expect("sample");
+        let mut annex_b = Vec::new();
+        if id == 1 {
+            for ps in [&sps, &pps] {
+                annex_b.extend_from_slice(&[0, 0, 0, 1]);
+                annex_b.extend_from_slice(ps);
+            }
+        }
+        let mut rest = &sample.bytes[..];
+        while rest.len() > 4 {
+            let len = u32::from_be_bytes(rest[..4].try_into().unwrap()) as usize;
+            annex_b.extend_from_slice(&[0, 0, 0, 1]);
+            annex_b.extend_from_slice(&rest[4..4 + len]);
+            rest = &rest[4 + len..];
+        }
+        if let Some(pic) = dec.decode(&annex_b).expect("H.264 decodes") {
+            use openh264::formats::YUVSource;
+            assert_eq!(pic.dimensions(), (96, 64));
+            decoded += 1;
+        }
+    }
+    assert_eq!(decoded, n, "every sample is a picture");
     if let Ok(p) = std::process::Command::new("ffprobe")
         .args([
             "-v",
