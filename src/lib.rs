@@ -18,6 +18,7 @@ pub mod handoff;
 pub mod metrics;
 pub mod mujoco;
 pub mod nn;
+pub mod render;
 pub mod rng;
 mod run_dir;
 pub mod state;

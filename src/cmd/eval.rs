@@ -28,6 +28,9 @@ pub struct Args {
     /// Print the results as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Also render each checkpoint's first episode to DIR/<run>-<checkpoint>.mp4.
+    #[arg(long, value_name = "DIR")]
+    pub video: Option<PathBuf>,
 }
 
 pub(crate) fn run(a: Args) -> anyhow::Result<()> {
@@ -50,6 +53,12 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     } else {
         None
     };
+    if let Some(dir) = &a.video {
+        for c in &a.checkpoints {
+            let out = super::render::eval_video(c, dir, a.seed, a.stochastic)?;
+            eprintln!("video: {}", out.display());
+        }
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&results)?);
         return Ok(());

@@ -1,4 +1,5 @@
-//! The command line: `walker train`, `walker eval`, `walker plot`, `walker bench`.
+//! The command line: `walker train`, `walker eval`, `walker plot`, `walker bench`,
+//! `walker render`.
 //!
 //! Each command is one file here: its clap `Args` and a `run(args)` that holds everything only
 //! the command line needs (argument checks, printing, Ctrl-C); the library does the work. A new
@@ -8,6 +9,7 @@ mod bench;
 mod eval;
 mod plot;
 mod progress;
+mod render;
 mod train;
 
 use clap::{Parser, Subcommand};
@@ -30,6 +32,8 @@ pub enum Command {
     Plot(plot::Args),
     /// Measure simulation and learning speed against raw MuJoCo on this machine.
     Bench(bench::Args),
+    /// Render checkpoints walking to an MP4, a GIF or PNG frames, headless.
+    Render(render::Args),
 }
 
 /// Runs one command.
@@ -38,6 +42,7 @@ pub(crate) fn run(command: Command) -> anyhow::Result<()> {
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Plot(a) => plot::run(a),
+        Command::Render(a) => render::run(a),
         Command::Bench(a) => bench::run(a),
     }
 }
