@@ -17,8 +17,10 @@ pub mod handoff;
 pub mod metrics;
 pub mod mujoco;
 pub mod nn;
+pub(crate) mod proto;
 pub mod rng;
 pub mod state;
+pub mod tensorboard;
 pub mod train;
 
 /// Runs one command line.

@@ -112,6 +112,9 @@ pub fn run(
         let keep = resume.map(|_| st.counters.update);
         let mut metrics = MetricsWriter::open(&run_dir, &cfg.run.name, columns, keep)
             .with_context(|| format!("cannot write metrics in {}", run_dir.display()))?;
+        let resumed_at = resume.map(|_| st.counters.env_steps);
+        let mut events = crate::tensorboard::EventWriter::create(&run_dir, columns, resumed_at)
+            .with_context(|| format!("cannot write a TensorBoard file in {}", run_dir.display()))?;
         let mut warnings = Warnings::default();
         let mut rows = Vec::new();
         let mut rollout = Rollout::default();
@@ -177,6 +180,7 @@ pub fn run(
             let row = st.metrics_row(&update, len, sim_seconds, learn_seconds);
             let done = st.counters.update == plan.updates;
             metrics.push(&row, done)?;
+            events.push(&row)?;
             reporter.update(&row, plan);
             rows.push(row.clone());
 

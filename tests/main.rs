@@ -1,5 +1,6 @@
 //! Integration tests: run the real `walker` binary in a temporary directory.
 
+mod bridges;
 mod cli_errors;
 mod cli_nac;
 mod cli_train;

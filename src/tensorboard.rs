@@ -1,0 +1,259 @@
+//! TensorBoard event files of a run's metrics, so `tensorboard --logdir runs` shows walker runs
+//! beside other work.
+//!
+//! A run directory gets one `events.out.tfevents.<unix secs>.walker.<pid>` file per training
+//! session (a fresh run, then one more per resume). Each holds TFRecord-framed `Event` protobuf
+//! messages, hand-encoded here (no protobuf or TensorFlow dependency):
+//!
+//! - a TFRecord is `u64 length (LE) | u32 masked_crc32c(length) | data | u32 masked_crc32c(data)`,
+//!   with CRC-32C (Castagnoli) masked as `((c >> 15) | (c << 17)) + 0xa282ead8`;
+//! - `Event { double wall_time = 1; int64 step = 2; string file_version = 3;
+//!   Summary summary = 5; SessionLog session_log = 7; }`;
+//! - `Summary { repeated Value value = 1; }`, `Value { string tag = 1; float simple_value = 2; }`;
+//! - `SessionLog { SessionStatus status = 1; }` with `START = 1`.
+//!
+//! Every metrics row becomes one `Event` at `step = env_steps` whose summary holds every finite
+//! column of `metrics.csv` as a scalar (NaN marks a value the update did not compute, and is left
+//! out), tagged by [`tag`]. A file starts with `file_version = "brain.Event:2"`. A resumed
+//! session's file then has a `SessionLog START` at the first step after the checkpoint: events of
+//! the old session past the checkpoint (written before a crash or an interrupt) are orphans, and
+//! TensorBoard's reader purges every event at or after a START's step, so the curves it shows are
+//! monotonic in steps and continue where the checkpoint left off. Old files are never touched.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use crate::metrics::MetricsRow;
+use crate::proto::Proto;
+
+/// The TensorBoard tag of a `metrics.csv` column: `train/…` for progress and returns, `perf/…`
+/// for timings, `loss/<x>` for a learner's `<x>_loss`, `learner/…` for its other columns.
+pub fn tag(column: &str) -> String {
+    match column {
+        "update" | "env_steps" | "episodes" | "return_mean" | "return_min" | "return_max"
+        | "length_mean" | "diverged" => format!("train/{column}"),
+        "wall_seconds" | "steps_per_s" | "sim_seconds" | "learn_seconds" => {
+            format!("perf/{column}")
+        }
+        c => match c.strip_suffix("_loss") {
+            Some(x) => format!("loss/{x}"),
+            None => format!("learner/{c}"),
+        },
+    }
+}
+
+/// Every column of a row with its value, in `metrics.csv`'s order (`learner` names the
+/// learner's columns).
+pub fn columns(row: &MetricsRow, learner: &[&str]) -> Vec<(String, f64)> {
+    let mut out: Vec<(String, f64)> = [
+        ("update", row.update as f64),
+        ("env_steps", row.env_steps as f64),
+        ("wall_seconds", row.wall_seconds),
+        ("episodes", row.episodes as f64),
+        ("return_mean", row.return_mean),
+        ("return_min", row.return_min),
+        ("return_max", row.return_max),
+        ("length_mean", row.length_mean),
+    ]
+    .into_iter()
+    .map(|(c, v)| (c.to_string(), v))
+    .collect();
+    out.extend(
+        learner
+            .iter()
+            .map(|c| c.to_string())
+            .zip(row.learner.iter().copied()),
+    );
+    out.extend(
+        [
+            ("diverged", row.diverged as f64),
+            ("steps_per_s", row.steps_per_s),
+            ("sim_seconds", row.sim_seconds),
+            ("learn_seconds", row.learn_seconds),
+        ]
+        .map(|(c, v)| (c.to_string(), v)),
+    );
+    out
+}
+
+/// Appends a session's events to its own event file in a run directory.
+pub struct EventWriter {
+    path: PathBuf,
+    file: BufWriter<File>,
+    learner: Vec<String>,
+}
+
+impl EventWriter {
+    /// Creates this session's event file in `run_dir` for a learner with the columns `learner`.
+    /// `resumed_at` is the checkpoint's env steps when resuming: the file then starts with a
+    /// `SessionLog START` at the next step (see the module doc).
+    pub fn create(
+        run_dir: &Path,
+        learner: &[&str],
+        resumed_at: Option<u64>,
+    ) -> std::io::Result<Self> {
+        let now = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .unwrap_or_default();
+        let base = format!(
+            "events.out.tfevents.{:010}.walker.{}",
+            now.as_secs(),
+            std::process::id()
+        );
+        // Unique within the directory; names sort by creation time, as TensorBoard reads them.
+        let path = (0..)
+            .map(|i| match i {
+                0 => run_dir.join(&base),
+                i => run_dir.join(format!("{base}.{i}")),
+            })
+            .find(|p| !p.exists())
+            .expect("some suffix is free");
+        let mut w = EventWriter {
+            file: BufWriter::new(File::create(&path)?),
+            path,
+            learner: learner.iter().map(|c| c.to_string()).collect(),
+        };
+        let step = resumed_at.unwrap_or(0);
+        w.record(&event(
+            wall_time(),
+            step,
+            Body::FileVersion("brain.Event:2"),
+        ))?;
+        if let Some(s) = resumed_at {
+            w.record(&event(wall_time(), s + 1, Body::SessionStart))?;
+        }
+        w.file.flush()?;
+        Ok(w)
+    }
+
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Writes one row's finite columns as scalars at `step = env_steps`, flushed at once.
+    pub fn push(&mut self, row: &MetricsRow) -> std::io::Result<()> {
+        let names: Vec<&str> = self.learner.iter().map(String::as_str).collect();
+        let values: Vec<(String, f32)> = columns(row, &names)
+            .into_iter()
+            .filter(|(_, v)| v.is_finite())
+            .map(|(c, v)| (tag(&c), v as f32))
+            .collect();
+        let e = event(wall_time(), row.env_steps, Body::Scalars(&values));
+        self.record(&e)?;
+        self.file.flush()
+    }
+
+    fn record(&mut self, data: &[u8]) -> std::io::Result<()> {
+        self.file.write_all(&tf_record(data))
+    }
+}
+
+fn wall_time() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// What an event carries besides its time and step.
+enum Body<'a> {
+    FileVersion(&'a str),
+    SessionStart,
+    Scalars(&'a [(String, f32)]),
+}
+
+/// One encoded `Event`.
+fn event(wall_time: f64, step: u64, body: Body<'_>) -> Vec<u8> {
+    let mut e = Proto::new();
+    e.double(1, wall_time).int(2, step as i64);
+    match body {
+        Body::FileVersion(v) => e.str(3, v),
+        Body::SessionStart => e.message(7, Proto::new().int(1, 1)),
+        Body::Scalars(values) => {
+            let mut summary = Proto::new();
+            for (tag, v) in values {
+                summary.message(1, Proto::new().str(1, tag).float(2, *v));
+            }
+            e.message(5, &summary)
+        }
+    };
+    e.into_bytes()
+}
+
+/// `data` framed as one TFRecord.
+fn tf_record(data: &[u8]) -> Vec<u8> {
+    let len = (data.len() as u64).to_le_bytes();
+    let mut r = Vec::with_capacity(data.len() + 16);
+    r.extend_from_slice(&len);
+    r.extend_from_slice(&masked_crc(&len).to_le_bytes());
+    r.extend_from_slice(data);
+    r.extend_from_slice(&masked_crc(data).to_le_bytes());
+    r
+}
+
+fn masked_crc(data: &[u8]) -> u32 {
+    let c = crc32c(data);
+    (c.rotate_right(15)).wrapping_add(0xa282_ead8)
+}
+
+/// CRC-32C (Castagnoli, reflected polynomial 0x82F63B78), bitwise: event files are small.
+fn crc32c(data: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &b in data {
+        crc ^= u32::from(b);
+        for _ in 0..8 {
+            crc = (crc >> 1) ^ (0x82F6_3B78 & (crc & 1).wrapping_neg());
+        }
+    }
+    !crc
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// RFC 3720's CRC-32C check values (B.4): 32 zero bytes, 32 0xFF bytes, "123456789".
+    #[test]
+    fn crc32c_matches_the_rfc_vectors() {
+        assert_eq!(crc32c(&[0u8; 32]), 0x8A91_36AA);
+        assert_eq!(crc32c(&[0xFFu8; 32]), 0x62A8_AB43);
+        assert_eq!(crc32c(b"123456789"), 0xE306_9283);
+    }
+
+    /// The mask rotates right by 15 and adds TensorFlow's constant: crc 0 masks to the constant.
+    #[test]
+    fn mask_rotates_and_offsets() {
+        assert_eq!(masked_crc(&[]), 0xa282_ead8);
+    }
+
+    /// A record of "abc": 3 as u64, the length's masked CRC, the data, the data's masked CRC.
+    #[test]
+    fn tf_record_frames_data() {
+        let r = tf_record(b"abc");
+        assert_eq!(r.len(), 8 + 4 + 3 + 4);
+        assert_eq!(&r[..8], &3u64.to_le_bytes());
+        assert_eq!(&r[8..12], &masked_crc(&3u64.to_le_bytes()).to_le_bytes());
+        assert_eq!(&r[12..15], b"abc");
+        assert_eq!(&r[15..], &masked_crc(b"abc").to_le_bytes());
+    }
+
+    /// By hand: step 300 is the varint `ac 02`; a file_version string is field 3, wire type 2.
+    #[test]
+    fn event_encodes_time_step_and_version() {
+        let e = event(0.5, 300, Body::FileVersion("v"));
+        let mut want = vec![0x09];
+        want.extend_from_slice(&0.5f64.to_le_bytes());
+        want.extend_from_slice(&[0x10, 0xac, 0x02, 0x1a, 0x01, b'v']);
+        assert_eq!(e, want);
+    }
+
+    #[test]
+    fn columns_map_to_tags() {
+        assert_eq!(tag("return_mean"), "train/return_mean");
+        assert_eq!(tag("value_loss"), "loss/value");
+        assert_eq!(tag("steps_per_s"), "perf/steps_per_s");
+        assert_eq!(tag("approx_kl"), "learner/approx_kl");
+    }
+}

@@ -1,0 +1,72 @@
+"""TensorBoard's own reader loads walker's event files: every metrics.csv value, at its step."""
+
+import csv
+import math
+
+from conftest import TINY, walker
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+# walker's column -> tag rule (src/tensorboard.rs).
+TRAIN = {"update", "env_steps", "episodes", "return_mean", "return_min", "return_max",
+         "length_mean", "diverged"}
+PERF = {"wall_seconds", "steps_per_s", "sim_seconds", "learn_seconds"}
+
+
+def tag(column):
+    if column in TRAIN:
+        return f"train/{column}"
+    if column in PERF:
+        return f"perf/{column}"
+    if column.endswith("_loss"):
+        return f"loss/{column[:-5]}"
+    return f"learner/{column}"
+
+
+def load(run_dir):
+    acc = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+    acc.Reload()
+    return acc
+
+
+def rows(run_dir):
+    with open(run_dir / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def check_scalars(run_dir):
+    acc = load(run_dir)
+    table = rows(run_dir)
+    tags = set(acc.Tags()["scalars"])
+    for column in table[0]:
+        finite = [(int(r["env_steps"]), float(r[column])) for r in table
+                  if math.isfinite(float(r[column]))]
+        if not finite:
+            assert tag(column) not in tags
+            continue
+        assert tag(column) in tags, f"{column} has no tag in {sorted(tags)}"
+        got = [(e.step, e.value) for e in acc.Scalars(tag(column))]
+        assert [s for s, _ in got] == [s for s, _ in finite], column
+        for (_, v), (_, want) in zip(got, finite):
+            # Scalars are float32; the CSV rounds the timings itself (steps_per_s to 0.1).
+            slack = 0.051 if column in PERF else 0.0
+            assert math.isclose(v, want, rel_tol=1e-6, abs_tol=slack), (column, v, want)
+    return acc
+
+
+def test_every_metric_is_a_scalar_at_its_step(tiny_run):
+    acc = check_scalars(tiny_run)
+    assert len(acc.Tags()["scalars"]) >= 20
+    assert [e.step for e in acc.Scalars("train/return_mean")][-1] == 512
+
+
+def test_resumed_run_continues_with_monotonic_steps(tmp_path):
+    (tmp_path / "tiny.toml").write_text(TINY)
+    walker("train", "--config", "tiny.toml", cwd=tmp_path)
+    run = tmp_path / "runs" / "tiny"
+    # Resume from the middle: the first session's events past 256 steps are orphans.
+    walker("train", "--resume", run / "checkpoints" / "step-000000000256.safetensors",
+           "--steps", "768", cwd=tmp_path)
+    assert len(list(run.glob("events.out.tfevents.*"))) == 2
+    acc = check_scalars(run)
+    steps = [e.step for e in acc.Scalars("loss/value")]
+    assert steps == [128, 256, 384, 512, 640, 768]
