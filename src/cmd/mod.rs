@@ -6,6 +6,7 @@
 
 mod bench;
 mod eval;
+mod export;
 mod plot;
 mod progress;
 mod train;
@@ -26,6 +27,8 @@ pub enum Command {
     Train(train::Args),
     /// Evaluate one or more checkpoints: return statistics and, for several, a box plot.
     Eval(eval::Args),
+    /// Export a checkpoint's policy for deployment: safetensors or ONNX.
+    Export(export::Args),
     /// Draw the reward curves of several runs in one plot (from their metrics.csv).
     Plot(plot::Args),
     /// Measure simulation and learning speed against raw MuJoCo on this machine.
@@ -37,6 +40,7 @@ pub(crate) fn run(command: Command) -> anyhow::Result<()> {
     match command {
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Export(a) => export::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Bench(a) => bench::run(a),
     }

@@ -165,6 +165,27 @@ impl Model {
             Some((*r, *r.add(1)))
         }
     }
+    /// The joints' names in model order (empty for an unnamed joint), with their `qpos` and
+    /// `qvel` addresses: `(name, qpos index, dof index)`.
+    pub fn joints(&self) -> Vec<(String, usize, usize)> {
+        let m = self.raw();
+        (0..m.njnt as usize)
+            .map(|j| {
+                // SAFETY: name_jntadr, jnt_qposadr and jnt_dofadr hold njnt entries and `j <
+                // njnt`; `names` holds nnames bytes of NUL-terminated strings, and each
+                // name_jntadr entry is an offset of one of them.
+                unsafe {
+                    let name =
+                        std::ffi::CStr::from_ptr(m.names.add(*m.name_jntadr.add(j) as usize));
+                    (
+                        name.to_string_lossy().into_owned(),
+                        *m.jnt_qposadr.add(j) as usize,
+                        *m.jnt_dofadr.add(j) as usize,
+                    )
+                }
+            })
+            .collect()
+    }
     /// The integrator's name, as in the MJCF `integrator` attribute.
     pub fn integrator(&self) -> &'static str {
         match self.raw().opt.integrator as u32 {
