@@ -1,9 +1,7 @@
 use std::process::ExitCode;
 
-use clap::Parser;
-
 fn main() -> ExitCode {
-    let cli = walker::cmd::Cli::parse();
+    let cli = walker::cmd::parse();
     match walker::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

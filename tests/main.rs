@@ -3,6 +3,7 @@
 mod bridges;
 mod cli_errors;
 mod cli_nac;
+mod cli_shell;
 mod cli_train;
 mod learning;
 mod support;

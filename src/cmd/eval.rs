@@ -63,14 +63,21 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         "{} episodes per checkpoint, {mode} actions, seed {}",
         a.episodes, a.seed
     );
+    // As wide as the longest path, so long paths keep the columns aligned.
+    let w = results
+        .iter()
+        .map(|r| r.checkpoint.display().to_string().chars().count())
+        .chain(std::iter::once("checkpoint".len()))
+        .max()
+        .unwrap_or(0);
     println!(
-        "{:<50} {:>10} {:>9} {:>8} {:>9} {:>9} {:>7}",
+        "{:<w$} {:>10} {:>9} {:>8} {:>9} {:>9} {:>7}",
         "checkpoint", "env steps", "mean", "std", "min", "max", "length"
     );
     for r in &results {
         println!(
-            "{:<50} {:>10} {:>9.1} {:>8.1} {:>9.1} {:>9.1} {:>7.0}",
-            r.checkpoint.display(),
+            "{:<w$} {:>10} {:>9.1} {:>8.1} {:>9.1} {:>9.1} {:>7.0}",
+            r.checkpoint.display().to_string(),
             r.env_steps,
             r.mean,
             r.std,

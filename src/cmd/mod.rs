@@ -5,8 +5,10 @@
 //! command is a new file, its `mod` line and its variant in [`Command`].
 
 mod bench;
+mod completions;
 mod eval;
 mod export;
+mod man;
 mod plot;
 mod progress;
 mod train;
@@ -33,6 +35,32 @@ pub enum Command {
     Plot(plot::Args),
     /// Measure simulation and learning speed against raw MuJoCo on this machine.
     Bench(bench::Args),
+    /// Print a shell completion script (bash, zsh, fish, ...).
+    Completions(completions::Args),
+    /// Print the man page (roff).
+    Man(man::Args),
+}
+
+/// walker's version and the MuJoCo library's, e.g. `0.1.0 (MuJoCo 2.2.2)`.
+pub fn version() -> &'static str {
+    static VERSION: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    VERSION.get_or_init(|| {
+        let v = crate::mujoco::library_version();
+        format!(
+            "{} (MuJoCo {}.{}.{})",
+            env!("CARGO_PKG_VERSION"),
+            v / 100,
+            v / 10 % 10,
+            v % 10
+        )
+    })
+}
+
+/// Parses the command line, with [`version`] for `--version`.
+pub fn parse() -> Cli {
+    use clap::{CommandFactory, FromArgMatches};
+    let matches = Cli::command().version(version()).get_matches();
+    Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
 }
 
 /// Runs one command.
@@ -43,6 +71,8 @@ pub(crate) fn run(command: Command) -> anyhow::Result<()> {
         Command::Export(a) => export::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Completions(a) => completions::run(a),
+        Command::Man(a) => man::run(a),
     }
 }
 
