@@ -7,6 +7,7 @@
 
 pub mod algo;
 pub mod bench;
+pub mod builtin_configs;
 pub mod checkpoint;
 pub mod cmd;
 pub mod config;

@@ -1,6 +1,7 @@
 //! Integration tests: run the real `walker` binary in a temporary directory.
 
 mod bridges;
+mod cli_configs;
 mod cli_errors;
 mod cli_nac;
 mod cli_shell;

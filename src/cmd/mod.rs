@@ -6,6 +6,7 @@
 
 mod bench;
 mod completions;
+mod config;
 mod eval;
 mod export;
 mod man;
@@ -35,6 +36,8 @@ pub enum Command {
     Plot(plot::Args),
     /// Measure simulation and learning speed against raw MuJoCo on this machine.
     Bench(bench::Args),
+    /// List or print the built-in configs (`walker config show ppo > my.toml`).
+    Config(config::Args),
     /// Print a shell completion script (bash, zsh, fish, ...).
     Completions(completions::Args),
     /// Print the man page (roff).
@@ -72,6 +75,7 @@ pub(crate) fn run(command: Command) -> anyhow::Result<()> {
         Command::Plot(a) => plot::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Completions(a) => completions::run(a),
+        Command::Config(a) => config::run(a),
         Command::Man(a) => man::run(a),
     }
 }

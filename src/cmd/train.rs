@@ -10,7 +10,8 @@ use crate::{checkpoint, config};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// TOML config (default: the built-in configs/ppo.toml).
+    /// TOML config file, or the name of a built-in config (ppo, nac, nac-linear; see `walker
+    /// config list`). Default: the built-in ppo.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
     /// Continue a run exactly from one of its checkpoints (its config is used).
@@ -98,8 +99,8 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         None => {
             let (cfg, text, file) = match &a.config {
                 Some(p) => {
-                    let (cfg, text) = config::Config::load(p)?;
-                    (cfg, text, p.display().to_string())
+                    let (text, file) = super::config::read(p)?;
+                    (config::Config::parse(&text, &file)?, text, file)
                 }
                 None => (
                     config::Config::parse(config::DEFAULT_CONFIG, config::DEFAULT_CONFIG_NAME)?,

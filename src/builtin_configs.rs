@@ -1,0 +1,53 @@
+//! The configs compiled into the binary, by name: `ppo` (the default), `nac` and `nac-linear`,
+//! the texts of `configs/<name>.toml`. `walker train --config NAME` falls back to them when
+//! NAME is not a file, and `walker config list|show` prints them.
+
+/// `(name, text)` of every built-in config, the default first.
+pub const BUILTIN: &[(&str, &str)] = &[
+    ("ppo", include_str!("../configs/ppo.toml")),
+    ("nac", include_str!("../configs/nac.toml")),
+    ("nac-linear", include_str!("../configs/nac-linear.toml")),
+];
+
+/// The built-in config called `name`, with or without `.toml`, as `(name, text)`.
+pub fn get(name: &str) -> Option<(&'static str, &'static str)> {
+    let bare = name.strip_suffix(".toml").unwrap_or(name);
+    BUILTIN.iter().copied().find(|(n, _)| *n == bare)
+}
+
+/// How a built-in config is named in messages, e.g. `<built-in configs/ppo.toml>`.
+pub fn label(name: &str) -> String {
+    format!("<built-in configs/{name}.toml>")
+}
+
+/// The names, comma-separated, for messages.
+pub fn names() -> String {
+    BUILTIN
+        .iter()
+        .map(|(n, _)| *n)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_resolve_with_or_without_toml() {
+        assert_eq!(get("ppo").unwrap().1, crate::config::DEFAULT_CONFIG);
+        assert_eq!(get("nac.toml").unwrap().0, "nac");
+        assert_eq!(get("nac-linear").unwrap().0, "nac-linear");
+        assert!(get("configs/ppo.toml").is_none());
+        assert!(get("sac").is_none());
+    }
+
+    /// Every built-in config parses and plans as it stands.
+    #[test]
+    fn every_builtin_config_plans() {
+        for (name, text) in BUILTIN {
+            let cfg = crate::config::Config::parse(text, &label(name)).unwrap();
+            cfg.plan(&Default::default(), text, &label(name)).unwrap();
+        }
+    }
+}
