@@ -104,12 +104,22 @@ mod tests {
     #[test]
     fn rejects_other_shapes_and_types() {
         let bytes = write_2d(&[1.0, 2.0], 1, 2);
-        let as_3d = String::from_utf8_lossy(&bytes).replace("(1, 2)", "(1,2,1)");
-        assert!(read_2d(as_3d.as_bytes()).is_err());
-        let as_int = String::from_utf8_lossy(&bytes).replace("<f8", "<i8");
-        assert!(read_2d(as_int.as_bytes())
-            .unwrap_err()
-            .to_string()
-            .contains("float32 or float64"));
+        // Same-length edits of the header, so only the field under test changes.
+        let edit = |from: &str, to: &str| {
+            let (at, mut b) = (find(&bytes, from.as_bytes()), bytes.clone());
+            b[at..at + to.len()].copy_from_slice(to.as_bytes());
+            b
+        };
+        let err = |b: Vec<u8>| read_2d(&b).unwrap_err().to_string();
+        assert!(err(edit("(1, 2),", "(1,1,2)")).contains("2-D"));
+        assert!(err(edit("<f8", "<i8")).contains("float32 or float64"));
+        assert!(err(edit("(1, 2)", "(1, 3)")).contains("needs 24"));
+        assert!(err(b"not npy at all".to_vec()).contains("magic"));
+    }
+
+    fn find(hay: &[u8], needle: &[u8]) -> usize {
+        hay.windows(needle.len())
+            .position(|w| w == needle)
+            .expect("present")
     }
 }

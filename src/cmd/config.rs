@@ -63,7 +63,7 @@ pub(crate) fn read(path: &Path) -> anyhow::Result<(String, String)> {
     let arg = path.to_string_lossy();
     let (name, text) = builtin_configs::get(&arg).ok_or_else(|| {
         UsageError(format!(
-            "config {arg}: no such file, and no built-in config of that name (built-in: {})",
+            "config {arg}: cannot read it: no such file, and no built-in config of that name (built-in: {})",
             builtin_configs::names()
         ))
     })?;
