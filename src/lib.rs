@@ -7,6 +7,7 @@
 
 pub mod algo;
 pub mod bench;
+pub mod builtin_configs;
 pub mod check;
 pub mod checkpoint;
 pub mod cmd;
@@ -14,14 +15,19 @@ pub mod config;
 pub mod env;
 pub mod error;
 pub mod eval;
+pub mod export;
 pub mod handoff;
 pub mod metrics;
 pub mod mujoco;
 pub mod nn;
+pub mod npy;
+pub mod onnx;
+pub(crate) mod proto;
 pub mod render;
 pub mod rng;
 mod run_dir;
 pub mod state;
+pub mod tensorboard;
 #[cfg(test)]
 mod test_util;
 pub mod train;

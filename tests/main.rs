@@ -1,8 +1,11 @@
 //! Integration tests: run the real `walker` binary in a temporary directory.
 
+mod bridges;
+mod cli_configs;
 mod cli_errors;
 mod cli_nac;
 mod cli_render;
+mod cli_shell;
 mod cli_train;
 mod compat;
 mod learning;

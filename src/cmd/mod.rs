@@ -6,7 +6,11 @@
 //! command is a new file, its `mod` line and its variant in [`Command`].
 
 mod bench;
+mod completions;
+mod config;
 mod eval;
+mod export;
+mod man;
 mod plot;
 mod progress;
 mod render;
@@ -28,12 +32,42 @@ pub enum Command {
     Train(train::Args),
     /// Evaluate one or more checkpoints: return statistics and, for several, a box plot.
     Eval(eval::Args),
+    /// Export a checkpoint's policy for deployment: safetensors or ONNX.
+    Export(export::Args),
     /// Draw the reward curves of several runs in one plot (from their metrics.csv).
     Plot(plot::Args),
     /// Measure simulation and learning speed against raw MuJoCo on this machine.
     Bench(bench::Args),
     /// Render checkpoints walking to an MP4, a GIF or PNG frames, headless.
     Render(render::Args),
+    /// List or print the built-in configs (`walker config show ppo > my.toml`).
+    Config(config::Args),
+    /// Print a shell completion script (bash, zsh, fish, ...).
+    Completions(completions::Args),
+    /// Print the man page (roff).
+    Man(man::Args),
+}
+
+/// walker's version and the MuJoCo library's, e.g. `0.1.0 (MuJoCo 2.2.2)`.
+pub fn version() -> &'static str {
+    static VERSION: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    VERSION.get_or_init(|| {
+        let v = crate::mujoco::library_version();
+        format!(
+            "{} (MuJoCo {}.{}.{})",
+            env!("CARGO_PKG_VERSION"),
+            v / 100,
+            v / 10 % 10,
+            v % 10
+        )
+    })
+}
+
+/// Parses the command line, with [`version`] for `--version`.
+pub fn parse() -> Cli {
+    use clap::{CommandFactory, FromArgMatches};
+    let matches = Cli::command().version(version()).get_matches();
+    Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
 }
 
 /// Runs one command.
@@ -41,9 +75,13 @@ pub(crate) fn run(command: Command) -> anyhow::Result<()> {
     match command {
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Export(a) => export::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Render(a) => render::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Completions(a) => completions::run(a),
+        Command::Config(a) => config::run(a),
+        Command::Man(a) => man::run(a),
     }
 }
 

@@ -10,7 +10,8 @@ use crate::{checkpoint, config};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// TOML config (default: the built-in configs/ppo.toml).
+    /// TOML config file, or the name of a built-in config (ppo, nac, nac-linear; see `walker
+    /// config list`). Default: the built-in ppo.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
     /// Continue a run exactly from one of its checkpoints (its config is used).
@@ -76,7 +77,10 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         }
         None => {
             let source = match &a.config {
-                Some(p) => config::Source::read(p)?,
+                Some(p) => {
+                    let (text, name) = super::config::read(p)?;
+                    config::Source::text(&text, &name)
+                }
                 None => config::Source::default_config(),
             };
             let cfg = source.parse()?.with(&overrides);
