@@ -302,7 +302,8 @@ pub enum RunHome {
 /// never changed afterwards; derived values live only here.
 #[derive(Clone, Debug)]
 pub struct Plan {
-    /// The config as checked, with `[policy] precision` resolved.
+    /// The config as checked, with `[policy] precision` resolved and every `[env]` key written
+    /// out (presets expanded).
     pub config: Config,
     pub env: EnvSpec,
     /// What the networks compute in.
@@ -406,6 +407,8 @@ impl Config {
             .policy
             .precision
             .get_or_insert(learner.default_precision());
+        // The resolved config records every key of the task, presets expanded.
+        self.env = EnvConfig::from(&env);
         let r = &self.run;
         let steps_per_env = learner.steps_per_env();
         let batch = r.envs * steps_per_env;
@@ -484,6 +487,23 @@ mod tests {
         prepare(source.parse().unwrap(), &source, RunHome::Fresh)
             .unwrap()
             .0
+    }
+
+    /// A preset is expanded in the resolved config: its 50° fall and its reward are written
+    /// out, and the resolved text plans to the same task.
+    #[test]
+    fn presets_are_expanded_in_the_resolved_config() {
+        let plan = planned("[env]\npreset = \"charaja\"\n");
+        let toml = plan.config.to_toml();
+        assert!(
+            toml.contains("progress_reward = \"linear-speed\""),
+            "{toml}"
+        );
+        assert!(
+            toml.contains("healthy_angle_range = [-0.8726646259971648, 0.8726646259971648]"),
+            "{toml}"
+        );
+        assert_eq!(planned(&toml).env, plan.env);
     }
 
     /// `[policy] precision` left out resolves per learner (f32 for PPO, f64 for NAC) and is

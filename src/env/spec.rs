@@ -178,6 +178,29 @@ impl EnvSpec {
     }
 }
 
+/// Every key written out: the resolved task as a config section (a run's `config.toml` records
+/// what the preset expanded to, not only its name).
+impl From<&EnvSpec> for EnvConfig {
+    fn from(s: &EnvSpec) -> EnvConfig {
+        EnvConfig {
+            preset: Some(s.preset),
+            model: s.model.clone(),
+            frame_skip: Some(s.frame_skip),
+            max_episode_steps: Some(s.max_episode_steps),
+            forward_reward_weight: Some(s.forward_reward_weight),
+            progress_reward: Some(s.progress_reward),
+            healthy_reward: Some(s.healthy_reward),
+            healthy_reward_on_fall: Some(s.healthy_reward_on_fall),
+            ctrl_cost_weight: Some(s.ctrl_cost_weight),
+            healthy_z_range: Some(s.healthy_z_range),
+            healthy_angle_range: Some(s.healthy_angle_range),
+            terminate_when_unhealthy: Some(s.terminate_when_unhealthy),
+            reset_noise_scale: Some(s.reset_noise_scale),
+            obs_velocity_clip: Some(s.obs_velocity_clip),
+        }
+    }
+}
+
 impl Default for EnvSpec {
     fn default() -> Self {
         EnvSpec::preset(Preset::Walker2dV4)
