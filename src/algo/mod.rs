@@ -1,6 +1,7 @@
 //! Learning: the actor-critic, rollouts, GAE, and the learners that turn a rollout into an
 //! update. The training loop knows only [`Learner`]; each algorithm is one variant.
 
+pub mod advantage;
 pub mod agent;
 pub mod gae;
 pub mod nac;

@@ -21,9 +21,10 @@ use crate::rng::{Rng, Stream};
 use crate::checkpoint::{CheckpointError, TensorBag};
 use crate::state::{get_adam, get_rng, put_adam, put_rng};
 
+use super::advantage::{explained_variance, normalize_advantages};
 use super::agent::Agent;
 use super::gae::gae;
-use super::ppo_loss::{clipped_surrogate, explained_variance, normalize_advantages};
+use super::ppo_loss::clipped_surrogate;
 use super::rollout::Rollout;
 use super::value::{ValueLoss, ValueOut, ValueSide};
 use super::UpdateStats;
