@@ -14,8 +14,8 @@ use std::sync::mpsc::{channel, Receiver, Sender};
 use faer::{MatMut, MatRef};
 
 use crate::config::PpoConfig;
-use crate::handoff::{receive, receive_or_hang_up};
 use crate::nn::{self, adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
+use crate::parallel::{receive, receive_or_hang_up};
 use crate::rng::{Rng, Stream};
 
 use crate::checkpoint::{CheckpointError, TensorBag};

@@ -13,7 +13,7 @@
 
 use std::sync::mpsc::{channel, Receiver, Sender};
 
-use crate::handoff::{receive, receive_or_hang_up};
+use crate::parallel::{receive, receive_or_hang_up};
 use std::thread::Scope;
 
 use crate::mujoco::Model;

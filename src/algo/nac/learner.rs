@@ -24,6 +24,7 @@ use crate::config::{
     StepRuleKind,
 };
 use crate::nn::{gaussian, AdamConfig, AdamState, Mlp};
+use crate::parallel;
 use crate::rng::{Rng, Stream};
 use crate::state::{get_adam, get_rng, put_adam, put_rng};
 
@@ -261,46 +262,36 @@ impl Nac {
             lr: c.value_lr,
             max_grad_norm: 0.0,
         };
+        // The value fit writes the value network's Adam state and stream while the policy step
+        // reads `self`: take them out for the duration.
         let mut value_adam = std::mem::replace(&mut self.value_adam, AdamState::new(0));
         let mut value_rng = self.value_rng.clone();
         let two = self.parallel();
-        let this = &*self;
-        let (step, value_loss) = std::thread::scope(|s| {
-            let (m, v) = (&mut value_adam.m, &mut value_adam.v);
-            let t = &mut value_adam.t;
-            let ret = &ret;
-            let rng = &mut value_rng;
-            let job = move || -> f64 {
-                let mut side = ValueSide::new(value_mlp, vp, m, v);
-                let loss = fit(&mut side, r, ret, &opts, rng, t);
-                crate::nn::clear_upper_simd_state();
-                loss
-            };
-            let (handle, mut job) = match (fit_value, two) {
-                (true, true) => (Some(s.spawn(job)), None),
-                (true, false) => (None, Some(job)),
-                (false, _) => (None, None),
-            };
-            // With the value network on the second thread, the policy side runs on this one.
-            let step = this.cg_policy_step(
-                &policy_mlp,
-                pp,
-                r,
-                &a,
-                &all,
-                sub.as_deref(),
-                two && !fit_value,
-            );
-            let value_loss = match (handle, job.take()) {
-                (Some(h), _) => h.join().expect("value fit panicked"),
-                (None, Some(j)) => j(),
-                (None, None) => f64::NAN,
-            };
-            (step, value_loss)
-        });
+        let (step, value_loss) = parallel::join(
+            two && fit_value,
+            // With the value fit on the second thread, the policy's halves share this one.
+            || {
+                self.cg_policy_step(
+                    &policy_mlp,
+                    pp,
+                    r,
+                    &a,
+                    &all,
+                    sub.as_deref(),
+                    two && !fit_value,
+                )
+            },
+            || {
+                fit_value.then(|| {
+                    let AdamState { m, v, t } = &mut value_adam;
+                    let mut side = ValueSide::new(value_mlp, vp, m, v);
+                    fit(&mut side, r, &ret, &opts, &mut value_rng, t)
+                })
+            },
+        );
         self.value_adam = value_adam;
         self.value_rng = value_rng;
-        stats.value_loss = value_loss;
+        stats.value_loss = value_loss.unwrap_or(f64::NAN);
         match step {
             Ok((s, g_norm, iters, predicted)) => {
                 stats.lr = s.alpha;

@@ -2,9 +2,11 @@
 //! trace per env, the angle test, and the steps since the actor last moved.
 //!
 //! Rows are accumulated per env in two fixed groups of envs (one accumulator each, run on two
-//! threads when allowed), then added to the running statistics group 0 first.
+//! threads when allowed, [`join`]), then added to the running statistics group 0 first.
 
 use faer::MatRef;
+
+use crate::parallel::join;
 
 use super::basis::Basis;
 use super::lstdq::{AngleTest, LstdQ};
@@ -68,18 +70,10 @@ impl LstdqState {
                 };
                 acc.accumulate_segment_with_trace(&seg, trace, gamma, trace_decay)?;
             }
-            crate::nn::clear_upper_simd_state();
             Ok(acc)
         };
-        let (a, b) = if parallel && !tr1.is_empty() {
-            std::thread::scope(|s| {
-                let h = s.spawn(|| group(split, tr1));
-                let a = group(0, tr0);
-                (a, h.join().expect("LSTD-Q group panicked"))
-            })
-        } else {
-            (group(0, tr0), group(split, tr1))
-        };
+        let two = parallel && !tr1.is_empty();
+        let (a, b) = join(two, || group(0, tr0), || group(split, tr1));
         self.acc.merge(&a?)?;
         self.acc.merge(&b?)?;
         self.since_update += ((t1 - t0) * envs) as u64;
@@ -123,18 +117,10 @@ pub fn lstd_v(
             let mut trace = vec![0.0; m];
             acc.accumulate_segment_with_trace(&seg, &mut trace, gamma, gamma * lambda)?;
         }
-        crate::nn::clear_upper_simd_state();
         Ok(acc)
     };
-    let (a, b) = if parallel && split < envs {
-        std::thread::scope(|s| {
-            let h = s.spawn(|| group(split..envs));
-            let a = group(0..split);
-            (a, h.join().expect("LSTD group panicked"))
-        })
-    } else {
-        (group(0..split), group(split..envs))
-    };
+    let two = parallel && split < envs;
+    let (a, b) = join(two, || group(0..split), || group(split..envs));
     let mut acc = a?;
     acc.merge(&b?)?;
     Ok(acc)
@@ -154,16 +140,8 @@ pub fn env_rows(
         es.map(|e| EnvRows::new(basis, r, rewards, e, 0..r.steps, horizon))
             .collect()
     };
-    if parallel && split < envs {
-        std::thread::scope(|s| {
-            let h = s.spawn(|| group(split..envs));
-            let mut a = group(0..split);
-            a.extend(h.join().expect("feature group panicked"));
-            a
-        })
-    } else {
-        let mut a = group(0..split);
-        a.extend(group(split..envs));
-        a
-    }
+    let two = parallel && split < envs;
+    let (mut a, b) = join(two, || group(0..split), || group(split..envs));
+    a.extend(b);
+    a
 }

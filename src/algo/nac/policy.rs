@@ -18,13 +18,15 @@
 //!
 //! The samples are split into two fixed halves, each cut into chunks of at most [`CHUNK`]
 //! columns. Every sum runs over the chunks of a half in order, and the halves' results are added
-//! last (half 0 + half 1), so running the halves on one thread or two changes only the time.
+//! last (half 0 + half 1), so running the halves on one thread or two ([`parallel::join`])
+//! changes only the time.
 
 use std::ops::Range;
 
 use faer::{Mat, MatMut, MatRef};
 
-use crate::nn::{clear_upper_simd_state, gaussian, Mlp, MlpWorkspace};
+use crate::nn::{gaussian, Mlp, MlpWorkspace};
+use crate::parallel;
 
 /// Columns per chunk of a half.
 pub const CHUNK: usize = 2048;
@@ -187,19 +189,11 @@ impl PolicyBatch {
             for c in chunks.iter_mut() {
                 f(&cx, c, &mut acc);
             }
-            clear_upper_simd_state();
             acc
         };
         let [h0, h1] = &mut self.halves;
-        let (mut a, b) = if self.parallel && !h1.is_empty() {
-            std::thread::scope(|s| {
-                let t = s.spawn(|| run(h1));
-                let a = run(h0);
-                (a, t.join().expect("policy half panicked"))
-            })
-        } else {
-            (run(h0), run(h1))
-        };
+        let two = self.parallel && !h1.is_empty();
+        let (mut a, b) = parallel::join(two, || run(h0), || run(h1));
         for (x, y) in a.iter_mut().zip(&b) {
             *x += y;
         }
@@ -334,18 +328,11 @@ impl PolicyBatch {
                     r += 1;
                 }
             }
-            clear_upper_simd_state();
             out
         };
-        let (a, b) = if self.parallel && !self.halves[1].is_empty() {
-            std::thread::scope(|s| {
-                let t = s.spawn(|| half(&self.halves[1]));
-                let a = half(&self.halves[0]);
-                (a, t.join().expect("policy half panicked"))
-            })
-        } else {
-            (half(&self.halves[0]), half(&self.halves[1]))
-        };
+        let [h0, h1] = &self.halves;
+        let two = self.parallel && !h1.is_empty();
+        let (a, b) = parallel::join(two, || half(h0), || half(h1));
         let mut out = Mat::<f64>::zeros(self.n, nm + ad);
         out.as_mut().subrows_mut(0, a.nrows()).copy_from(a.as_ref());
         out.as_mut()
