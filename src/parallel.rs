@@ -283,3 +283,99 @@ mod tests {
         });
     }
 }
+
+/// The two users of this module, run with one thread and with two: parameters, Adam state and
+/// every reported statistic must agree bit for bit.
+#[cfg(test)]
+mod learners {
+    use crate::algo::agent::Agent;
+    use crate::algo::nac::Nac;
+    use crate::algo::ppo::Ppo;
+    use crate::algo::rollout::Rollout;
+    use crate::config::{Config, Overrides, PolicyConfig, PpoConfig, NAC_CONFIG};
+    use crate::rng::{Rng, Stream};
+
+    fn bits(x: &[f64]) -> Vec<u64> {
+        x.iter().map(|v| v.to_bits()).collect()
+    }
+
+    /// A synthetic `[T, N]` rollout with 17-dimensional observations and 6 actions.
+    fn rollout(steps: usize, envs: usize, seed: u64) -> Rollout {
+        let (od, ad, len) = (17, 6, steps * envs);
+        let mut rng = Rng::new(seed, Stream::Init, 9);
+        let mut normals = |k: usize| (0..k).map(|_| rng.normal()).collect::<Vec<f64>>();
+        Rollout {
+            steps,
+            envs,
+            obs: normals(len * od),
+            actions: normals(len * ad),
+            logp: normals(len).iter().map(|v| -8.0 + 0.1 * v).collect(),
+            values: normals(len),
+            next_values: normals(len),
+            rewards: normals(len),
+            terminated: (0..len).map(|k| k % 97 == 0).collect(),
+            truncated: (0..len).map(|k| k % 89 == 0).collect(),
+            ..Rollout::default()
+        }
+    }
+
+    /// Two PPO updates of the default shape (2048 samples, minibatches of 64), the second with
+    /// a KL target that stops it after its first epoch.
+    #[test]
+    fn ppo_update_gives_the_same_bits_on_one_thread_or_two() {
+        let r = rollout(256, 8, 1);
+        let mut rng = Rng::new(2, Stream::Init, 0);
+        let (adv, ret): (Vec<f64>, Vec<f64>) =
+            (0..r.len()).map(|_| (rng.normal(), rng.normal())).unzip();
+        let run = |threads: usize| {
+            let mut agent = Agent::new(&PolicyConfig::default(), 17, 6, 0);
+            let mut ppo = Ppo::new(&PpoConfig::default(), agent.params.len(), 1, threads);
+            let first = ppo.update(&mut agent, &r, &adv, &ret, 3e-4, 64);
+            ppo.cfg.target_kl = 1e-9;
+            let second = ppo.update(&mut agent, &r, &adv, &ret, 2e-4, 64);
+            assert_eq!(second.epochs, 1, "the KL target stops the second update");
+            (format!("{first:?} {second:?}"), agent.params, ppo.adam)
+        };
+        let (s1, p1, a1) = run(1);
+        let (s2, p2, a2) = run(2);
+        assert_eq!(s1, s2);
+        assert_eq!(bits(&p1), bits(&p2));
+        assert_eq!(
+            (bits(&a1.m), bits(&a1.v), a1.t),
+            (bits(&a2.m), bits(&a2.v), a2.t)
+        );
+    }
+
+    /// Two NAC-CG updates of configs/nac.toml on a 2048-sample batch: the value fit beside the
+    /// policy step, or (one thread) after it.
+    #[test]
+    fn nac_cg_update_gives_the_same_bits_on_one_thread_or_two() {
+        let text = NAC_CONFIG.replace("steps_per_env = 2048", "steps_per_env = 256");
+        let cfg = Config::parse(&text, "nac.toml").unwrap();
+        let plan = cfg.plan(&Overrides::default(), &text, "nac.toml").unwrap();
+        let r = rollout(256, plan.config.run.envs, 3);
+        let run = |threads: usize| {
+            let mut agent = Agent::new(&plan.config.policy, 17, 6, 0);
+            let mut nac = Nac::new(&crate::config::Plan {
+                threads,
+                ..plan.clone()
+            });
+            let first = nac.learn(&mut agent, &r, &r.rewards);
+            let second = nac.learn(&mut agent, &r, &r.rewards);
+            assert!(first.lr > 0.0 && second.value_loss.is_finite(), "{first:?}");
+            (
+                format!("{first:?} {second:?}"),
+                agent.params,
+                nac.value_adam,
+            )
+        };
+        let (s1, p1, a1) = run(1);
+        let (s2, p2, a2) = run(2);
+        assert_eq!(s1, s2);
+        assert_eq!(bits(&p1), bits(&p2));
+        assert_eq!(
+            (bits(&a1.m), bits(&a1.v), a1.t),
+            (bits(&a2.m), bits(&a2.v), a2.t)
+        );
+    }
+}

@@ -4,6 +4,7 @@
 pub mod advantage;
 pub mod agent;
 pub mod gae;
+pub mod minibatch;
 pub mod nac;
 pub mod ppo;
 pub mod ppo_loss;

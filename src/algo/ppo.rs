@@ -3,19 +3,19 @@
 //! value loss, global gradient-norm clipping, Adam with eps 1e-5 and a linearly annealed rate.
 //!
 //! Two threads without changing a bit: the policy and value networks are separate, so their
-//! gradients and Adam steps are independent but for the global gradient norm. With two or more
-//! threads the value side runs on a second thread, and per minibatch the two sides swap only
-//! their squared gradient norms, which each adds in the same order (policy + value). With one
-//! thread the same arithmetic runs in sequence.
+//! gradients and Adam steps are independent but for the global gradient norm, which adds their
+//! squared norms in one order (policy + value). With two or more threads the value network
+//! lives on a second lane ([`crate::parallel::with_lane`]) for the whole update; with one, the
+//! same jobs run in sequence.
 
 use std::ops::Range;
-use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::Arc;
 
 use faer::{MatMut, MatRef};
 
 use crate::config::PpoConfig;
 use crate::nn::{self, adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
-use crate::parallel::{receive, receive_or_hang_up};
+use crate::parallel::{with_lane, Worker};
 use crate::rng::{Rng, Stream};
 
 use crate::checkpoint::{CheckpointError, TensorBag};
@@ -24,6 +24,7 @@ use crate::state::{get_adam, get_rng, put_adam, put_rng};
 use super::advantage::{explained_variance, normalize_advantages};
 use super::agent::Agent;
 use super::gae::gae;
+use super::minibatch::Minibatch;
 use super::ppo_loss::clipped_surrogate;
 use super::rollout::Rollout;
 use super::value::{ValueLoss, ValueOut, ValueSide};
@@ -49,6 +50,14 @@ struct PolicyOut {
     clip_frac: f64,
 }
 
+/// Adam step `t`, with the gradient scaled for the global norm `norm` (clipped to
+/// `max_grad_norm`).
+#[derive(Clone, Copy)]
+struct Step {
+    t: u64,
+    norm: f64,
+}
+
 /// The policy network (mean MLP and log-std), which starts the parameter vector.
 struct PolicySide<'a> {
     mlp: Mlp,
@@ -56,23 +65,35 @@ struct PolicySide<'a> {
     params: &'a mut [f64],
     m: &'a mut [f64],
     v: &'a mut [f64],
+    adam: AdamConfig,
+    max_norm: f64,
     grads: Vec<f64>,
     ws: MlpWorkspace,
-    obs: Vec<f64>,
-    actions: Vec<f64>,
-    old_logp: Vec<f64>,
-    adv: Vec<f64>,
     new_logp: Vec<f64>,
     d_logp: Vec<f64>,
     d_mean: Vec<f64>,
 }
 
-/// Messages from the policy side (the calling thread) to a value-side thread.
-enum ToValue {
-    /// Run an epoch over these minibatch indices (the shuffled order).
-    Epoch(Vec<usize>),
-    /// The policy side's squared gradient norm for the current minibatch.
-    PolicyNorm(f64),
+/// The value network as a [`Worker`] of the second lane: asked for a minibatch's gradient, told
+/// to step.
+struct ValueLane<'a> {
+    side: ValueSide<'a>,
+    loss: ValueLoss,
+    adam: AdamConfig,
+    max_norm: f64,
+}
+
+impl Worker for ValueLane<'_> {
+    type Question = Arc<Minibatch>;
+    type Answer = ValueOut;
+    type Order = Step;
+    fn answer(&mut self, mb: Arc<Minibatch>) -> ValueOut {
+        self.side.gradient(&mb, self.loss)
+    }
+    fn obey(&mut self, s: Step) {
+        let lr = self.adam.lr;
+        self.side.apply(s.norm, self.max_norm, &self.adam, s.t, lr);
+    }
 }
 
 impl Ppo {
@@ -150,84 +171,39 @@ impl Ppo {
         minibatch: usize,
     ) -> UpdateStats {
         let c = self.cfg.clone();
-        let adam_cfg = AdamConfig {
+        let adam = AdamConfig {
             eps: c.adam_eps,
             ..AdamConfig::new(lr)
         };
-        let split = agent.value.param_range().start;
-        assert_eq!(
-            agent.policy_range(),
-            0..split,
-            "policy parameters come first"
-        );
-        let value_mlp = agent.value.standalone();
-        let (pp, vp) = agent.params.split_at_mut(split);
-        let (pm, vm) = self.adam.m.split_at_mut(split);
-        let (pv, vv) = self.adam.v.split_at_mut(split);
-        let mut policy = PolicySide::new(agent.policy.clone(), agent.log_std.clone(), pp, pm, pv);
-        let value = ValueSide::new(value_mlp, vp, vm, vv);
-        let len = r.len();
+        let (mut t, mut sums, mut epochs) = (self.adam.t, Sums::default(), 0);
+        let (mut policy, value) = sides(agent, &mut self.adam, adam, &c);
+        let mut mb = Arc::new(Minibatch::default());
         self.order.clear();
-        self.order.extend(0..len);
-        let t0 = self.adam.t;
-        let mut sums = Sums::default();
-        let mut epochs_run = 0;
-        let two_threads = self.threads >= 2;
-        let max_norm = c.max_grad_norm;
-
-        std::thread::scope(|s| {
-            let (to_value, from_policy) = channel::<ToValue>();
-            let (to_policy, from_value) = channel::<ValueOut>();
-            let mut value_thread = None;
-            let mut local_value = None;
-            if two_threads {
-                let c = &c;
-                value_thread = Some(s.spawn(move || {
-                    value_worker(
-                        value,
-                        r,
-                        ret,
-                        c,
-                        &adam_cfg,
-                        t0,
-                        lr,
-                        minibatch,
-                        from_policy,
-                        to_policy,
-                    )
-                }));
-            } else {
-                local_value = Some(value);
-            }
-            let mut t = t0;
+        self.order.extend(0..r.len());
+        with_lane(self.threads >= 2, value, |value| {
             for _ in 0..c.epochs {
-                epochs_run += 1;
+                epochs += 1;
                 self.shuffle.shuffle(&mut self.order);
-                if two_threads {
-                    to_value
-                        .send(ToValue::Epoch(self.order.clone()))
-                        .expect("value worker stopped unexpectedly");
-                }
                 let (mut epoch_kl, mut batches) = (0.0, 0.0);
-                for mb in self.order.chunks_exact(minibatch) {
+                for idx in self.order.chunks_exact(minibatch) {
                     t += 1;
-                    let p = policy.gradient(r, mb, adv, &c);
-                    let v = match &mut local_value {
-                        Some(value) => value.gradient(r, mb, ret, ValueLoss::of_ppo(&c)),
-                        None => {
-                            to_value
-                                .send(ToValue::PolicyNorm(p.sum_sq))
-                                .expect("value worker stopped unexpectedly");
-                            receive(&from_value)
-                        }
-                    };
-                    let norm = (p.sum_sq + v.sum_sq).sqrt();
-                    policy.apply(norm, max_norm, &adam_cfg, t, lr);
-                    if let Some(value) = &mut local_value {
-                        value.apply(norm, max_norm, &adam_cfg, t, lr);
+                    // The value lane dropped its share of the last minibatch before answering.
+                    let b = Arc::get_mut(&mut mb).expect("minibatch still shared");
+                    b.gather(r, idx, adv, ret);
+                    if c.norm_adv {
+                        normalize_advantages(&mut b.adv);
                     }
-                    let entropy = gaussian::entropy(&policy.params[policy.log_std.clone()]);
-                    sums.add(p.loss, v.loss, entropy, p.approx_kl, p.clip_frac, norm);
+                    value.ask(Arc::clone(&mb)); // the value gradient, beside this one
+                    let p = policy.gradient(&mb, &c);
+                    let v = value.answer();
+                    let step = Step {
+                        t,
+                        norm: (p.sum_sq + v.sum_sq).sqrt(),
+                    };
+                    value.tell(step); // the value network's Adam step, not waited for
+                    policy.apply(step);
+                    let entropy = gaussian::entropy(policy.log_std());
+                    sums.add(p.loss, v.loss, entropy, p.approx_kl, p.clip_frac, step.norm);
                     epoch_kl += p.approx_kl;
                     batches += 1.0;
                 }
@@ -235,116 +211,74 @@ impl Ppo {
                     break;
                 }
             }
-            drop(to_value);
-            if let Some(h) = value_thread {
-                h.join().expect("value worker panicked");
-            }
-            self.adam.t = t;
         });
+        self.adam.t = t;
         nn::clear_upper_simd_state();
         let mut stats = sums.mean();
         stats.explained_variance = explained_variance(&r.values, ret);
-        stats.epochs = epochs_run;
+        stats.epochs = epochs;
         stats.lr = lr;
         stats.log_std_mean = agent.log_std().iter().sum::<f64>() / agent.act_dim() as f64;
         stats
     }
 }
 
-/// The value side's loop on its own thread: per epoch an order, per minibatch a gradient, a
-/// norm swap and an Adam step.
-#[allow(clippy::too_many_arguments)]
-fn value_worker(
-    mut value: ValueSide<'_>,
-    r: &Rollout,
-    ret: &[f64],
+/// The agent's parameters and Adam's moments split between the policy network (first) and the
+/// value network, for the two sides of an update.
+fn sides<'a>(
+    agent: &'a mut Agent,
+    state: &'a mut AdamState,
+    adam: AdamConfig,
     c: &PpoConfig,
-    adam_cfg: &AdamConfig,
-    mut t: u64,
-    lr: f64,
-    minibatch: usize,
-    from_policy: Receiver<ToValue>,
-    to_policy: Sender<ValueOut>,
-) {
-    while let Some(msg) = receive_or_hang_up(&from_policy) {
-        let ToValue::Epoch(order) = msg else {
-            panic!("value worker expected an epoch");
-        };
-        for mb in order.chunks_exact(minibatch) {
-            t += 1;
-            let v = value.gradient(r, mb, ret, ValueLoss::of_ppo(c));
-            if to_policy.send(v).is_err() {
-                return;
-            }
-            let Some(ToValue::PolicyNorm(p)) = receive_or_hang_up(&from_policy) else {
-                return;
-            };
-            value.apply((p + v.sum_sq).sqrt(), c.max_grad_norm, adam_cfg, t, lr);
-        }
-    }
+) -> (PolicySide<'a>, ValueLane<'a>) {
+    let split = agent.value.param_range().start;
+    assert_eq!(
+        agent.policy_range(),
+        0..split,
+        "policy parameters come first"
+    );
+    let value_mlp = agent.value.standalone();
+    let (pp, vp) = agent.params.split_at_mut(split);
+    let (pm, vm) = state.m.split_at_mut(split);
+    let (pv, vv) = state.v.split_at_mut(split);
+    let policy = PolicySide {
+        grads: vec![0.0; pp.len()],
+        mlp: agent.policy.clone(),
+        log_std: agent.log_std.clone(),
+        params: pp,
+        m: pm,
+        v: pv,
+        adam,
+        max_norm: c.max_grad_norm,
+        ws: MlpWorkspace::new(),
+        new_logp: Vec::new(),
+        d_logp: Vec::new(),
+        d_mean: Vec::new(),
+    };
+    let value = ValueLane {
+        side: ValueSide::new(value_mlp, vp, vm, vv),
+        loss: ValueLoss::of_ppo(c),
+        adam,
+        max_norm: c.max_grad_norm,
+    };
+    (policy, value)
 }
 
-impl<'a> PolicySide<'a> {
-    fn new(
-        mlp: Mlp,
-        log_std: Range<usize>,
-        params: &'a mut [f64],
-        m: &'a mut [f64],
-        v: &'a mut [f64],
-    ) -> Self {
-        PolicySide {
-            grads: vec![0.0; params.len()],
-            mlp,
-            log_std,
-            params,
-            m,
-            v,
-            ws: MlpWorkspace::new(),
-            obs: Vec::new(),
-            actions: Vec::new(),
-            old_logp: Vec::new(),
-            adv: Vec::new(),
-            new_logp: Vec::new(),
-            d_logp: Vec::new(),
-            d_mean: Vec::new(),
-        }
-    }
-
-    /// Gradient of `surrogate − ent_coef·entropy` over the minibatch `idx`.
-    fn gradient(&mut self, r: &Rollout, idx: &[usize], adv: &[f64], c: &PpoConfig) -> PolicyOut {
-        let (od, ad, n) = (self.mlp.n_in(), self.mlp.n_out(), idx.len());
-        self.obs.resize(od * n, 0.0);
-        self.actions.resize(ad * n, 0.0);
-        for v in [
-            &mut self.old_logp,
-            &mut self.adv,
-            &mut self.new_logp,
-            &mut self.d_logp,
-        ] {
+impl PolicySide<'_> {
+    /// Gradient of `surrogate − ent_coef·entropy` over the minibatch `mb` (its advantages
+    /// already normalised if wanted).
+    fn gradient(&mut self, mb: &Minibatch, c: &PpoConfig) -> PolicyOut {
+        let (od, ad, n) = (self.mlp.n_in(), self.mlp.n_out(), mb.len());
+        for v in [&mut self.new_logp, &mut self.d_logp] {
             v.resize(n, 0.0);
         }
-        for (j, &k) in idx.iter().enumerate() {
-            self.obs[j * od..(j + 1) * od].copy_from_slice(&r.obs[k * od..(k + 1) * od]);
-            self.actions[j * ad..(j + 1) * ad].copy_from_slice(&r.actions[k * ad..(k + 1) * ad]);
-            self.old_logp[j] = r.logp[k];
-            self.adv[j] = adv[k];
-        }
-        if c.norm_adv {
-            normalize_advantages(&mut self.adv);
-        }
         self.grads.fill(0.0);
-        let obs = MatRef::from_column_major_slice(&self.obs, od, n);
-        let acts = MatRef::from_column_major_slice(&self.actions, ad, n);
+        let obs = MatRef::from_column_major_slice(&mb.obs, od, n);
+        let acts = MatRef::from_column_major_slice(&mb.actions, ad, n);
         let log_std = &self.params[self.log_std.clone()];
         let mean = self.mlp.forward(self.params, obs, &mut self.ws);
         gaussian::log_prob_into(mean, log_std, acts, &mut self.new_logp);
-        let sur = clipped_surrogate(
-            &self.new_logp,
-            &self.old_logp,
-            &self.adv,
-            c.clip,
-            &mut self.d_logp,
-        );
+        let sur = clipped_surrogate(&self.new_logp, &mb.logp, &mb.adv, c.clip, &mut self.d_logp);
         self.d_mean.clear();
         self.d_mean.resize(ad * n, 0.0);
         // The log-std gradient goes straight into its (zeroed) segment of the gradient.
@@ -363,9 +297,22 @@ impl<'a> PolicySide<'a> {
         }
     }
 
-    fn apply(&mut self, norm: f64, max_norm: f64, cfg: &AdamConfig, t: u64, lr: f64) {
-        adam::scale_to_norm(&mut self.grads, norm, max_norm);
-        adam::step_part(cfg, t, self.params, &self.grads, self.m, self.v, lr);
+    fn log_std(&self) -> &[f64] {
+        &self.params[self.log_std.clone()]
+    }
+
+    fn apply(&mut self, s: Step) {
+        let lr = self.adam.lr;
+        adam::scale_to_norm(&mut self.grads, s.norm, self.max_norm);
+        adam::step_part(
+            &self.adam,
+            s.t,
+            self.params,
+            &self.grads,
+            self.m,
+            self.v,
+            lr,
+        );
     }
 }
 

@@ -2,9 +2,10 @@
 //! (Schulman et al. 2017, eq. 9, with the clipped loss of the reference implementations), and
 //! NAC-CG's critic (`notes/nac.md` §6: "shared with PPO").
 //!
-//! [`ValueSide`] owns nothing: it borrows the value network's slice of the flat parameter vector
-//! and the matching slices of Adam's moments, so PPO can run it on a second thread next to the
-//! policy side, and NAC next to its natural-gradient solve.
+//! [`ValueSide`] owns nothing but scratch: it borrows the value network's slice of the flat
+//! parameter vector and the matching slices of Adam's moments, so that PPO can run it on a
+//! second lane beside the policy side, and NAC beside its natural-gradient solve
+//! ([`crate::parallel`]).
 
 use faer::MatRef;
 
@@ -12,6 +13,7 @@ use crate::config::PpoConfig;
 use crate::nn::{adam, AdamConfig, Mlp, MlpWorkspace};
 use crate::rng::Rng;
 
+use super::minibatch::Minibatch;
 use super::ppo_loss::{clipped_value_loss, value_loss};
 use super::rollout::Rollout;
 
@@ -50,9 +52,6 @@ pub struct ValueSide<'a> {
     v: &'a mut [f64],
     grads: Vec<f64>,
     ws: MlpWorkspace,
-    obs: Vec<f64>,
-    ret: Vec<f64>,
-    old_v: Vec<f64>,
     pred: Vec<f64>,
     d_v: Vec<f64>,
     d_out: Vec<f64>,
@@ -69,49 +68,28 @@ impl<'a> ValueSide<'a> {
             m,
             v,
             ws: MlpWorkspace::new(),
-            obs: Vec::new(),
-            ret: Vec::new(),
-            old_v: Vec::new(),
             pred: Vec::new(),
             d_v: Vec::new(),
             d_out: Vec::new(),
         }
     }
 
-    /// Gradient of `loss.coef · loss` over the minibatch `idx` of the rollout, for targets
-    /// `ret` `[T·N]`.
-    pub fn gradient(
-        &mut self,
-        r: &Rollout,
-        idx: &[usize],
-        ret: &[f64],
-        loss: ValueLoss,
-    ) -> ValueOut {
-        let (od, n) = (self.mlp.n_in(), idx.len());
-        self.obs.resize(od * n, 0.0);
-        for v in [
-            &mut self.ret,
-            &mut self.old_v,
-            &mut self.pred,
-            &mut self.d_v,
-            &mut self.d_out,
-        ] {
+    /// Gradient of `loss.coef · loss` over the minibatch `mb` (its observations, targets and,
+    /// for the clipped loss, collection-time values).
+    pub fn gradient(&mut self, mb: &Minibatch, loss: ValueLoss) -> ValueOut {
+        let (od, n) = (self.mlp.n_in(), mb.len());
+        for v in [&mut self.pred, &mut self.d_v, &mut self.d_out] {
             v.resize(n, 0.0);
         }
-        for (j, &k) in idx.iter().enumerate() {
-            self.obs[j * od..(j + 1) * od].copy_from_slice(&r.obs[k * od..(k + 1) * od]);
-            self.ret[j] = ret[k];
-            self.old_v[j] = r.values[k];
-        }
         self.grads.fill(0.0);
-        let obs = MatRef::from_column_major_slice(&self.obs, od, n);
+        let obs = MatRef::from_column_major_slice(&mb.obs, od, n);
         let pred = self.mlp.forward(self.params, obs, &mut self.ws);
         for j in 0..n {
             self.pred[j] = pred[(0, j)];
         }
         let value = match loss.clip {
-            Some(eps) => clipped_value_loss(&self.pred, &self.old_v, &self.ret, eps, &mut self.d_v),
-            None => value_loss(&self.pred, &self.ret, &mut self.d_v),
+            Some(eps) => clipped_value_loss(&self.pred, &mb.values, &mb.ret, eps, &mut self.d_v),
+            None => value_loss(&self.pred, &mb.ret, &mut self.d_v),
         };
         for j in 0..n {
             self.d_out[j] = loss.coef * self.d_v[j];
@@ -157,12 +135,14 @@ pub fn fit(
     t: &mut u64,
 ) -> f64 {
     let mut order: Vec<usize> = (0..r.len()).collect();
+    let mut mb = Minibatch::default();
     let (mut sum, mut count) = (0.0, 0.0);
     for _ in 0..o.epochs {
         shuffle.shuffle(&mut order);
-        for mb in order.chunks_exact(o.minibatch) {
+        for idx in order.chunks_exact(o.minibatch) {
             *t += 1;
-            let out = value.gradient(r, mb, ret, o.loss);
+            mb.gather_value(r, idx, ret);
+            let out = value.gradient(&mb, o.loss);
             value.apply(out.sum_sq.sqrt(), o.max_grad_norm, &o.adam, *t, o.lr);
             sum += out.loss;
             count += 1.0;
