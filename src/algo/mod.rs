@@ -1,8 +1,10 @@
 //! Learning: the actor-critic, rollouts, GAE, and the learners that turn a rollout into an
 //! update. The training loop knows only [`Learner`]; each algorithm is one variant.
 
+pub mod advantage;
 pub mod agent;
 pub mod gae;
+pub mod minibatch;
 pub mod nac;
 pub mod ppo;
 pub mod ppo_config;
