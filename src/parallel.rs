@@ -15,7 +15,8 @@
 //! a physics step, and these come every few tens to hundreds of microseconds, so each receive
 //! polls for a few tens of microseconds first and only then blocks.
 
-use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TryRecvError};
+use std::collections::VecDeque;
+use std::sync::mpsc::{channel, Receiver, Sender, TryRecvError};
 
 use crate::nn::clear_upper_simd_state;
 
@@ -68,35 +69,43 @@ pub fn join<A, B: Send>(
     })
 }
 
-/// State that lives on a [`Lane`] and the two kinds of job it takes: questions, whose answers
-/// the caller collects, and orders, which it does not wait for.
+/// State that lives on a [`Lane`], and the two kinds of job it takes.
+///
+/// A question has a series of answers, and an order goes with each: the worker works out answer
+/// `k + 1` only after obeying order `k`, so each answer may depend on every order before it. The
+/// lane works out the next answer as soon as it can (after the question, after each order),
+/// while the caller works on; the caller may give order `k` before or after it collects answer
+/// `k`. Giving it before means the two sides of a step only ever wait for each other at one
+/// point, where each has sent what the other needs: a thread that has to wait is one that a busy
+/// machine can deschedule, and waking it costs more than the step.
 pub trait Worker: Send {
     type Question: Send;
     type Answer: Send;
     type Order: Send;
-    /// Answers a question. The question is dropped before the answer reaches the caller, so a
-    /// shared buffer passed in it (an `Arc`) is the caller's alone again once it has the answer.
-    fn answer(&mut self, question: Self::Question) -> Self::Answer;
+    /// Takes a new question (the last one's answers are all given).
+    fn ask(&mut self, question: Self::Question);
+    /// The next answer to the question, `None` once there are no more. A worker should let go
+    /// of anything it shares with the caller (an `Arc`) before it returns the last answer.
+    fn answer(&mut self) -> Option<Self::Answer>;
+    /// Obeys the order that goes with the last answer.
     fn obey(&mut self, order: Self::Order);
 }
 
-/// The caller's end of a second lane (see [`with_lane`]). Jobs run in the order they are given;
-/// at most one question is open at a time.
+/// The caller's end of a second lane (see [`with_lane`]).
 pub struct Lane<W: Worker> {
     inner: Inner<W>,
 }
 
 enum Inner<W: Worker> {
-    /// One thread: jobs run when they are given.
+    /// One thread: the worker is here and works when it is given a job, as it would there.
     Here {
         worker: W,
-        answer: Option<W::Answer>,
+        answers: VecDeque<W::Answer>,
     },
-    /// Two threads: jobs go to the lane's thread.
+    /// Two threads: jobs go to the lane's thread, answers come back.
     There {
-        jobs: SyncSender<Job<W>>,
+        jobs: Sender<Job<W>>,
         answers: Receiver<W::Answer>,
-        open: bool,
     },
 }
 
@@ -108,78 +117,71 @@ enum Job<W: Worker> {
 const LANE_GONE: &str = "the second lane stopped unexpectedly";
 
 impl<W: Worker> Lane<W> {
-    /// Starts answering `question`; collect the answer with [`Lane::answer`].
+    /// Hands the lane a new question.
     pub fn ask(&mut self, question: W::Question) {
         match &mut self.inner {
-            Inner::Here { worker, answer } => {
-                assert!(answer.is_none(), "Lane::ask: a question is still open");
-                *answer = Some(worker.answer(question));
+            Inner::Here { worker, answers } => {
+                worker.ask(question);
+                answers.extend(worker.answer());
             }
-            Inner::There { jobs, open, .. } => {
-                assert!(!*open, "Lane::ask: a question is still open");
-                jobs.send(Job::Ask(question)).expect(LANE_GONE);
-                *open = true;
-            }
+            Inner::There { jobs, .. } => jobs.send(Job::Ask(question)).expect(LANE_GONE),
         }
     }
 
-    /// Waits for the answer to the open question.
+    /// Waits for the next answer. Asking for one the question does not have panics on one
+    /// thread and waits forever on two.
     pub fn answer(&mut self) -> W::Answer {
         match &mut self.inner {
-            Inner::Here { answer, .. } => answer.take().expect("Lane::answer: nothing was asked"),
-            Inner::There { answers, open, .. } => {
-                assert!(*open, "Lane::answer: nothing was asked");
-                *open = false;
-                receive(answers)
-            }
+            Inner::Here { answers, .. } => answers.pop_front().expect("Lane::answer: none left"),
+            Inner::There { answers, .. } => receive(answers),
         }
     }
 
-    /// Hands the lane `order`, after the jobs already given, without waiting for it.
+    /// Hands the lane the order that goes with its latest answer, without waiting for it.
     pub fn tell(&mut self, order: W::Order) {
         match &mut self.inner {
-            Inner::Here { worker, .. } => worker.obey(order),
+            Inner::Here { worker, answers } => {
+                worker.obey(order);
+                answers.extend(worker.answer());
+            }
             Inner::There { jobs, .. } => jobs.send(Job::Tell(order)).expect(LANE_GONE),
         }
     }
 }
 
 /// Runs `body` with a second lane that holds `worker`: on a thread of its own for the whole call
-/// when `two`, else on this one. The lane's thread stops when `body` returns (or panics).
+/// when `two`, else on this one. The lane's thread has obeyed every order when this returns.
 pub fn with_lane<W: Worker, R>(two: bool, worker: W, body: impl FnOnce(&mut Lane<W>) -> R) -> R {
     if !two {
-        let inner = Inner::Here {
-            worker,
-            answer: None,
-        };
-        return body(&mut Lane { inner });
+        let answers = VecDeque::with_capacity(2);
+        return body(&mut Lane {
+            inner: Inner::Here { worker, answers },
+        });
     }
     std::thread::scope(|s| {
-        // Room for an order and the next question, so giving jobs never waits in normal use.
-        let (jobs, inbox) = sync_channel(2);
-        let (outbox, answers) = sync_channel(1);
+        let (jobs, inbox) = channel();
+        let (outbox, answers) = channel();
         s.spawn(move || serve(worker, inbox, outbox));
-        let inner = Inner::There {
-            jobs,
-            answers,
-            open: false,
-        };
-        // Dropping the lane at the end hangs up its channel, which stops the thread.
-        body(&mut Lane { inner })
+        // Dropping the lane at the end hangs up its channel, which stops the thread once it has
+        // run every job; the scope waits for that.
+        body(&mut Lane {
+            inner: Inner::There { jobs, answers },
+        })
     })
 }
 
-/// The lane's thread: runs jobs in order until the caller hangs up.
-fn serve<W: Worker>(mut worker: W, inbox: Receiver<Job<W>>, outbox: SyncSender<W::Answer>) {
+/// The lane's thread: after a question and after each order, works out the next answer (if
+/// any) and sends it, until the caller hangs up (jobs sent before that still run).
+fn serve<W: Worker>(mut worker: W, inbox: Receiver<Job<W>>, outbox: Sender<W::Answer>) {
     while let Some(job) = receive_or_hang_up(&inbox) {
         match job {
-            Job::Ask(q) => {
-                let a = worker.answer(q);
-                if outbox.send(a).is_err() {
-                    return;
-                }
-            }
+            Job::Ask(q) => worker.ask(q),
             Job::Tell(o) => worker.obey(o),
+        }
+        if let Some(a) = worker.answer() {
+            if outbox.send(a).is_err() {
+                return;
+            }
         }
     }
     clear_upper_simd_state();
@@ -190,51 +192,80 @@ mod tests {
     use super::*;
     use std::sync::Arc;
 
-    /// Keeps a running mix of its orders; answers with it plus the sum of the question's slice.
-    struct Summer {
-        total: f64,
+    /// Walks the values of its question: answer `k` is a running mix of its orders plus value
+    /// `k`; it lets go of the question before the last answer.
+    struct Mixer<'a> {
+        total: &'a mut f64,
+        question: Option<Arc<Vec<f64>>>,
+        next: usize,
     }
 
-    impl Worker for Summer {
+    impl Worker for Mixer<'_> {
         type Question = Arc<Vec<f64>>;
         type Answer = f64;
         type Order = f64;
-        fn answer(&mut self, q: Arc<Vec<f64>>) -> f64 {
-            self.total + q.iter().sum::<f64>()
+        fn ask(&mut self, q: Arc<Vec<f64>>) {
+            (self.question, self.next) = (Some(q), 0);
+        }
+        fn answer(&mut self) -> Option<f64> {
+            let q = self.question.as_ref()?;
+            let a = *self.total + q[self.next];
+            self.next += 1;
+            if self.next == q.len() {
+                self.question = None;
+            }
+            Some(a)
         }
         fn obey(&mut self, x: f64) {
-            self.total = self.total * 0.5 + x;
+            *self.total = *self.total * 0.5 + x;
         }
     }
 
-    /// One lane or two: the same answers in the same order, and the shared buffer is the
-    /// caller's again after each answer (`Arc::get_mut` succeeds), 1000 round trips.
+    /// One lane or two: the same answers in the same order, the same final state (the last
+    /// order is obeyed before `with_lane` returns), and the shared question is the caller's
+    /// again after its last answer (`Arc::get_mut` succeeds); 50 questions of 20 answers.
     #[test]
     fn lane_gives_the_same_answers_on_one_thread_or_two() {
-        let run = |two: bool| -> Vec<f64> {
-            let mut buf = Arc::new(vec![0.0; 8]);
-            with_lane(two, Summer { total: 0.0 }, |lane| {
+        let run = |two: bool| -> (Vec<f64>, f64) {
+            let mut buf = Arc::new(vec![0.0; 20]);
+            let mut total = 0.0;
+            let worker = Mixer {
+                total: &mut total,
+                question: None,
+                next: 0,
+            };
+            let answers = with_lane(two, worker, |lane| {
                 let mut out = Vec::new();
-                for i in 0..1000 {
-                    let b = Arc::get_mut(&mut buf).expect("the lane let go of the buffer");
+                for i in 0..50 {
+                    let b = Arc::get_mut(&mut buf).expect("the lane let go of the question");
                     b.iter_mut()
                         .enumerate()
                         .for_each(|(j, x)| *x = (i * j) as f64 / 7.0);
                     lane.ask(Arc::clone(&buf));
-                    let here = 0.1 * i as f64;
-                    let a = lane.answer();
-                    lane.tell(a.sqrt() + here);
-                    out.push(a);
+                    for j in 0..20 {
+                        // Orders that depend on the answer come after it; the others may not.
+                        if j % 2 == 0 {
+                            lane.tell(0.1 * (i + j) as f64);
+                            out.push(lane.answer());
+                        } else {
+                            let a = lane.answer();
+                            lane.tell(a.sqrt());
+                            out.push(a);
+                        }
+                    }
                 }
                 out
-            })
+            });
+            (answers, total)
         };
-        let (one, two) = (run(false), run(true));
+        let ((one, t1), (two, t2)) = (run(false), run(true));
         assert_eq!(one.len(), 1000);
         assert!(one
             .iter()
             .zip(&two)
             .all(|(a, b)| a.to_bits() == b.to_bits()));
+        assert_eq!(t1.to_bits(), t2.to_bits());
+        assert!(t1 > 0.0);
     }
 
     #[test]
@@ -272,7 +303,8 @@ mod tests {
             type Question = ();
             type Answer = ();
             type Order = ();
-            fn answer(&mut self, _: ()) {
+            fn ask(&mut self, _: ()) {}
+            fn answer(&mut self) -> Option<()> {
                 panic!("lane job failed");
             }
             fn obey(&mut self, _: ()) {}

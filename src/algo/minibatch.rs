@@ -1,12 +1,15 @@
-//! One minibatch of a rollout, gathered once for both networks of an update.
+//! One minibatch of a rollout: the samples a network's gradient needs, copied out of the
+//! rollout by one gather for the policy and the value network alike.
 
 use super::rollout::Rollout;
 
 /// Samples `idx` of a rollout, copied into contiguous buffers: sample `j` of the minibatch is
 /// rollout sample `idx[j]`. Matrices are column-major with one column per sample, as in
-/// [`Rollout`]. Buffers are reused from one gather to the next.
+/// [`Rollout`]. A gather fills the columns one network needs and empties the others; buffers are
+/// reused from one gather to the next.
 #[derive(Clone, Debug, Default)]
 pub struct Minibatch {
+    len: usize,
     /// `[obs_dim, B]`: normalised observations.
     pub obs: Vec<f64>,
     /// `[act_dim, B]`: sampled actions before clipping.
@@ -24,21 +27,18 @@ pub struct Minibatch {
 impl Minibatch {
     /// Samples in the minibatch.
     pub fn len(&self) -> usize {
-        self.ret.len()
+        self.len
     }
 
     pub fn is_empty(&self) -> bool {
-        self.ret.is_empty()
+        self.len == 0
     }
 
-    /// Everything both networks need: the value columns of [`Minibatch::gather_value`] plus
-    /// actions, log-probabilities and the advantages `adv` `[T·N]`.
-    pub fn gather(&mut self, r: &Rollout, idx: &[usize], adv: &[f64], ret: &[f64]) {
-        self.gather_value(r, idx, ret);
+    /// What the policy needs: observations, actions, log-probabilities and the advantages
+    /// `adv` `[T·N]`; the value columns are left empty.
+    pub fn gather_policy(&mut self, r: &Rollout, idx: &[usize], adv: &[f64]) {
+        self.gather_obs(r, idx);
         let ad = r.actions.len() / r.len();
-        self.actions.clear();
-        self.logp.clear();
-        self.adv.clear();
         for &k in idx {
             self.actions
                 .extend_from_slice(&r.actions[k * ad..(k + 1) * ad]);
@@ -47,10 +47,18 @@ impl Minibatch {
         }
     }
 
-    /// What the value network needs: observations, targets `ret` `[T·N]` and the rollout's
+    /// What the value network needs: observations, the targets `ret` `[T·N]` and the rollout's
     /// values; the policy's columns are left empty.
     pub fn gather_value(&mut self, r: &Rollout, idx: &[usize], ret: &[f64]) {
-        let od = r.obs.len() / r.len();
+        self.gather_obs(r, idx);
+        for &k in idx {
+            self.ret.push(ret[k]);
+            self.values.push(r.values[k]);
+        }
+    }
+
+    /// Empties every column, then fills the observations.
+    fn gather_obs(&mut self, r: &Rollout, idx: &[usize]) {
         for v in [
             &mut self.obs,
             &mut self.actions,
@@ -61,10 +69,10 @@ impl Minibatch {
         ] {
             v.clear();
         }
+        self.len = idx.len();
+        let od = r.obs.len() / r.len();
         for &k in idx {
             self.obs.extend_from_slice(&r.obs[k * od..(k + 1) * od]);
-            self.ret.push(ret[k]);
-            self.values.push(r.values[k]);
         }
     }
 }

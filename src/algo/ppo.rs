@@ -3,10 +3,11 @@
 //! value loss, global gradient-norm clipping, Adam with eps 1e-5 and a linearly annealed rate.
 //!
 //! Two threads without changing a bit: the policy and value networks are separate, so their
-//! gradients and Adam steps are independent but for the global gradient norm, which adds their
-//! squared norms in one order (policy + value). With two or more threads the value network
-//! lives on a second lane ([`crate::parallel::with_lane`]) for the whole update; with one, the
-//! same jobs run in sequence.
+//! gradients and Adam steps are independent but for the global gradient norm, which each side
+//! adds in one order (policy + value). With two or more threads the value network lives on a
+//! second lane ([`crate::parallel::with_lane`]) for the whole update: asked each epoch's order,
+//! it answers with each minibatch's gradient and steps once told the policy's squared norm, so
+//! the two sides meet once per minibatch. With one thread the same jobs run in place.
 
 use std::ops::Range;
 use std::sync::Arc;
@@ -30,13 +31,17 @@ use super::rollout::Rollout;
 use super::value::{ValueLoss, ValueOut, ValueSide};
 use super::UpdateStats;
 
+/// The value lane lets go of an epoch's order with its last minibatch, before that answer.
+const LANE_HOLDS_ORDER: &str = "the value lane still holds the last epoch's order";
+
 /// PPO's state between updates: the optimiser and the minibatch shuffle stream.
 pub struct Ppo {
     pub cfg: PpoConfig,
     pub adam: AdamState,
     pub shuffle: Rng,
     threads: usize,
-    order: Vec<usize>,
+    /// The sample order of the current epoch, shared with the value network's lane.
+    order: Arc<Vec<usize>>,
     adv: Vec<f64>,
     ret: Vec<f64>,
 }
@@ -50,12 +55,12 @@ struct PolicyOut {
     clip_frac: f64,
 }
 
-/// Adam step `t`, with the gradient scaled for the global norm `norm` (clipped to
-/// `max_grad_norm`).
+/// Adam step `t` for the value network, given the policy's squared gradient norm: the global
+/// norm is `sqrt(policy + value)`, added in that order on both sides.
 #[derive(Clone, Copy)]
-struct Step {
+struct PolicyNorm {
     t: u64,
-    norm: f64,
+    sum_sq: f64,
 }
 
 /// The policy network (mean MLP and log-std), which starts the parameter vector.
@@ -74,25 +79,48 @@ struct PolicySide<'a> {
     d_mean: Vec<f64>,
 }
 
-/// The value network as a [`Worker`] of the second lane: asked for a minibatch's gradient, told
-/// to step.
+/// The value network as the [`Worker`] of the second lane: asked an epoch's sample order, it
+/// answers with each minibatch's gradient in turn, and steps once told the policy's norm.
 struct ValueLane<'a> {
     side: ValueSide<'a>,
     loss: ValueLoss,
     adam: AdamConfig,
     max_norm: f64,
+    r: &'a Rollout,
+    ret: &'a [f64],
+    minibatch: usize,
+    mb: Minibatch,
+    /// The squared norm of the last gradient.
+    sum_sq: f64,
+    /// The epoch's order until its last minibatch is gathered, and where the next one starts.
+    order: Option<Arc<Vec<usize>>>,
+    next: usize,
 }
 
 impl Worker for ValueLane<'_> {
-    type Question = Arc<Minibatch>;
+    type Question = Arc<Vec<usize>>;
     type Answer = ValueOut;
-    type Order = Step;
-    fn answer(&mut self, mb: Arc<Minibatch>) -> ValueOut {
-        self.side.gradient(&mb, self.loss)
+    type Order = PolicyNorm;
+    fn ask(&mut self, order: Arc<Vec<usize>>) {
+        self.next = 0;
+        self.order = (order.len() >= self.minibatch).then_some(order);
     }
-    fn obey(&mut self, s: Step) {
-        let lr = self.adam.lr;
-        self.side.apply(s.norm, self.max_norm, &self.adam, s.t, lr);
+    fn answer(&mut self) -> Option<ValueOut> {
+        let order = self.order.as_ref()?;
+        let end = self.next + self.minibatch;
+        self.mb
+            .gather_value(self.r, &order[self.next..end], self.ret);
+        self.next = end;
+        if end + self.minibatch > order.len() {
+            self.order = None;
+        }
+        let out = self.side.gradient(&self.mb, self.loss);
+        self.sum_sq = out.sum_sq;
+        Some(out)
+    }
+    fn obey(&mut self, p: PolicyNorm) {
+        let (norm, lr) = ((p.sum_sq + self.sum_sq).sqrt(), self.adam.lr);
+        self.side.apply(norm, self.max_norm, &self.adam, p.t, lr);
     }
 }
 
@@ -105,7 +133,7 @@ impl Ppo {
             adam: AdamState::new(n_params),
             shuffle: Rng::new(seed, Stream::Shuffle, 0),
             threads: threads.max(1),
-            order: Vec::new(),
+            order: Arc::default(),
             adv: Vec::new(),
             ret: Vec::new(),
         }
@@ -176,34 +204,34 @@ impl Ppo {
             ..AdamConfig::new(lr)
         };
         let (mut t, mut sums, mut epochs) = (self.adam.t, Sums::default(), 0);
-        let (mut policy, value) = sides(agent, &mut self.adam, adam, &c);
-        let mut mb = Arc::new(Minibatch::default());
-        self.order.clear();
-        self.order.extend(0..r.len());
+        let (mut policy, value) = sides(agent, &mut self.adam, adam, &c, r, ret, minibatch);
+        let mut mb = Minibatch::default();
+        let order = Arc::get_mut(&mut self.order).expect(LANE_HOLDS_ORDER);
+        order.clear();
+        order.extend(0..r.len());
         with_lane(self.threads >= 2, value, |value| {
             for _ in 0..c.epochs {
                 epochs += 1;
-                self.shuffle.shuffle(&mut self.order);
+                let order = Arc::get_mut(&mut self.order).expect(LANE_HOLDS_ORDER);
+                self.shuffle.shuffle(order);
+                // The value network walks the same minibatches, on its own lane.
+                value.ask(Arc::clone(&self.order));
                 let (mut epoch_kl, mut batches) = (0.0, 0.0);
                 for idx in self.order.chunks_exact(minibatch) {
                     t += 1;
-                    // The value lane dropped its share of the last minibatch before answering.
-                    let b = Arc::get_mut(&mut mb).expect("minibatch still shared");
-                    b.gather(r, idx, adv, ret);
+                    mb.gather_policy(r, idx, adv);
                     if c.norm_adv {
-                        normalize_advantages(&mut b.adv);
+                        normalize_advantages(&mut mb.adv);
                     }
-                    value.ask(Arc::clone(&mb)); // the value gradient, beside this one
                     let p = policy.gradient(&mb, &c);
+                    // The value network steps as soon as it has both squared norms.
+                    let sum_sq = p.sum_sq;
+                    value.tell(PolicyNorm { t, sum_sq });
                     let v = value.answer();
-                    let step = Step {
-                        t,
-                        norm: (p.sum_sq + v.sum_sq).sqrt(),
-                    };
-                    value.tell(step); // the value network's Adam step, not waited for
-                    policy.apply(step);
+                    let norm = (p.sum_sq + v.sum_sq).sqrt();
+                    policy.apply(t, norm);
                     let entropy = gaussian::entropy(policy.log_std());
-                    sums.add(p.loss, v.loss, entropy, p.approx_kl, p.clip_frac, step.norm);
+                    sums.add(p.loss, v.loss, entropy, p.approx_kl, p.clip_frac, norm);
                     epoch_kl += p.approx_kl;
                     batches += 1.0;
                 }
@@ -230,6 +258,9 @@ fn sides<'a>(
     state: &'a mut AdamState,
     adam: AdamConfig,
     c: &PpoConfig,
+    r: &'a Rollout,
+    ret: &'a [f64],
+    minibatch: usize,
 ) -> (PolicySide<'a>, ValueLane<'a>) {
     let split = agent.value.param_range().start;
     assert_eq!(
@@ -260,6 +291,13 @@ fn sides<'a>(
         loss: ValueLoss::of_ppo(c),
         adam,
         max_norm: c.max_grad_norm,
+        r,
+        ret,
+        minibatch,
+        mb: Minibatch::default(),
+        sum_sq: 0.0,
+        order: None,
+        next: 0,
     };
     (policy, value)
 }
@@ -301,18 +339,11 @@ impl PolicySide<'_> {
         &self.params[self.log_std.clone()]
     }
 
-    fn apply(&mut self, s: Step) {
+    /// Adam step `t` with the gradient scaled for the global norm `norm`.
+    fn apply(&mut self, t: u64, norm: f64) {
         let lr = self.adam.lr;
-        adam::scale_to_norm(&mut self.grads, s.norm, self.max_norm);
-        adam::step_part(
-            &self.adam,
-            s.t,
-            self.params,
-            &self.grads,
-            self.m,
-            self.v,
-            lr,
-        );
+        adam::scale_to_norm(&mut self.grads, norm, self.max_norm);
+        adam::step_part(&self.adam, t, self.params, &self.grads, self.m, self.v, lr);
     }
 }
 
