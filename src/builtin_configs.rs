@@ -3,25 +3,25 @@
 //! NAME is not a file, and `walker config list|show` prints them.
 
 /// `(name, text)` of every built-in config, the default first.
-pub const BUILTIN: &[(&str, &str)] = &[
+pub(crate) const BUILTIN: &[(&str, &str)] = &[
     ("ppo", include_str!("../configs/ppo.toml")),
     ("nac", include_str!("../configs/nac.toml")),
     ("nac-linear", include_str!("../configs/nac-linear.toml")),
 ];
 
 /// The built-in config called `name`, with or without `.toml`, as `(name, text)`.
-pub fn get(name: &str) -> Option<(&'static str, &'static str)> {
+pub(crate) fn get(name: &str) -> Option<(&'static str, &'static str)> {
     let bare = name.strip_suffix(".toml").unwrap_or(name);
     BUILTIN.iter().copied().find(|(n, _)| *n == bare)
 }
 
 /// How a built-in config is named in messages, e.g. `<built-in configs/ppo.toml>`.
-pub fn label(name: &str) -> String {
+pub(crate) fn label(name: &str) -> String {
     format!("<built-in configs/{name}.toml>")
 }
 
 /// The names, comma-separated, for messages.
-pub fn names() -> String {
+pub(crate) fn names() -> String {
     BUILTIN
         .iter()
         .map(|(n, _)| *n)

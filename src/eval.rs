@@ -20,7 +20,7 @@ use crate::rng::{Rng, Stream};
 
 /// One checkpoint's results.
 #[derive(Clone, Debug, Serialize)]
-pub struct EvalResult {
+pub(crate) struct EvalResult {
     pub checkpoint: PathBuf,
     pub env_steps: u64,
     pub returns: Vec<f64>,
@@ -33,7 +33,7 @@ pub struct EvalResult {
 }
 
 /// A policy rebuilt from a checkpoint.
-pub struct LoadedPolicy {
+pub(crate) struct LoadedPolicy {
     pub config: Config,
     /// The task the policy was trained on.
     pub env: EnvSpec,
@@ -43,7 +43,7 @@ pub struct LoadedPolicy {
 }
 
 /// Rebuilds the policy a checkpoint holds.
-pub fn load_policy(path: &Path) -> anyhow::Result<LoadedPolicy> {
+pub(crate) fn load_policy(path: &Path) -> anyhow::Result<LoadedPolicy> {
     let bag = TensorBag::load(path)?;
     let (config, source) = crate::config::embedded(&bag)?;
     let od: usize = bag.meta_num("obs_dim")?;
@@ -65,7 +65,7 @@ pub fn load_policy(path: &Path) -> anyhow::Result<LoadedPolicy> {
 }
 
 /// Runs `episodes` episodes of a checkpoint's policy on `threads` threads.
-pub fn evaluate(
+pub(crate) fn evaluate(
     path: &Path,
     episodes: usize,
     stochastic: bool,
@@ -142,7 +142,7 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 
 /// The seed paper's Figure 4: per checkpoint, a box (quartiles, median) with whiskers to the
 /// extremes and the mean marked.
-pub fn box_plot_svg(results: &[EvalResult]) -> Result<String, String> {
+pub(crate) fn box_plot_svg(results: &[EvalResult]) -> Result<String, String> {
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (900, 500)).into_drawing_area();

@@ -26,13 +26,13 @@ use crate::mujoco::Model;
 use crate::nn::Activation;
 
 /// The `format` metadata value of an exported policy.
-pub const FORMAT: &str = "walker-policy";
+pub(crate) const FORMAT: &str = "walker-policy";
 /// Bumped whenever the set or meaning of the exported tensors changes.
-pub const FORMAT_VERSION: &str = "1";
+pub(crate) const FORMAT_VERSION: &str = "1";
 
 /// One dense layer in float32.
 #[derive(Clone, Debug)]
-pub struct ExportLayer {
+pub(crate) struct ExportLayer {
     pub n_in: usize,
     pub n_out: usize,
     /// `[n_in, n_out]` row-major: the layer computes `x @ W + b`.
@@ -42,7 +42,7 @@ pub struct ExportLayer {
 
 /// A checkpoint's deterministic policy, ready to write.
 #[derive(Clone, Debug)]
-pub struct PolicyExport {
+pub(crate) struct PolicyExport {
     pub layers: Vec<ExportLayer>,
     /// The hidden layers' activation (the output layer is the identity).
     pub activation: Activation,
@@ -59,15 +59,15 @@ pub struct PolicyExport {
 }
 
 impl PolicyExport {
-    pub fn obs_dim(&self) -> usize {
+    pub(crate) fn obs_dim(&self) -> usize {
         self.obs_mean.len()
     }
-    pub fn act_dim(&self) -> usize {
+    pub(crate) fn act_dim(&self) -> usize {
         self.action_low.len()
     }
 
     /// Reads a checkpoint's policy (see [`load_policy`]) and the control range of its model.
-    pub fn from_checkpoint(path: &Path) -> anyhow::Result<PolicyExport> {
+    pub(crate) fn from_checkpoint(path: &Path) -> anyhow::Result<PolicyExport> {
         let p = load_policy(path)?;
         let model = checkpoint_model(&p)?;
         let (od, ad) = (p.agent.obs_dim(), p.agent.act_dim());
@@ -156,7 +156,7 @@ impl PolicyExport {
     }
 
     /// The policy as a safetensors file (see the module doc).
-    pub fn safetensors_bytes(&self) -> anyhow::Result<Vec<u8>> {
+    pub(crate) fn safetensors_bytes(&self) -> anyhow::Result<Vec<u8>> {
         let mut tensors: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
         let mut put = |name: String, shape: Vec<usize>, data: &[f32]| {
             let bytes = data.iter().flat_map(|x| x.to_le_bytes()).collect();
@@ -191,7 +191,7 @@ fn checkpoint_model(p: &LoadedPolicy) -> anyhow::Result<Model> {
 
 /// The observation's entries: `qpos.<joint>` for qpos[1..], then `qvel.<joint>`, for a model
 /// of one-coordinate joints (slide and hinge, as the walker's); `qpos[i]`/`qvel[i]` otherwise.
-pub fn obs_layout(model: &Model) -> Vec<String> {
+pub(crate) fn obs_layout(model: &Model) -> Vec<String> {
     let joints = model.joints();
     let name = |kind: &str, i: usize, addr: fn(&(String, usize, usize)) -> usize| {
         joints
@@ -227,7 +227,7 @@ fn action_layout(model: &Model) -> Vec<String> {
 /// walker's own deterministic actions for raw observations `obs` `[n, obs_dim]` row-major:
 /// the normaliser, the policy's mean ([`crate::algo::agent::Agent::act_batch`], as `walker
 /// eval` calls it), then the control range, as the envs clip. Returns `[n, act_dim]` row-major.
-pub fn mean_actions(path: &Path, obs: &[f64]) -> anyhow::Result<Vec<f64>> {
+pub(crate) fn mean_actions(path: &Path, obs: &[f64]) -> anyhow::Result<Vec<f64>> {
     let p = load_policy(path)?;
     let model = checkpoint_model(&p)?;
     let (od, ad) = (p.agent.obs_dim(), p.agent.act_dim());

@@ -1,36 +1,40 @@
 //! walker: teach a simulated biped to walk with MuJoCo, PPO and the Natural Actor-Critic.
 //!
 //! The crate is the `walker` binary's library. `run` runs a parsed command line (the commands
-//! live in [`cmd`]); the other modules know nothing of the command line and are usable on their
-//! own (the integration tests and benchmarks do).
-#![deny(unsafe_code)]
+//! live in [`cmd`]); the other modules know nothing of the command line.
+//!
+//! The library's API is what a program reading walker's files or driving its env needs: the
+//! command line ([`cmd::Cli`], [`run`], [`error::exit_code`]), checkpoints
+//! ([`checkpoint::TensorBag`]), the Walker2d env and its MuJoCo model ([`env`], [`mujoco`]) and
+//! the seeded random streams ([`rng`]). Everything else is `pub(crate)`, so the compiler sees
+//! dead code, and the `unreachable_pub` lint keeps it so.
 
-pub mod algo;
-pub mod bench;
-pub mod builtin_configs;
-pub mod check;
+mod algo;
+mod bench;
+mod builtin_configs;
+mod check;
 pub mod checkpoint;
 pub mod cmd;
-pub mod config;
+mod config;
 pub mod env;
 pub mod error;
-pub mod eval;
-pub mod export;
-pub mod metrics;
+mod eval;
+mod export;
+mod metrics;
 pub mod mujoco;
-pub mod nn;
-pub mod npy;
-pub mod onnx;
-pub mod parallel;
-pub(crate) mod proto;
-pub mod render;
+mod nn;
+mod npy;
+mod onnx;
+mod parallel;
+mod proto;
+mod render;
 pub mod rng;
 mod run_dir;
-pub mod state;
-pub mod tensorboard;
+mod state;
+mod tensorboard;
 #[cfg(test)]
 mod test_util;
-pub mod train;
+mod train;
 
 /// Runs one command line.
 pub fn run(cli: cmd::Cli) -> anyhow::Result<()> {

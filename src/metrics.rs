@@ -42,7 +42,7 @@ pub(crate) use learner_columns;
 /// One row of `metrics.csv`, one per update: the columns every learner shares, with the
 /// learner's own columns between the returns and the timings.
 #[derive(Clone, Debug, PartialEq)]
-pub struct MetricsRow {
+pub(crate) struct MetricsRow {
     pub update: u64,
     pub env_steps: u64,
     pub wall_seconds: f64,
@@ -72,7 +72,7 @@ const LEADING: &str =
 const TRAILING: &str = "diverged,steps_per_s,sim_seconds,learn_seconds";
 
 /// The CSV header for a learner with the columns `learner`.
-pub fn header(learner: &[&str]) -> String {
+pub(crate) fn header(learner: &[&str]) -> String {
     let mut h = LEADING.to_string();
     for c in learner {
         h.push(',');
@@ -84,7 +84,7 @@ pub fn header(learner: &[&str]) -> String {
 }
 
 impl MetricsRow {
-    pub fn to_csv(&self) -> String {
+    pub(crate) fn to_csv(&self) -> String {
         use std::fmt::Write;
         let mut line = format!(
             "{},{},{:.3},{},{},{},{},{}",
@@ -111,7 +111,7 @@ impl MetricsRow {
 }
 
 /// Appends rows to `metrics.csv` and keeps `curve.svg` up to date.
-pub struct MetricsWriter {
+pub(crate) struct MetricsWriter {
     csv: PathBuf,
     svg: PathBuf,
     title: String,
@@ -122,7 +122,7 @@ impl MetricsWriter {
     /// Opens (or creates) the run's metrics. On resume, rows after `keep_through` are dropped:
     /// they were written after the checkpoint and will be produced again.
     /// `columns` are the learner's own (see [`header`]).
-    pub fn open(
+    pub(crate) fn open(
         run_dir: &Path,
         title: &str,
         columns: &[&str],
@@ -180,7 +180,7 @@ impl MetricsWriter {
 
     /// Appends a row (flushed at once, so a crash loses nothing) and, every `plot_every` rows
     /// or when `force`, redraws the curve.
-    pub fn push(&mut self, row: &MetricsRow, force_plot: bool) -> std::io::Result<()> {
+    pub(crate) fn push(&mut self, row: &MetricsRow, force_plot: bool) -> std::io::Result<()> {
         let mut f = std::fs::OpenOptions::new().append(true).open(&self.csv)?;
         writeln!(f, "{}", row.to_csv())?;
         if row.return_mean.is_finite() {
@@ -193,7 +193,7 @@ impl MetricsWriter {
     }
 
     /// Draws `curve.svg`: recent mean return against env steps.
-    pub fn plot(&self) -> std::io::Result<()> {
+    pub(crate) fn plot(&self) -> std::io::Result<()> {
         let series = [(self.title.as_str(), self.curve.as_slice())];
         let svg = line_plot_svg(
             &series,
@@ -218,7 +218,7 @@ fn steps_label(x: f64) -> String {
 }
 
 /// An SVG line plot of one or more named series of (x, y) points.
-pub fn line_plot_svg(
+pub(crate) fn line_plot_svg(
     series: &[(&str, &[(f64, f64)])],
     x_label: &str,
     y_label: &str,
@@ -276,7 +276,7 @@ pub fn line_plot_svg(
 }
 
 /// Reads the (env steps, mean return) curve of a run's `metrics.csv`.
-pub fn read_curve(run_dir: &Path) -> anyhow::Result<Vec<(f64, f64)>> {
+pub(crate) fn read_curve(run_dir: &Path) -> anyhow::Result<Vec<(f64, f64)>> {
     let path = run_dir.join("metrics.csv");
     let text = std::fs::read_to_string(&path).map_err(|e| {
         anyhow::anyhow!(

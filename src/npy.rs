@@ -8,7 +8,7 @@
 use anyhow::{bail, Context};
 
 /// Reads a C-order `<f4` or `<f8` array of shape `(n, d)`: the data as f64 and `(n, d)`.
-pub fn read_2d(bytes: &[u8]) -> anyhow::Result<(Vec<f64>, usize, usize)> {
+pub(crate) fn read_2d(bytes: &[u8]) -> anyhow::Result<(Vec<f64>, usize, usize)> {
     if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
         bail!("not a .npy file (no \\x93NUMPY magic)");
     }
@@ -75,7 +75,7 @@ pub fn read_2d(bytes: &[u8]) -> anyhow::Result<(Vec<f64>, usize, usize)> {
 }
 
 /// A `<f8` C-order `(n, d)` array as .npy (format 1.0).
-pub fn write_2d(data: &[f64], n: usize, d: usize) -> Vec<u8> {
+pub(crate) fn write_2d(data: &[f64], n: usize, d: usize) -> Vec<u8> {
     assert_eq!(data.len(), n * d, "npy::write_2d: shape");
     let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({n}, {d}), }}");
     while (10 + header.len() + 1) % 64 != 0 {

@@ -29,7 +29,7 @@ const OPSET: i64 = 13;
 const FLOAT: i64 = 1;
 
 /// The ONNX model of an exported policy.
-pub fn model_bytes(p: &PolicyExport) -> Vec<u8> {
+pub(crate) fn model_bytes(p: &PolicyExport) -> Vec<u8> {
     let mut g = Graph::default();
     let (od, ad) = (p.obs_dim(), p.act_dim());
     g.init("obs_mean", &[od], &p.obs_mean);

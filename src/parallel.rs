@@ -25,12 +25,12 @@ const SPIN_POLLS: usize = 20_000;
 
 /// Receives from `rx`, spinning briefly before blocking. Panics if the sender is gone, which
 /// only happens if the thread on the other side panicked (a bug, which its scope reports too).
-pub fn receive<T>(rx: &Receiver<T>) -> T {
+pub(crate) fn receive<T>(rx: &Receiver<T>) -> T {
     receive_or_hang_up(rx).expect("worker thread stopped unexpectedly")
 }
 
 /// Like [`receive`], but `None` once the sender has hung up (its normal way to stop a worker).
-pub fn receive_or_hang_up<T>(rx: &Receiver<T>) -> Option<T> {
+pub(crate) fn receive_or_hang_up<T>(rx: &Receiver<T>) -> Option<T> {
     for _ in 0..SPIN_POLLS {
         match rx.try_recv() {
             Ok(v) => return Some(v),
@@ -43,7 +43,7 @@ pub fn receive_or_hang_up<T>(rx: &Receiver<T>) -> Option<T> {
 
 /// Runs `here` on this thread and `there` beside it on a scoped thread when `two`, else `here`
 /// then `there`; returns both results. A panic on either side reaches the caller.
-pub fn join<A, B: Send>(
+pub(crate) fn join<A, B: Send>(
     two: bool,
     here: impl FnOnce() -> A,
     there: impl FnOnce() -> B + Send,
@@ -78,7 +78,7 @@ pub fn join<A, B: Send>(
 /// `k`. Giving it before means the two sides of a step only ever wait for each other at one
 /// point, where each has sent what the other needs: a thread that has to wait is one that a busy
 /// machine can deschedule, and waking it costs more than the step.
-pub trait Worker: Send {
+pub(crate) trait Worker: Send {
     type Question: Send;
     type Answer: Send;
     type Order: Send;
@@ -92,7 +92,7 @@ pub trait Worker: Send {
 }
 
 /// The caller's end of a second lane (see [`with_lane`]).
-pub struct Lane<W: Worker> {
+pub(crate) struct Lane<W: Worker> {
     inner: Inner<W>,
 }
 
@@ -118,7 +118,7 @@ const LANE_GONE: &str = "the second lane stopped unexpectedly";
 
 impl<W: Worker> Lane<W> {
     /// Hands the lane a new question.
-    pub fn ask(&mut self, question: W::Question) {
+    pub(crate) fn ask(&mut self, question: W::Question) {
         match &mut self.inner {
             Inner::Here { worker, answers } => {
                 worker.ask(question);
@@ -130,7 +130,7 @@ impl<W: Worker> Lane<W> {
 
     /// Waits for the next answer. Asking for one the question does not have panics on one
     /// thread and waits forever on two.
-    pub fn answer(&mut self) -> W::Answer {
+    pub(crate) fn answer(&mut self) -> W::Answer {
         match &mut self.inner {
             Inner::Here { answers, .. } => answers.pop_front().expect("Lane::answer: none left"),
             Inner::There { answers, .. } => receive(answers),
@@ -138,7 +138,7 @@ impl<W: Worker> Lane<W> {
     }
 
     /// Hands the lane the order that goes with its latest answer, without waiting for it.
-    pub fn tell(&mut self, order: W::Order) {
+    pub(crate) fn tell(&mut self, order: W::Order) {
         match &mut self.inner {
             Inner::Here { worker, answers } => {
                 worker.obey(order);
@@ -151,7 +151,11 @@ impl<W: Worker> Lane<W> {
 
 /// Runs `body` with a second lane that holds `worker`: on a thread of its own for the whole call
 /// when `two`, else on this one. The lane's thread has obeyed every order when this returns.
-pub fn with_lane<W: Worker, R>(two: bool, worker: W, body: impl FnOnce(&mut Lane<W>) -> R) -> R {
+pub(crate) fn with_lane<W: Worker, R>(
+    two: bool,
+    worker: W,
+    body: impl FnOnce(&mut Lane<W>) -> R,
+) -> R {
     if !two {
         let answers = VecDeque::with_capacity(2);
         return body(&mut Lane {

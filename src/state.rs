@@ -18,7 +18,7 @@ use crate::mujoco::SimState;
 
 /// Run counters, checkpointed.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Counters {
+pub(crate) struct Counters {
     pub update: u64,
     pub env_steps: u64,
     pub episodes: u64,
@@ -103,7 +103,7 @@ impl TrainState {
     }
 
     /// The metrics row after an update.
-    pub fn metrics_row(&self, u: &Update, batch: usize, sim: f64, learn: f64) -> MetricsRow {
+    pub(crate) fn metrics_row(&self, u: &Update, batch: usize, sim: f64, learn: f64) -> MetricsRow {
         let c = &self.counters;
         let k = self.recent.len() as f64;
         let (mut mean, mut min, mut max, mut len) = (f64::NAN, f64::NAN, f64::NAN, f64::NAN);

@@ -22,7 +22,7 @@
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use crate::metrics::MetricsRow;
@@ -30,7 +30,7 @@ use crate::proto::Proto;
 
 /// The TensorBoard tag of a `metrics.csv` column: `train/…` for progress and returns, `perf/…`
 /// for timings, `loss/<x>` for a learner's `<x>_loss`, `learner/…` for its other columns.
-pub fn tag(column: &str) -> String {
+pub(crate) fn tag(column: &str) -> String {
     match column {
         "update" | "env_steps" | "episodes" | "return_mean" | "return_min" | "return_max"
         | "length_mean" | "diverged" => format!("train/{column}"),
@@ -46,7 +46,7 @@ pub fn tag(column: &str) -> String {
 
 /// Every column of a row with its value, in `metrics.csv`'s order (`learner` names the
 /// learner's columns).
-pub fn columns(row: &MetricsRow, learner: &[&str]) -> Vec<(String, f64)> {
+pub(crate) fn columns(row: &MetricsRow, learner: &[&str]) -> Vec<(String, f64)> {
     let mut out: Vec<(String, f64)> = [
         ("update", row.update as f64),
         ("env_steps", row.env_steps as f64),
@@ -79,8 +79,7 @@ pub fn columns(row: &MetricsRow, learner: &[&str]) -> Vec<(String, f64)> {
 }
 
 /// Appends a session's events to its own event file in a run directory.
-pub struct EventWriter {
-    path: PathBuf,
+pub(crate) struct EventWriter {
     file: BufWriter<File>,
     learner: Vec<String>,
 }
@@ -89,7 +88,7 @@ impl EventWriter {
     /// Creates this session's event file in `run_dir` for a learner with the columns `learner`.
     /// `resumed_at` is the checkpoint's env steps when resuming: the file then starts with a
     /// `SessionLog START` at the next step (see the module doc).
-    pub fn create(
+    pub(crate) fn create(
         run_dir: &Path,
         learner: &[&str],
         resumed_at: Option<u64>,
@@ -112,7 +111,6 @@ impl EventWriter {
             .expect("some suffix is free");
         let mut w = EventWriter {
             file: BufWriter::new(File::create(&path)?),
-            path,
             learner: learner.iter().map(|c| c.to_string()).collect(),
         };
         let step = resumed_at.unwrap_or(0);
@@ -128,13 +126,8 @@ impl EventWriter {
         Ok(w)
     }
 
-    /// The file being written.
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
-
     /// Writes one row's finite columns as scalars at `step = env_steps`, flushed at once.
-    pub fn push(&mut self, row: &MetricsRow) -> std::io::Result<()> {
+    pub(crate) fn push(&mut self, row: &MetricsRow) -> std::io::Result<()> {
         let names: Vec<&str> = self.learner.iter().map(String::as_str).collect();
         let values: Vec<(String, f32)> = columns(row, &names)
             .into_iter()

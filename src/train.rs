@@ -19,14 +19,14 @@ use crate::mujoco::Model;
 use crate::state::{Counters, TrainState};
 
 /// Hears about each finished update (the CLI's progress bar; tests collect rows).
-pub trait Reporter {
+pub(crate) trait Reporter {
     fn update(&mut self, row: &MetricsRow, plan: &Plan);
     /// A line the user should read (a learner's failure), already rate-limited.
     fn warn(&mut self, message: &str);
 }
 
 /// A reporter that does nothing.
-pub struct Silent;
+pub(crate) struct Silent;
 impl Reporter for Silent {
     fn update(&mut self, _: &MetricsRow, _: &Plan) {}
     fn warn(&mut self, _: &str) {}
@@ -59,8 +59,7 @@ impl Warnings {
 
 /// How a training run ended.
 #[derive(Clone, Debug)]
-pub struct TrainSummary {
-    pub run_dir: PathBuf,
+pub(crate) struct TrainSummary {
     pub final_checkpoint: PathBuf,
     pub rows: Vec<MetricsRow>,
     /// The learner's end-of-run summary, if it has one (NAC: failed solves).
@@ -68,14 +67,14 @@ pub struct TrainSummary {
 }
 
 /// Paths inside a run directory.
-pub fn checkpoint_dir(run_dir: &Path) -> PathBuf {
+pub(crate) fn checkpoint_dir(run_dir: &Path) -> PathBuf {
     run_dir.join("checkpoints")
 }
 
 /// Trains according to `plan`, from scratch or from a checkpoint's state. `stop` is polled
 /// between updates: when set, a checkpoint is written and `Interrupted` returned.
 /// `model` is the one `plan.env` names, loaded once by the caller.
-pub fn run(
+pub(crate) fn run(
     plan: &Plan,
     model: &Model,
     resume: Option<&TensorBag>,
@@ -200,7 +199,6 @@ pub fn run(
         }
         let final_checkpoint = save(&mut st, &mut pool, plan, &ckpt_dir, "final")?;
         Ok(TrainSummary {
-            run_dir: run_dir.clone(),
             final_checkpoint,
             rows,
             learner_summary: st.learner.summary(),

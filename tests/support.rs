@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 /// A small, fast config: 2 envs × 64 steps per update, 2 epochs of 4 minibatches.
-pub const TINY: &str = r#"
+pub(crate) const TINY: &str = r#"
 algo = "ppo"
 [run]
 name = "tiny"
@@ -23,14 +23,14 @@ epochs = 2
 minibatches = 4
 "#;
 
-pub struct Walker {
+pub(crate) struct Walker {
     pub dir: tempfile::TempDir,
     args: Vec<String>,
 }
 
 impl Walker {
     /// A fresh temp dir; `args` follow the binary name.
-    pub fn new(args: &[&str]) -> Walker {
+    pub(crate) fn new(args: &[&str]) -> Walker {
         Walker {
             dir: tempfile::tempdir().expect("temp dir"),
             args: args.iter().map(|s| s.to_string()).collect(),
@@ -38,34 +38,34 @@ impl Walker {
     }
 
     /// The same temp dir with other arguments.
-    pub fn again(mut self, args: &[&str]) -> Walker {
+    pub(crate) fn again(mut self, args: &[&str]) -> Walker {
         self.args = args.iter().map(|s| s.to_string()).collect();
         self
     }
 
     /// Writes a file in the temp dir.
-    pub fn file(self, name: &str, text: &str) -> Walker {
+    pub(crate) fn file(self, name: &str, text: &str) -> Walker {
         std::fs::write(self.dir.path().join(name), text).expect("write test file");
         self
     }
 
-    pub fn path(&self, rel: &str) -> PathBuf {
+    pub(crate) fn path(&self, rel: &str) -> PathBuf {
         self.dir.path().join(rel)
     }
 
-    pub fn command(&self) -> Command {
+    pub(crate) fn command(&self) -> Command {
         let mut c = Command::new(env!("CARGO_BIN_EXE_walker"));
         c.args(&self.args).current_dir(self.dir.path());
         c
     }
 
     /// Runs and returns the output.
-    pub fn output(&self) -> Output {
+    pub(crate) fn output(&self) -> Output {
         self.command().output().expect("run walker")
     }
 
     /// Runs, asserts the exit code, returns (stdout, stderr).
-    pub fn status(self, code: i32) -> (Walker, String, String) {
+    pub(crate) fn status(self, code: i32) -> (Walker, String, String) {
         let out = self.output();
         let stdout = String::from_utf8_lossy(&out.stdout).to_string();
         let stderr = String::from_utf8_lossy(&out.stderr).to_string();
@@ -80,7 +80,7 @@ impl Walker {
 }
 
 /// The deterministic columns of metrics.csv (everything but wall time and speeds).
-pub fn deterministic_metrics(path: &Path) -> Vec<String> {
+pub(crate) fn deterministic_metrics(path: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(path).expect("metrics.csv");
     let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
     let timing = [
@@ -103,7 +103,7 @@ pub fn deterministic_metrics(path: &Path) -> Vec<String> {
 }
 
 /// Every tensor of a checkpoint as (name, bytes).
-pub fn tensors(path: &Path) -> Vec<(String, Vec<u8>)> {
+pub(crate) fn tensors(path: &Path) -> Vec<(String, Vec<u8>)> {
     let bag = walker::checkpoint::TensorBag::load(path).expect("checkpoint loads");
     bag.names()
         .into_iter()
@@ -113,7 +113,7 @@ pub fn tensors(path: &Path) -> Vec<(String, Vec<u8>)> {
 
 /// Asserts that two runs named `tiny` in two temp dirs are the same run: identical deterministic
 /// metrics and identical final checkpoint tensors, bit for bit.
-pub fn assert_same_run(a: &Walker, b: &Walker) {
+pub(crate) fn assert_same_run(a: &Walker, b: &Walker) {
     assert_eq!(
         deterministic_metrics(&a.path("runs/tiny/metrics.csv")),
         deterministic_metrics(&b.path("runs/tiny/metrics.csv")),

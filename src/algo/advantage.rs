@@ -4,7 +4,7 @@
 /// Normalises advantages in place to mean 0 and (nearly) unit std, like CleanRL:
 /// `x ← (x − mean) / (std + 1e-8)` with the SAMPLE std (divisor `B − 1`, as `torch.std`).
 /// An empty slice is left alone; a single sample becomes 0 (its std is taken as 0).
-pub fn normalize_advantages(adv: &mut [f64]) {
+pub(crate) fn normalize_advantages(adv: &mut [f64]) {
     let b = adv.len();
     if b == 0 {
         return;
@@ -24,7 +24,7 @@ pub fn normalize_advantages(adv: &mut [f64]) {
 /// Explained variance `1 − Var(ret − v) / Var(ret)` over `[B]` predictions `values` and targets
 /// `returns`, with population variances (as CleanRL's `np.var`). 1 is a perfect prediction, 0 is no
 /// better than a constant, negative is worse; NaN when `Var(ret) = 0`.
-pub fn explained_variance(values: &[f64], returns: &[f64]) -> f64 {
+pub(crate) fn explained_variance(values: &[f64], returns: &[f64]) -> f64 {
     assert_eq!(values.len(), returns.len(), "explained_variance: lengths");
     let n = returns.len();
     let var_y = population_variance(n, |i| returns[i]);

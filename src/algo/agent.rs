@@ -9,13 +9,13 @@ use faer::MatRef;
 use serde::{Deserialize, Serialize};
 
 use crate::check::{finite, Invalid};
-use crate::nn::{Activation, Mlp, MlpScratch, MlpWorkspace, ParamLayout, Precision};
+use crate::nn::{Activation, Mlp, MlpWorkspace, ParamLayout, Precision};
 use crate::rng::{Rng, Stream};
 
 /// The policy's mean function.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum PolicyKind {
+pub(crate) enum PolicyKind {
     /// An MLP with the `hidden` layers.
     #[default]
     Mlp,
@@ -26,7 +26,7 @@ pub enum PolicyKind {
 /// `[policy]`: the networks.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct PolicyConfig {
+pub(crate) struct PolicyConfig {
     /// The mean function: "mlp" (default) or "linear" (which ignores `hidden`).
     pub kind: PolicyKind,
     /// Hidden layer widths of the policy mean network. Default [64, 64].
@@ -64,7 +64,7 @@ impl Default for PolicyConfig {
 
 impl PolicyConfig {
     /// Hidden widths of the mean network as built: none for the linear policy.
-    pub fn mean_hidden(&self) -> &[usize] {
+    pub(crate) fn mean_hidden(&self) -> &[usize] {
         match self.kind {
             PolicyKind::Mlp => &self.hidden,
             PolicyKind::Linear => &[],
@@ -72,7 +72,7 @@ impl PolicyConfig {
     }
 
     /// Policy parameters `n_θ` (mean network and log-std) for these observation and action sizes.
-    pub fn policy_params(&self, obs_dim: usize, act_dim: usize) -> usize {
+    pub(crate) fn policy_params(&self, obs_dim: usize, act_dim: usize) -> usize {
         let sizes: Vec<usize> = std::iter::once(obs_dim)
             .chain(self.mean_hidden().iter().copied())
             .chain(std::iter::once(act_dim))
@@ -94,7 +94,7 @@ impl PolicyConfig {
 
 /// Architecture and parameter locations; the parameters themselves are `Agent::params`.
 #[derive(Clone, Debug)]
-pub struct Agent {
+pub(crate) struct Agent {
     pub layout: ParamLayout,
     pub policy: Mlp,
     pub value: Mlp,
@@ -109,7 +109,7 @@ impl Agent {
     /// orthogonal weights with gain √2 on hidden layers, 0.01 on the policy head, 1 on the
     /// value head, zero biases, log-std at `cfg.log_std_init`. Both networks compute in
     /// `precision`.
-    pub fn new(
+    pub(crate) fn new(
         cfg: &PolicyConfig,
         precision: Precision,
         obs_dim: usize,
@@ -149,34 +149,33 @@ impl Agent {
         }
     }
 
-    pub fn obs_dim(&self) -> usize {
+    pub(crate) fn obs_dim(&self) -> usize {
         self.policy.n_in()
     }
-    pub fn act_dim(&self) -> usize {
+    pub(crate) fn act_dim(&self) -> usize {
         self.policy.n_out()
     }
     /// The log-std vector `[act_dim]`.
-    pub fn log_std(&self) -> &[f64] {
+    pub(crate) fn log_std(&self) -> &[f64] {
         &self.params[self.log_std.clone()]
     }
     /// The range of the policy's parameters (mean network and log-std, contiguous).
-    pub fn policy_range(&self) -> Range<usize> {
+    pub(crate) fn policy_range(&self) -> Range<usize> {
         self.policy.param_range().start..self.log_std.end
     }
 }
 
 /// Reusable buffers for acting: one workspace per network.
 #[derive(Default)]
-pub struct ActScratch {
+pub(crate) struct ActScratch {
     pub policy: MlpWorkspace,
     pub value: MlpWorkspace,
-    pub one: MlpScratch,
 }
 
 impl Agent {
     /// Policy means `[act_dim, B]` into `mean` (column-major) and values `[B]` into `values`,
     /// for normalised observations `obs` `[obs_dim, B]`.
-    pub fn act_batch(
+    pub(crate) fn act_batch(
         &self,
         obs: MatRef<'_, f64>,
         s: &mut ActScratch,
@@ -196,15 +195,10 @@ impl Agent {
     }
 
     /// Values `[B]` of normalised observations `[obs_dim, B]`.
-    pub fn values(&self, obs: MatRef<'_, f64>, s: &mut ActScratch, values: &mut [f64]) {
+    pub(crate) fn values(&self, obs: MatRef<'_, f64>, s: &mut ActScratch, values: &mut [f64]) {
         let v = self.value.forward(&self.params, obs, &mut s.value);
         for (j, out) in values.iter_mut().enumerate().take(v.ncols()) {
             *out = v[(0, j)];
         }
-    }
-
-    /// The deterministic action (the policy mean) for one normalised observation.
-    pub fn mean_action(&self, obs: &[f64], s: &mut ActScratch, out: &mut [f64]) {
-        self.policy.forward_one(&self.params, obs, out, &mut s.one);
     }
 }

@@ -32,7 +32,7 @@
 /// end. Unlike Brax's `compute_gae`, which zeroes the TD error of truncated steps, truncated steps
 /// keep their bootstrapped TD error here.
 #[allow(clippy::too_many_arguments)]
-pub fn gae(
+pub(crate) fn gae(
     rewards: &[f64],
     values: &[f64],
     next_values: &[f64],

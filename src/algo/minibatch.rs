@@ -8,7 +8,7 @@ use super::rollout::Rollout;
 /// [`Rollout`]. A gather fills the columns one network needs and empties the others; buffers are
 /// reused from one gather to the next.
 #[derive(Clone, Debug, Default)]
-pub struct Minibatch {
+pub(crate) struct Minibatch {
     len: usize,
     /// `[obs_dim, B]`: normalised observations.
     pub obs: Vec<f64>,
@@ -26,17 +26,13 @@ pub struct Minibatch {
 
 impl Minibatch {
     /// Samples in the minibatch.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.len
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
     }
 
     /// What the policy needs: observations, actions, log-probabilities and the advantages
     /// `adv` `[T·N]`; the value columns are left empty.
-    pub fn gather_policy(&mut self, r: &Rollout, idx: &[usize], adv: &[f64]) {
+    pub(crate) fn gather_policy(&mut self, r: &Rollout, idx: &[usize], adv: &[f64]) {
         self.gather_obs(r, idx);
         let ad = r.actions.len() / r.len();
         for &k in idx {
@@ -49,7 +45,7 @@ impl Minibatch {
 
     /// What the value network needs: observations, the targets `ret` `[T·N]` and the rollout's
     /// values; the policy's columns are left empty.
-    pub fn gather_value(&mut self, r: &Rollout, idx: &[usize], ret: &[f64]) {
+    pub(crate) fn gather_value(&mut self, r: &Rollout, idx: &[usize], ret: &[f64]) {
         self.gather_obs(r, idx);
         for &k in idx {
             self.ret.push(ret[k]);

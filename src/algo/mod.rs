@@ -1,24 +1,24 @@
 //! Learning: the actor-critic, rollouts, GAE, and the learners that turn a rollout into an
 //! update. The training loop knows only [`Learner`]; each algorithm is one variant.
 
-pub mod advantage;
-pub mod agent;
-pub mod gae;
-pub mod minibatch;
-pub mod nac;
-pub mod ppo;
-pub mod ppo_config;
-pub mod ppo_loss;
-pub mod rollout;
-pub mod value;
+pub(crate) mod advantage;
+pub(crate) mod agent;
+pub(crate) mod gae;
+pub(crate) mod minibatch;
+pub(crate) mod nac;
+pub(crate) mod ppo;
+pub(crate) mod ppo_config;
+pub(crate) mod ppo_loss;
+pub(crate) mod rollout;
+pub(crate) mod value;
 
 use crate::check::Invalid;
 use crate::checkpoint::{CheckpointError, Walk};
 use crate::metrics::Columns;
 use crate::nn::Precision;
 use agent::Agent;
-pub use nac::NacConfig;
-pub use ppo_config::PpoConfig;
+pub(crate) use nac::NacConfig;
+pub(crate) use ppo_config::PpoConfig;
 use rollout::Rollout;
 
 /// The pluggable update step of the one training loop. A learner owns its config section
@@ -99,7 +99,7 @@ pub(crate) struct Setup {
 
 /// What PPO's update computes. Fields that it does not compute are NaN.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct UpdateStats {
+pub(crate) struct UpdateStats {
     pub policy_loss: f64,
     pub value_loss: f64,
     pub entropy: f64,

@@ -35,7 +35,7 @@ use crate::metrics::{learner_columns, Columns};
 const LANE_HOLDS_ORDER: &str = "the value lane still holds the last epoch's order";
 
 /// PPO's state between updates: the optimiser and the minibatch shuffle stream.
-pub struct Ppo {
+pub(crate) struct Ppo {
     pub cfg: PpoConfig,
     pub adam: AdamState,
     pub shuffle: Rng,
@@ -129,7 +129,7 @@ impl Worker for ValueLane<'_> {
 impl Ppo {
     /// `threads` only decides whether the value network trains on a second thread; results do
     /// not depend on it.
-    pub fn new(cfg: &PpoConfig, n_params: usize, seed: u64, threads: usize) -> Ppo {
+    pub(crate) fn new(cfg: &PpoConfig, n_params: usize, seed: u64, threads: usize) -> Ppo {
         Ppo {
             cfg: cfg.clone(),
             adam: AdamState::new(n_params),
@@ -143,12 +143,12 @@ impl Ppo {
     }
 
     /// The same learner with `minibatch` samples per minibatch.
-    pub fn with_minibatch(self, minibatch: usize) -> Ppo {
+    pub(crate) fn with_minibatch(self, minibatch: usize) -> Ppo {
         Ppo { minibatch, ..self }
     }
 
     /// GAE on `rewards`, then [`Ppo::update`] at the annealed learning rate.
-    pub fn learn(
+    pub(crate) fn learn(
         &mut self,
         agent: &mut Agent,
         r: &Rollout,
@@ -189,7 +189,7 @@ impl Ppo {
 
     /// One update: `epochs` passes of shuffled minibatches over the rollout, at learning rate `lr`.
     /// `adv` and `ret` are the rollout's GAE advantages and λ-returns `[T·N]`.
-    pub fn update(
+    pub(crate) fn update(
         &mut self,
         agent: &mut Agent,
         r: &Rollout,

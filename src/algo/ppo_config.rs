@@ -9,7 +9,7 @@ use crate::nn::Precision;
 /// `[ppo]`: the learner's knobs, with CleanRL's MuJoCo defaults.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct PpoConfig {
+pub(crate) struct PpoConfig {
     /// Steps each env takes per update; the batch is `envs × steps_per_env`. Default 256 (2048 in all).
     pub steps_per_env: usize,
     /// Passes over the batch per update. Default 10.

@@ -5,40 +5,9 @@
 //! sample's input (so the `1/B` is already included): the caller backpropagates these through the
 //! policy (log-probability) and value networks, scaled by its loss coefficients.
 
-/// Diagnostics of one PPO minibatch update, as logged by CleanRL.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct PpoLossStats {
-    /// Clipped surrogate loss (to be minimised).
-    pub policy_loss: f64,
-    /// Value loss `0.5·mean(...)`, clipped or not.
-    pub value_loss: f64,
-    /// Mean policy entropy; filled by the caller (the Gaussian lives there).
-    pub entropy: f64,
-    /// k3 estimator of KL(old ‖ new): `mean((r − 1) − log r)` (CleanRL `approx_kl`).
-    pub approx_kl: f64,
-    /// k1 estimator `mean(−log r)` (CleanRL `old_approx_kl`).
-    pub approx_kl_k1: f64,
-    /// Fraction of samples with `|r − 1| > ε`.
-    pub clip_frac: f64,
-}
-
-impl PpoLossStats {
-    /// Collects the stats from a surrogate result, a value loss and the caller's entropy.
-    pub fn new(surrogate: &Surrogate, value_loss: f64, entropy: f64) -> Self {
-        PpoLossStats {
-            policy_loss: surrogate.loss,
-            value_loss,
-            entropy,
-            approx_kl: surrogate.approx_kl,
-            approx_kl_k1: surrogate.approx_kl_k1,
-            clip_frac: surrogate.clip_frac,
-        }
-    }
-}
-
 /// Result of [`clipped_surrogate`] (the gradient goes to the caller's slice).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Surrogate {
+pub(crate) struct Surrogate {
     /// `−mean(min(r·A, clip(r, 1−ε, 1+ε)·A))`.
     pub loss: f64,
     /// Fraction of samples with `|r − 1| > ε`.
@@ -58,7 +27,7 @@ pub struct Surrogate {
 ///   the minimum, and 0 where the clipped term is strictly smaller (its value is then constant in
 ///   `new_logp`). Note that a sample outside the clip range still gets a gradient when clipping
 ///   would be optimistic, e.g. `r > 1+ε` with `A < 0`.
-pub fn clipped_surrogate(
+pub(crate) fn clipped_surrogate(
     new_logp: &[f64],
     old_logp: &[f64],
     adv: &[f64],
@@ -100,7 +69,7 @@ pub fn clipped_surrogate(
 
 /// Unclipped value loss `0.5·mean((v − ret)²)` over `[B]` predictions `v` and targets `ret`;
 /// `grad_v` (`[B]`) receives `(v_i − ret_i)/B`.
-pub fn value_loss(v: &[f64], ret: &[f64], grad_v: &mut [f64]) -> f64 {
+pub(crate) fn value_loss(v: &[f64], ret: &[f64], grad_v: &mut [f64]) -> f64 {
     let b = v.len();
     assert!(b > 0, "value_loss: empty minibatch");
     assert_eq!(ret.len(), b, "value_loss: ret length");
@@ -122,7 +91,7 @@ pub fn value_loss(v: &[f64], ret: &[f64], grad_v: &mut [f64]) -> f64 {
 /// policy's 0.2). `grad_v` (`[B]`) receives `(v_i − ret_i)/B` where the unclipped square is the
 /// maximum (ties included: the two coincide inside the clip range) and 0 where the clipped square
 /// is strictly larger (the clipped prediction is then constant in `v`).
-pub fn clipped_value_loss(
+pub(crate) fn clipped_value_loss(
     v: &[f64],
     v_old: &[f64],
     ret: &[f64],

@@ -18,7 +18,7 @@ use crate::env::normalize::ObsNormalizer;
 
 /// One rollout's experience.
 #[derive(Clone, Debug, Default)]
-pub struct Rollout {
+pub(crate) struct Rollout {
     pub steps: usize,
     pub envs: usize,
     /// `[obs_dim, T·N]`: normalised observations the policy acted on.
@@ -54,20 +54,13 @@ pub struct Rollout {
 
 impl Rollout {
     /// Total samples `T·N`.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.steps * self.envs
-    }
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-    /// Observations as a matrix `[obs_dim, T·N]`.
-    pub fn obs_mat(&self, obs_dim: usize) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.obs, obs_dim, self.len())
     }
 }
 
 /// The acting side of training: per-env action streams and reusable buffers.
-pub struct Collector {
+pub(crate) struct Collector {
     /// One action stream per env, `(seed, Action, env)`.
     pub action_rngs: Vec<Rng>,
     scratch: ActScratch,
@@ -77,7 +70,7 @@ pub struct Collector {
 }
 
 impl Collector {
-    pub fn new(seed: u64, envs: usize) -> Collector {
+    pub(crate) fn new(seed: u64, envs: usize) -> Collector {
         Collector {
             action_rngs: (0..envs)
                 .map(|i| Rng::new(seed, Stream::Action, i as u64))
@@ -90,7 +83,7 @@ impl Collector {
     }
 
     /// Runs every env of `pool` for `steps` steps with the stochastic policy, filling `out`.
-    pub fn collect(
+    pub(crate) fn collect(
         &mut self,
         pool: &mut EnvPool<'_>,
         agent: &Agent,

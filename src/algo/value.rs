@@ -19,7 +19,7 @@ use super::rollout::Rollout;
 
 /// Which loss the value side minimises, times what.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ValueLoss {
+pub(crate) struct ValueLoss {
     /// `Some(ε)`: PPO2's clipped loss around the rollout's values; `None`: `0.5·mean((v − R)²)`.
     pub clip: Option<f64>,
     /// Coefficient of the loss (PPO's `vf_coef`).
@@ -28,7 +28,7 @@ pub struct ValueLoss {
 
 impl ValueLoss {
     /// PPO's value loss: clipped with the surrogate's ε when `clip_value`, times `vf_coef`.
-    pub fn of_ppo(c: &PpoConfig) -> ValueLoss {
+    pub(crate) fn of_ppo(c: &PpoConfig) -> ValueLoss {
         ValueLoss {
             clip: c.clip_value.then_some(c.clip),
             coef: c.vf_coef,
@@ -38,14 +38,14 @@ impl ValueLoss {
 
 /// What the value side reports per minibatch.
 #[derive(Clone, Copy, Debug, Default)]
-pub struct ValueOut {
+pub(crate) struct ValueOut {
     /// Squared norm of the minibatch gradient.
     pub sum_sq: f64,
     pub loss: f64,
 }
 
 /// The value network with ranges local to its own slice of the parameter vector.
-pub struct ValueSide<'a> {
+pub(crate) struct ValueSide<'a> {
     mlp: Mlp,
     params: &'a mut [f64],
     m: &'a mut [f64],
@@ -60,7 +60,7 @@ pub struct ValueSide<'a> {
 impl<'a> ValueSide<'a> {
     /// `mlp` must be laid out from 0 (its own layout); `params`, `m`, `v` are its parameters and
     /// Adam's moments for them.
-    pub fn new(mlp: Mlp, params: &'a mut [f64], m: &'a mut [f64], v: &'a mut [f64]) -> Self {
+    pub(crate) fn new(mlp: Mlp, params: &'a mut [f64], m: &'a mut [f64], v: &'a mut [f64]) -> Self {
         ValueSide {
             grads: vec![0.0; params.len()],
             mlp,
@@ -76,7 +76,7 @@ impl<'a> ValueSide<'a> {
 
     /// Gradient of `loss.coef · loss` over the minibatch `mb` (its observations, targets and,
     /// for the clipped loss, collection-time values).
-    pub fn gradient(&mut self, mb: &Minibatch, loss: ValueLoss) -> ValueOut {
+    pub(crate) fn gradient(&mut self, mb: &Minibatch, loss: ValueLoss) -> ValueOut {
         let (od, n) = (self.mlp.n_in(), mb.len());
         for v in [&mut self.pred, &mut self.d_v, &mut self.d_out] {
             v.resize(n, 0.0);
@@ -105,7 +105,7 @@ impl<'a> ValueSide<'a> {
 
     /// Scales the last gradient to at most `max_norm` given its (global) `norm`, then takes Adam
     /// step `t` at rate `lr`.
-    pub fn apply(&mut self, norm: f64, max_norm: f64, cfg: &AdamConfig, t: u64, lr: f64) {
+    pub(crate) fn apply(&mut self, norm: f64, max_norm: f64, cfg: &AdamConfig, t: u64, lr: f64) {
         adam::scale_to_norm(&mut self.grads, norm, max_norm);
         adam::step_part(cfg, t, self.params, &self.grads, self.m, self.v, lr);
     }
@@ -113,7 +113,7 @@ impl<'a> ValueSide<'a> {
 
 /// How [`fit`] runs.
 #[derive(Clone, Copy, Debug)]
-pub struct FitOptions {
+pub(crate) struct FitOptions {
     pub loss: ValueLoss,
     pub epochs: usize,
     /// Samples per minibatch (must divide the batch).
@@ -126,7 +126,7 @@ pub struct FitOptions {
 
 /// The value network on its own: `epochs` passes of minibatches shuffled by `shuffle`, one Adam
 /// step each (numbered from `*t + 1`; `*t` is advanced). Returns the mean minibatch loss.
-pub fn fit(
+pub(crate) fn fit(
     value: &mut ValueSide<'_>,
     r: &Rollout,
     ret: &[f64],

@@ -15,7 +15,7 @@ use crate::env::{EnvPool, EnvSpec};
 
 /// Learning throughput with the default config (`configs/ppo.toml`).
 #[derive(Clone, Debug, Serialize)]
-pub struct LearningReport {
+pub(crate) struct LearningReport {
     /// Batched policy+value forward on `envs` observations, samples per second (acting).
     pub act_samples_per_s: f64,
     /// Seconds per PPO update of one default batch (2048 samples × 10 epochs).
@@ -43,7 +43,7 @@ fn temp_run_dir() -> std::path::PathBuf {
 
 /// Measures learning speed with `threads` threads for about `budget`; `pool_rate` is the pool's
 /// env steps/s at the same thread count, for the ratio.
-pub fn run(
+pub(super) fn run(
     spec: &EnvSpec,
     threads: usize,
     budget: Duration,

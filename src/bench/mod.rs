@@ -14,8 +14,7 @@ mod learning;
 mod nac;
 mod sim;
 
-pub use learning::LearningReport;
-pub use nac::{bench_update, UpdateTiming};
+pub(crate) use learning::LearningReport;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -29,7 +28,7 @@ use sim::{action_table, env_rate, policy_pool_rate, pool_rate, raw_rate, reset_r
 
 /// What to measure and for how long.
 #[derive(Clone, Debug)]
-pub struct BenchOptions {
+pub(crate) struct BenchOptions {
     /// Total wall-clock budget, split over the measurements.
     pub seconds: f64,
     /// Largest thread count measured (rates are reported for 1..=threads).
@@ -46,7 +45,7 @@ pub struct BenchOptions {
 
 /// One row of the thread-scaling table.
 #[derive(Clone, Debug, Serialize)]
-pub struct ThreadRow {
+pub(crate) struct ThreadRow {
     pub threads: usize,
     /// Worker threads the pool really used (clamped to the number of envs).
     pub pool_threads: usize,
@@ -60,7 +59,7 @@ pub struct ThreadRow {
 
 /// The whole report, as printed and as `--json`.
 #[derive(Clone, Debug, Serialize)]
-pub struct BenchReport {
+pub(crate) struct BenchReport {
     pub mujoco_version: String,
     pub integrator: String,
     pub timestep: f64,
@@ -84,7 +83,7 @@ pub struct BenchReport {
 
 /// The pool stepped by a checkpoint's policy, measured alternately with random controls.
 #[derive(Clone, Debug, Serialize)]
-pub struct PolicyPool {
+pub(crate) struct PolicyPool {
     pub checkpoint: PathBuf,
     pub threads: usize,
     /// Env steps per second under the policy's mean actions, timing `EnvPool::step` only
@@ -133,7 +132,7 @@ fn reset_cost_us(model: &Model, spec: &EnvSpec, seed: u64, dur: Duration) -> f64
 }
 
 /// Runs every measurement. `progress` hears the name of each one as it starts.
-pub fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::Result<BenchReport> {
+pub(crate) fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::Result<BenchReport> {
     let model = load_model(&o.spec)?;
     let policy = match &o.policy {
         Some(path) => Some((path, checked_policy(path, &model, &o.spec)?)),

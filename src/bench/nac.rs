@@ -14,7 +14,7 @@ use crate::mujoco::Model;
 
 /// One NAC update timed on a real batch.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
-pub struct UpdateTiming {
+pub(crate) struct UpdateTiming {
     /// Env steps in the batch (`envs × steps_per_env`).
     pub batch: usize,
     /// Seconds to collect the batch (simulation and acting), on the plan's threads.
@@ -25,7 +25,7 @@ pub struct UpdateTiming {
 
 impl UpdateTiming {
     /// Update time over simulation time (the bar: ≤ 0.5).
-    pub fn ratio(&self) -> f64 {
+    pub(crate) fn ratio(&self) -> f64 {
         self.update_seconds / self.sim_seconds
     }
 }
@@ -34,7 +34,11 @@ impl UpdateTiming {
 /// observation normaliser), then runs `reps` NAC updates on it, each from the same learner and
 /// policy state, and reports the median. `plan` must have `algo = "nac"`, e.g. from
 /// [`crate::config::NAC_CONFIG`].
-pub fn bench_update(plan: &Plan, model: &Model, reps: usize) -> anyhow::Result<UpdateTiming> {
+pub(crate) fn bench_update(
+    plan: &Plan,
+    model: &Model,
+    reps: usize,
+) -> anyhow::Result<UpdateTiming> {
     let AlgoConfig::Nac(cfg) = &plan.config.algo else {
         anyhow::bail!("bench_update needs a config with algo = \"nac\"");
     };

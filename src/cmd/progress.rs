@@ -25,12 +25,12 @@ fn rate(per_sec: f64) -> String {
     }
 }
 
-pub struct ProgressReporter {
+pub(super) struct ProgressReporter {
     bar: ProgressBar,
 }
 
 impl ProgressReporter {
-    pub fn new(plan: &Plan, start_steps: u64) -> ProgressReporter {
+    pub(super) fn new(plan: &Plan, start_steps: u64) -> ProgressReporter {
         let total = plan.updates * plan.batch as u64;
         let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
         let template = if no_color() {
@@ -50,7 +50,7 @@ impl ProgressReporter {
         ProgressReporter { bar }
     }
 
-    pub fn finish(&self) {
+    pub(super) fn finish(&self) {
         self.bar.finish_and_clear();
     }
 }

@@ -70,7 +70,7 @@ pub enum GlArg {
 }
 
 /// `--gl`, else `MUJOCO_GL` (`egl` or `osmesa`; other values are for windowed renderers).
-pub fn gl_backend(arg: Option<GlArg>) -> Result<Option<GlBackend>, UsageError> {
+pub(super) fn gl_backend(arg: Option<GlArg>) -> Result<Option<GlBackend>, UsageError> {
     if let Some(g) = arg {
         return Ok(Some(match g {
             GlArg::Egl => GlBackend::Egl,
@@ -127,7 +127,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
 }
 
 /// The summary `walker render` prints.
-pub fn print_report(r: &RenderReport) {
+pub(super) fn print_report(r: &RenderReport) {
     let t = &r.timing;
     println!(
         "wrote {}: {} frames of {}×{} at {} fps ({:.2} s of video), rendered with {}",
@@ -170,7 +170,12 @@ fn trim(x: f64) -> String {
 }
 
 /// `walker eval --video DIR`: checkpoint `c`'s first evaluation episode as `DIR/<run>-<name>.mp4`.
-pub fn eval_video(c: &Path, dir: &Path, seed: u64, stochastic: bool) -> anyhow::Result<PathBuf> {
+pub(super) fn eval_video(
+    c: &Path,
+    dir: &Path,
+    seed: u64,
+    stochastic: bool,
+) -> anyhow::Result<PathBuf> {
     let run = c
         .parent()
         .filter(|p| p.file_name().is_some_and(|n| n == "checkpoints"))

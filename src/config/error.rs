@@ -5,7 +5,7 @@ use crate::check::Invalid;
 
 /// A config that cannot be used: which file, which line, which key, why, and what to do.
 #[derive(Debug, thiserror::Error)]
-pub struct ConfigError {
+pub(crate) struct ConfigError {
     pub file: String,
     pub line: Option<usize>,
     /// The key path, e.g. `nac.cg.iters`.

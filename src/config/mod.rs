@@ -9,7 +9,7 @@
 //! section, deserialized straight into the types it uses and registered once in
 //! [`learners!`](self) below.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use serde::ser::SerializeStruct;
 use serde::{Deserialize, Serialize};
@@ -20,21 +20,21 @@ use crate::env::{EnvConfig, EnvSpec};
 use crate::mujoco::Model;
 use crate::nn::Precision;
 
-pub mod error;
+pub(crate) mod error;
 
-pub use crate::algo::agent::{PolicyConfig, PolicyKind};
+pub(crate) use crate::algo::agent::PolicyConfig;
 use crate::check::{at_least_one, Invalid};
-pub use error::ConfigError;
+pub(crate) use error::ConfigError;
 use error::{line_of, locate_section};
 
 /// The built-in default config: the same text as `configs/ppo.toml`.
-pub const DEFAULT_CONFIG: &str = include_str!("../../configs/ppo.toml");
+pub(crate) const DEFAULT_CONFIG: &str = include_str!("../../configs/ppo.toml");
 /// How the built-in config is named in messages.
-pub const DEFAULT_CONFIG_NAME: &str = "<built-in configs/ppo.toml>";
+pub(crate) const DEFAULT_CONFIG_NAME: &str = "<built-in configs/ppo.toml>";
 /// The NAC-CG config for the MLP policy: the same text as `configs/nac.toml`.
-pub const NAC_CONFIG: &str = include_str!("../../configs/nac.toml");
+pub(crate) const NAC_CONFIG: &str = include_str!("../../configs/nac.toml");
 /// How [`NAC_CONFIG`] is named in messages.
-pub const NAC_CONFIG_NAME: &str = "<built-in configs/nac.toml>";
+pub(crate) const NAC_CONFIG_NAME: &str = "<built-in configs/nac.toml>";
 
 /// Registers the learners: one line each, `Variant(section): ConfigType`, the first the
 /// default. It generates the `algo` key's enum, [`AlgoConfig`] holding the selected section,
@@ -45,7 +45,7 @@ macro_rules! learners {
         /// Which learner updates the policy: the `algo` key.
         #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
         #[serde(rename_all = "lowercase")]
-        pub enum Algo {
+        pub(crate) enum Algo {
             #[default]
             $first,
             $($v,)*
@@ -53,14 +53,14 @@ macro_rules! learners {
 
         /// The selected learner's section.
         #[derive(Clone, Debug, PartialEq)]
-        pub enum AlgoConfig {
+        pub(crate) enum AlgoConfig {
             $first($first_ty),
             $($v($ty),)*
         }
 
         impl AlgoConfig {
             /// The learner's name as written in `algo` (and in checkpoints).
-            pub fn name(&self) -> &'static str {
+            pub(crate) fn name(&self) -> &'static str {
                 match self {
                     AlgoConfig::$first(_) => stringify!($first_key),
                     $(AlgoConfig::$v(_) => stringify!($key),)*
@@ -68,7 +68,7 @@ macro_rules! learners {
             }
 
             /// The `algo` key of this section.
-            pub fn algo(&self) -> Algo {
+            pub(crate) fn algo(&self) -> Algo {
                 match self {
                     AlgoConfig::$first(_) => Algo::$first,
                     $(AlgoConfig::$v(_) => Algo::$v,)*
@@ -166,7 +166,7 @@ learners! {
 
 /// A whole config: the shared sections and the selected learner's.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct Config {
+pub(crate) struct Config {
     /// The learner and its section (`algo` plus `[ppo]` or `[nac]`).
     pub algo: AlgoConfig,
     pub run: RunConfig,
@@ -190,7 +190,7 @@ impl Serialize for Config {
 /// `[run]`: how long, how wide, where to write.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct RunConfig {
+pub(crate) struct RunConfig {
     /// Run name; the run directory is `<out>/<name>`. Default "walker-ppo".
     pub name: String,
     /// Directory that holds run directories. Default "runs".
@@ -226,7 +226,7 @@ impl Default for RunConfig {
 
 /// Overrides from the command line, applied before the config is checked.
 #[derive(Clone, Debug, Default)]
-pub struct Overrides {
+pub(crate) struct Overrides {
     pub seed: Option<u64>,
     pub threads: Option<usize>,
     pub total_steps: Option<u64>,
@@ -237,27 +237,14 @@ pub struct Overrides {
 
 /// Config text and the name it goes by in messages (a path, or a built-in's name).
 #[derive(Clone, Debug)]
-pub struct Source {
+pub(crate) struct Source {
     pub text: String,
     pub name: String,
 }
 
 impl Source {
-    /// Reads a config file.
-    pub fn read(path: &Path) -> Result<Source, ConfigError> {
-        let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
-            file: name.clone(),
-            line: None,
-            key: None,
-            reason: format!("cannot read it: {e}"),
-            hint: None,
-        })?;
-        Ok(Source { text, name })
-    }
-
     /// The built-in default config (`configs/ppo.toml`).
-    pub fn default_config() -> Source {
+    pub(crate) fn default_config() -> Source {
         Source {
             text: DEFAULT_CONFIG.to_string(),
             name: DEFAULT_CONFIG_NAME.to_string(),
@@ -265,7 +252,7 @@ impl Source {
     }
 
     /// In-memory text named `name`.
-    pub fn text(text: &str, name: &str) -> Source {
+    pub(crate) fn text(text: &str, name: &str) -> Source {
         Source {
             text: text.to_string(),
             name: name.to_string(),
@@ -273,7 +260,7 @@ impl Source {
     }
 
     /// Parses the text.
-    pub fn parse(&self) -> Result<Config, ConfigError> {
+    pub(crate) fn parse(&self) -> Result<Config, ConfigError> {
         let file: ConfigFile = toml::from_str(&self.text).map_err(|e| ConfigError {
             file: self.name.clone(),
             line: e.span().map(|s| line_of(&self.text, s.start)),
@@ -291,7 +278,7 @@ impl Source {
 
 /// Where a planned run writes.
 #[derive(Clone, Debug)]
-pub enum RunHome {
+pub(crate) enum RunHome {
     /// A new directory: `<out>/<name>`, or `<name>-2`, `<name>-3`, … if that exists.
     Fresh,
     /// An existing run directory (resuming).
@@ -301,7 +288,7 @@ pub enum RunHome {
 /// The checked config plus everything derived from it. Built once by [`Config::plan`] and
 /// never changed afterwards; derived values live only here.
 #[derive(Clone, Debug)]
-pub struct Plan {
+pub(crate) struct Plan {
     /// The config as checked, with `[policy] precision` resolved and every `[env]` key written
     /// out (presets expanded).
     pub config: Config,
@@ -309,9 +296,6 @@ pub struct Plan {
     /// What the networks compute in.
     pub precision: Precision,
     pub threads: usize,
-    /// Observation and action sizes of the model.
-    pub obs_dim: usize,
-    pub act_dim: usize,
     /// Steps each env takes per update (the learner's `steps_per_env`).
     pub steps_per_env: usize,
     /// Env steps per update: `envs × steps_per_env`.
@@ -326,18 +310,18 @@ pub struct Plan {
 
 impl Config {
     /// The learner's name as written in `algo`.
-    pub fn algo_name(&self) -> &'static str {
+    pub(crate) fn algo_name(&self) -> &'static str {
         self.algo.name()
     }
 
     /// The config as TOML, every key of the selected learner written out, no other learner's
     /// section (the run directory's `config.toml`, and a checkpoint's `config`).
-    pub fn to_toml(&self) -> String {
+    pub(crate) fn to_toml(&self) -> String {
         toml::to_string(self).expect("a config always serialises")
     }
 
     /// The same config with the command line's overrides applied.
-    pub fn with(mut self, o: &Overrides) -> Config {
+    pub(crate) fn with(mut self, o: &Overrides) -> Config {
         let r = &mut self.run;
         if let Some(s) = o.seed {
             r.seed = s;
@@ -361,7 +345,7 @@ impl Config {
     }
 
     /// The task `[env]` describes, checked; `source` is the text the config came from.
-    pub fn env_spec(&self, source: &Source) -> Result<EnvSpec, ConfigError> {
+    pub(crate) fn env_spec(&self, source: &Source) -> Result<EnvSpec, ConfigError> {
         let env = EnvSpec::resolve(&self.env).map_err(|e| source.error(e))?;
         if let Some(m) = &env.model {
             if !m.is_file() {
@@ -375,7 +359,7 @@ impl Config {
     }
 
     /// Checks every value against the loaded `model` and derives the sizes.
-    pub fn plan(
+    pub(crate) fn plan(
         mut self,
         source: &Source,
         env: EnvSpec,
@@ -425,8 +409,6 @@ impl Config {
             env,
             precision,
             threads,
-            obs_dim,
-            act_dim,
             steps_per_env,
             batch,
             gamma: learner.gamma(),
@@ -461,7 +443,7 @@ impl Plan {
 ///
 /// Compatibility: checkpoints from before `[policy] precision` existed were trained in f64,
 /// so a missing precision reads as f64 here (where a user's config leaves it to the learner).
-pub fn embedded(bag: &TensorBag) -> anyhow::Result<(Config, Source)> {
+pub(crate) fn embedded(bag: &TensorBag) -> anyhow::Result<(Config, Source)> {
     let text = bag.meta_str("config")?;
     let source = Source::text(text, &format!("{} (embedded config)", bag.origin.display()));
     let mut config = source.parse()?;
@@ -471,7 +453,11 @@ pub fn embedded(bag: &TensorBag) -> anyhow::Result<(Config, Source)> {
 
 /// Loads the model `config`'s `[env]` names (once: its errors are the user's to see) and
 /// plans the run. `source` is the text `config` was parsed from, for messages.
-pub fn prepare(config: Config, source: &Source, home: RunHome) -> anyhow::Result<(Plan, Model)> {
+pub(crate) fn prepare(
+    config: Config,
+    source: &Source,
+    home: RunHome,
+) -> anyhow::Result<(Plan, Model)> {
     let env = config.env_spec(source)?;
     let model = crate::env::load_model(&env)?;
     let plan = config.plan(source, env, &model, home)?;

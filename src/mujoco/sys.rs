@@ -4,6 +4,7 @@
     non_camel_case_types,
     non_snake_case,
     dead_code,
+    unreachable_pub,
     unused_imports,
     unsafe_op_in_unsafe_fn,
     clippy::all,

@@ -5,7 +5,7 @@
 ///
 /// `lr` is the base rate; [`step`] takes the rate to use explicitly so that callers can anneal.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct AdamConfig {
+pub(crate) struct AdamConfig {
     /// Base learning rate.
     pub lr: f64,
     /// Decay of the first-moment average.
@@ -24,7 +24,7 @@ impl Default for AdamConfig {
 
 impl AdamConfig {
     /// `lr` with the default `beta1 = 0.9`, `beta2 = 0.999`, `eps = 1e-5`.
-    pub fn new(lr: f64) -> Self {
+    pub(crate) fn new(lr: f64) -> Self {
         AdamConfig {
             lr,
             beta1: 0.9,
@@ -36,7 +36,7 @@ impl AdamConfig {
 
 /// Adam's moving averages and step count, plain vectors so that checkpoints can store them.
 #[derive(Clone, Debug, PartialEq)]
-pub struct AdamState {
+pub(crate) struct AdamState {
     /// First-moment average, one per parameter.
     pub m: Vec<f64>,
     /// Second-moment average, one per parameter.
@@ -47,7 +47,7 @@ pub struct AdamState {
 
 impl AdamState {
     /// Zero moments for `n` parameters, `t = 0`.
-    pub fn new(n: usize) -> Self {
+    pub(crate) fn new(n: usize) -> Self {
         AdamState {
             m: vec![0.0; n],
             v: vec![0.0; n],
@@ -64,14 +64,21 @@ impl AdamState {
 /// v = beta2 v + (1 - beta2) g²
 /// p -= lr / (1 - beta1^t) * m / (sqrt(v) / sqrt(1 - beta2^t) + eps)
 /// ```
-pub fn step(cfg: &AdamConfig, state: &mut AdamState, params: &mut [f64], grads: &[f64], lr: f64) {
+#[cfg(test)]
+pub(crate) fn step(
+    cfg: &AdamConfig,
+    state: &mut AdamState,
+    params: &mut [f64],
+    grads: &[f64],
+    lr: f64,
+) {
     state.t += 1;
     step_part(cfg, state.t, params, grads, &mut state.m, &mut state.v, lr);
 }
 
 /// The element-wise part of [`step`] for one slice of the parameters and their moments, with
 /// the step count `t` already incremented: lets two threads update disjoint parts of one vector.
-pub fn step_part(
+pub(crate) fn step_part(
     cfg: &AdamConfig,
     t: u64,
     params: &mut [f64],
@@ -133,14 +140,15 @@ impl faer::traits::pulp::WithSimd for AdamStep<'_> {
 /// Scales `grads` so that its Euclidean norm is at most `max_norm`, as
 /// `torch.nn.utils.clip_grad_norm_` (factor `max_norm / (norm + 1e-6)` when that is < 1).
 /// Returns the norm before clipping. With `max_norm <= 0`, infinite or NaN, nothing is clipped.
-pub fn clip_grad_norm(grads: &mut [f64], max_norm: f64) -> f64 {
+#[cfg(test)]
+pub(crate) fn clip_grad_norm(grads: &mut [f64], max_norm: f64) -> f64 {
     let norm = sum_of_squares(grads).sqrt();
     scale_to_norm(grads, norm, max_norm);
     norm
 }
 
 /// The scaling step of [`clip_grad_norm`] given the global norm, for gradients kept in parts.
-pub fn scale_to_norm(grads: &mut [f64], norm: f64, max_norm: f64) {
+pub(crate) fn scale_to_norm(grads: &mut [f64], norm: f64, max_norm: f64) {
     if max_norm > 0.0 && max_norm.is_finite() {
         let coef = max_norm / (norm + 1e-6);
         if coef < 1.0 {
@@ -218,7 +226,7 @@ mod tests {
 
 /// Σ g², accumulated in 8 interleaved partial sums (element i goes to sum i mod 8, the sums are
 /// added pairwise at the end): a fixed order, so deterministic, and one the compiler vectorises.
-pub fn sum_of_squares(g: &[f64]) -> f64 {
+pub(crate) fn sum_of_squares(g: &[f64]) -> f64 {
     let mut acc = [0.0f64; 8];
     let chunks = g.chunks_exact(8);
     let rest = chunks.remainder();

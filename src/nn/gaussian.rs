@@ -13,7 +13,7 @@ use crate::rng::Rng;
 const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
 
 /// `log N(action; mean, diag(exp(log_std))²)` for one sample (all slices `[A]`).
-pub fn log_prob_one(mean: &[f64], log_std: &[f64], action: &[f64]) -> f64 {
+pub(crate) fn log_prob_one(mean: &[f64], log_std: &[f64], action: &[f64]) -> f64 {
     assert!(mean.len() == log_std.len() && action.len() == log_std.len());
     let mut s = 0.0;
     for ((&m, &ls), &a) in mean.iter().zip(log_std).zip(action) {
@@ -41,14 +41,19 @@ fn check_shapes(mean: MatRef<'_, f64>, log_std: &[f64], actions: MatRef<'_, f64>
 
 /// Per-sample log-probabilities `[B]` of `actions` `[A, B]` under `mean` `[A, B]` and `log_std`
 /// `[A]`; element `j` equals [`log_prob_one`] on column `j`.
-pub fn log_prob(mean: MatRef<'_, f64>, log_std: &[f64], actions: MatRef<'_, f64>) -> Vec<f64> {
+#[cfg(test)]
+pub(crate) fn log_prob(
+    mean: MatRef<'_, f64>,
+    log_std: &[f64],
+    actions: MatRef<'_, f64>,
+) -> Vec<f64> {
     let mut out = vec![0.0; mean.ncols()];
     log_prob_into(mean, log_std, actions, &mut out);
     out
 }
 
 /// [`log_prob`] into a caller's buffer `out` `[B]`.
-pub fn log_prob_into(
+pub(crate) fn log_prob_into(
     mean: MatRef<'_, f64>,
     log_std: &[f64],
     actions: MatRef<'_, f64>,
@@ -68,7 +73,7 @@ pub fn log_prob_into(
 /// Chains per-sample upstream weights `d_logp[j] = dL/dlogp_j` `[B]` through [`log_prob`]:
 /// ADDS `dL/dmean` into `d_mean` `[A, B]` and `dL/dlog_std` into `d_log_std` `[A]`, using
 /// `dlogp/dmean = (a - μ)/σ²` and `dlogp/dlog_std = ((a - μ)/σ)² - 1`.
-pub fn log_prob_grad(
+pub(crate) fn log_prob_grad(
     mean: MatRef<'_, f64>,
     log_std: &[f64],
     actions: MatRef<'_, f64>,
@@ -108,13 +113,13 @@ pub fn log_prob_grad(
 }
 
 /// Entropy of the Gaussian (the same for every state): `Σ_i (log_std_i + ½ ln(2πe))`.
-pub fn entropy(log_std: &[f64]) -> f64 {
+pub(crate) fn entropy(log_std: &[f64]) -> f64 {
     log_std.iter().map(|ls| ls + HALF_LN_2PI + 0.5).sum()
 }
 
 /// ADDS `d_entropy * d(entropy)/d(log_std)` (which is `d_entropy` for every element) into
 /// `d_log_std` `[A]`.
-pub fn entropy_grad(log_std: &[f64], d_entropy: f64, d_log_std: &mut [f64]) {
+pub(crate) fn entropy_grad(log_std: &[f64], d_entropy: f64, d_log_std: &mut [f64]) {
     assert_eq!(
         d_log_std.len(),
         log_std.len(),
@@ -125,7 +130,12 @@ pub fn entropy_grad(log_std: &[f64], d_entropy: f64, d_log_std: &mut [f64]) {
 
 /// Exact `KL(N(μ, σ²) ‖ N(μ', σ'²))` for one sample:
 /// `Σ_i ln(σ'_i/σ_i) + (σ_i² + (μ_i − μ'_i)²) / (2σ'_i²) − ½`.
-pub fn kl_one(mean_old: &[f64], log_std_old: &[f64], mean_new: &[f64], log_std_new: &[f64]) -> f64 {
+pub(crate) fn kl_one(
+    mean_old: &[f64],
+    log_std_old: &[f64],
+    mean_new: &[f64],
+    log_std_new: &[f64],
+) -> f64 {
     let n = log_std_old.len();
     assert!(mean_old.len() == n && mean_new.len() == n && log_std_new.len() == n);
     let mut s = 0.0;
@@ -142,7 +152,8 @@ pub fn kl_one(mean_old: &[f64], log_std_old: &[f64], mean_new: &[f64], log_std_n
 
 /// Per-sample [`kl_one`] `[B]` from the old policy (`mean_old` `[A, B]`, `log_std_old` `[A]`) to
 /// the new one.
-pub fn kl(
+#[cfg(test)]
+pub(crate) fn kl(
     mean_old: MatRef<'_, f64>,
     log_std_old: &[f64],
     mean_new: MatRef<'_, f64>,
@@ -167,7 +178,7 @@ pub fn kl(
 
 /// Draws one unclipped action `out = mean + exp(log_std) ⊙ z`, `z ~ N(0, I)` drawn from `rng` in
 /// order of the action index (all slices `[A]`).
-pub fn sample(mean: &[f64], log_std: &[f64], rng: &mut Rng, out: &mut [f64]) {
+pub(crate) fn sample(mean: &[f64], log_std: &[f64], rng: &mut Rng, out: &mut [f64]) {
     assert!(mean.len() == log_std.len() && out.len() == log_std.len());
     for ((o, &m), &ls) in out.iter_mut().zip(mean).zip(log_std) {
         *o = m + ls.exp() * rng.normal();

@@ -58,7 +58,8 @@ pub(super) fn gemm<T: Real>(a: &[T], x: &[T], y: &mut [T], m: usize, kdim: usize
 /// Whether [`gemm`] accumulates with fused multiply-adds: true on CPUs with AVX2 and FMA
 /// (x86-64-v3). Results differ in the last bits between machines where this differs, never
 /// between the batched and single-sample paths.
-pub fn kernels_use_fma() -> bool {
+#[cfg(test)]
+pub(crate) fn kernels_use_fma() -> bool {
     #[cfg(target_arch = "x86_64")]
     if faer::traits::pulp::x86::V3::try_new().is_some() {
         return true;
@@ -224,7 +225,7 @@ pub(super) fn simd<Op: faer::traits::pulp::WithSimd>(op: Op) -> Op::Output {
 /// became 6× slower; new threads inherit the state. Call this after faer calls that are
 /// followed by baseline-compiled Rust or C code (MuJoCo, libm); the network code already does
 /// so around its own kernels and faer calls.
-pub fn clear_upper_simd_state() {
+pub(crate) fn clear_upper_simd_state() {
     #[cfg(target_arch = "x86_64")]
     if let Some(v3) = faer::traits::pulp::x86::V3::try_new() {
         v3.avx._mm256_zeroupper();

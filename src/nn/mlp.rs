@@ -42,7 +42,7 @@ use crate::rng::Rng;
 /// `activation = "tanh" | "relu"`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum Activation {
+pub(crate) enum Activation {
     /// `tanh(x)`.
     Tanh,
     /// `max(x, 0)`, with derivative 0 at 0 (as PyTorch).
@@ -52,7 +52,7 @@ pub enum Activation {
 impl Activation {
     /// The activation of `x` (NaN stays NaN). `tanh` is walker's own, not libm's.
     #[inline(always)]
-    pub fn apply<T: Real>(self, x: T) -> T {
+    pub(crate) fn apply<T: Real>(self, x: T) -> T {
         match self {
             Activation::Tanh => x.tanh(),
             Activation::Relu => {
@@ -67,7 +67,7 @@ impl Activation {
 
     /// The derivative at the pre-activation, written through the output `y = apply(x)`.
     #[inline(always)]
-    pub fn deriv_from_output<T: Real>(self, y: T) -> T {
+    pub(crate) fn deriv_from_output<T: Real>(self, y: T) -> T {
         match self {
             Activation::Tanh => T::ONE - y * y,
             Activation::Relu => {
@@ -120,7 +120,7 @@ struct Layer {
 
 /// A multilayer perceptron: architecture plus the location of its parameters.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Mlp {
+pub(crate) struct Mlp {
     sizes: Vec<usize>,
     act: Activation,
     precision: Precision,
@@ -154,7 +154,7 @@ impl<T: Real> Passes<T> {
 /// parameters. Buffers are resized on demand and keep their capacity, so reuse at a fixed
 /// batch size does not allocate.
 #[derive(Clone, Debug, Default)]
-pub struct MlpWorkspace {
+pub(crate) struct MlpWorkspace {
     batch: usize,
     /// Layer sizes and precision of the network of the last forward pass.
     sizes: Vec<usize>,
@@ -171,20 +171,16 @@ pub struct MlpWorkspace {
 
 impl MlpWorkspace {
     /// An empty workspace; the first forward sizes it.
-    pub fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self::default()
-    }
-
-    /// Batch size of the last forward pass.
-    pub fn batch(&self) -> usize {
-        self.batch
     }
 }
 
 /// Scratch for [`Mlp::forward_one`]: vectors of the widest layer, resized on demand, and for
 /// `f32` networks the rounded parameters.
 #[derive(Clone, Debug, Default)]
-pub struct MlpScratch {
+#[cfg(test)]
+pub(crate) struct MlpScratch {
     a: Vec<f64>,
     b: Vec<f64>,
     a32: Vec<f32>,
@@ -194,9 +190,11 @@ pub struct MlpScratch {
     w32: Vec<f32>,
 }
 
+#[cfg(test)]
 impl MlpScratch {
     /// Empty scratch; the first call sizes it.
-    pub fn new() -> Self {
+    #[cfg(test)]
+    pub(crate) fn new() -> Self {
         Self::default()
     }
 }
@@ -247,7 +245,12 @@ impl Mlp {
     /// Registers segments `{prefix}.l{i}.weight` (`[out, in]`) and `{prefix}.l{i}.bias`
     /// (`[out]`) for each layer in `layout`, e.g. `sizes = [17, 64, 64, 6]` gives three layers.
     /// The network computes in `f64`; see [`with_precision`](Self::with_precision).
-    pub fn new(prefix: &str, sizes: &[usize], act: Activation, layout: &mut ParamLayout) -> Mlp {
+    pub(crate) fn new(
+        prefix: &str,
+        sizes: &[usize],
+        act: Activation,
+        layout: &mut ParamLayout,
+    ) -> Mlp {
         assert!(
             sizes.len() >= 2,
             "Mlp needs at least input and output sizes"
@@ -274,14 +277,14 @@ impl Mlp {
     }
 
     /// The same network computing in `precision`.
-    pub fn with_precision(mut self, precision: Precision) -> Mlp {
+    pub(crate) fn with_precision(mut self, precision: Precision) -> Mlp {
         self.precision = precision;
         self
     }
 
     /// The same network (sizes, activation, precision) with its parameters starting at index 0:
     /// for working on the network's own slice of the flat vector.
-    pub fn standalone(&self) -> Mlp {
+    pub(crate) fn standalone(&self) -> Mlp {
         let base = self.range.start;
         Mlp {
             layers: self
@@ -299,32 +302,33 @@ impl Mlp {
     }
 
     /// Layer widths, input first.
-    pub fn sizes(&self) -> &[usize] {
+    pub(crate) fn sizes(&self) -> &[usize] {
         &self.sizes
     }
 
     /// Input width `n_0`.
-    pub fn n_in(&self) -> usize {
+    pub(crate) fn n_in(&self) -> usize {
         self.sizes[0]
     }
 
     /// Output width `n_L`.
-    pub fn n_out(&self) -> usize {
+    pub(crate) fn n_out(&self) -> usize {
         *self.sizes.last().unwrap()
     }
 
     /// Hidden activation.
-    pub fn activation(&self) -> Activation {
+    pub(crate) fn activation(&self) -> Activation {
         self.act
     }
 
     /// The floating-point type the passes compute in.
-    pub fn precision(&self) -> Precision {
+    #[cfg(test)]
+    pub(crate) fn precision(&self) -> Precision {
         self.precision
     }
 
     /// The contiguous range of the flat vector holding all of this network's parameters.
-    pub fn param_range(&self) -> Range<usize> {
+    pub(crate) fn param_range(&self) -> Range<usize> {
         self.range.clone()
     }
 
@@ -342,7 +346,7 @@ impl Mlp {
     /// `[max(out, in), min(out, in)]` (drawn column-major), with the columns of `Q` multiplied
     /// by `sign(diag(R))`, transposed when `out < in`. `hidden_gain` is used for every layer but
     /// the last, `out_gain` for the last. Biases are set to zero. Layers draw in order.
-    pub fn init_orthogonal(
+    pub(crate) fn init_orthogonal(
         &self,
         params: &mut [f64],
         rng: &mut Rng,
@@ -367,7 +371,7 @@ impl Mlp {
     /// Batched forward pass; returns the output `[n_out, B]` (a view into `ws`) and saves
     /// every activation in `ws` for [`backward`](Self::backward) and [`jvp`](Self::jvp).
     /// `x` is `[n_in, B]` with any strides.
-    pub fn forward<'w>(
+    pub(crate) fn forward<'w>(
         &self,
         params: &[f64],
         x: MatRef<'_, f64>,
@@ -419,7 +423,8 @@ impl Mlp {
     /// Single-sample forward: `x` is `[n_in]`, `out` is `[n_out]`. Bit-identical to the
     /// corresponding column of [`forward`](Self::forward) (same rounding of the inputs, same
     /// kernel, same summation order).
-    pub fn forward_one(
+    #[cfg(test)]
+    pub(crate) fn forward_one(
         &self,
         params: &[f64],
         x: &[f64],
@@ -447,6 +452,7 @@ impl Mlp {
         }
     }
 
+    #[cfg(test)]
     fn forward_one_in<T: Real>(
         &self,
         w: &[T],
@@ -486,7 +492,7 @@ impl Mlp {
     /// Reverse mode: ADDS `dL/dparams` into `grads` (same length as `params`) given
     /// `d_out = dL/d(output)` `[n_out, B]`, for the batch of the last [`forward`](Self::forward)
     /// on `ws` (which must have used the same `params`).
-    pub fn backward(
+    pub(crate) fn backward(
         &self,
         params: &[f64],
         ws: &mut MlpWorkspace,
@@ -498,7 +504,8 @@ impl Mlp {
 
     /// As [`backward`](Self::backward), and also OVERWRITES `d_x` (`[n_in, B]`) with
     /// `dL/d(input)`.
-    pub fn backward_with_input(
+    #[cfg(test)]
+    pub(crate) fn backward_with_input(
         &self,
         params: &[f64],
         ws: &mut MlpWorkspace,
@@ -615,7 +622,7 @@ impl Mlp {
     /// the output with respect to the parameters along `dparams` (same length as `params`), for
     /// the batch of the last [`forward`](Self::forward) on `ws`:
     /// `ȧ_l = dW_l h_{l-1} + W_l ḣ_{l-1} + db_l`, `ḣ_l = act'(a_l) ⊙ ȧ_l`, `ḣ_0 = 0`.
-    pub fn jvp(
+    pub(crate) fn jvp(
         &self,
         params: &[f64],
         dparams: &[f64],
@@ -720,7 +727,7 @@ fn orthogonal_into(w: &mut [f64], rows: usize, cols: usize, gain: f64, rng: &mut
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::kernels_use_fma;
+    use crate::nn::kernel::kernels_use_fma;
     use crate::rng::Stream;
 
     fn random_vec(rng: &mut Rng, n: usize, scale: f64) -> Vec<f64> {

@@ -13,15 +13,15 @@
 //! * [`gaussian`]: the diagonal Gaussian policy head with a state-independent log-std.
 //! * [`adam`]: Adam with PyTorch's bias correction, and global-norm gradient clipping.
 
-pub mod adam;
-pub mod gaussian;
+pub(crate) mod adam;
+pub(crate) mod gaussian;
 mod kernel;
-pub mod mlp;
-pub mod params;
-pub mod real;
+pub(crate) mod mlp;
+pub(crate) mod params;
+pub(crate) mod real;
 
-pub use adam::{clip_grad_norm, AdamConfig, AdamState};
-pub use kernel::{clear_upper_simd_state, kernels_use_fma};
-pub use mlp::{Activation, Mlp, MlpScratch, MlpWorkspace};
-pub use params::{ParamLayout, Segment};
-pub use real::Precision;
+pub(crate) use adam::{AdamConfig, AdamState};
+pub(crate) use kernel::clear_upper_simd_state;
+pub(crate) use mlp::{Activation, Mlp, MlpWorkspace};
+pub(crate) use params::ParamLayout;
+pub(crate) use real::Precision;

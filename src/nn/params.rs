@@ -9,7 +9,7 @@ use std::ops::Range;
 
 /// One named, shaped block of the flat parameter vector.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Segment {
+pub(crate) struct Segment {
     /// Dotted name, e.g. `policy.l0.weight`.
     pub name: String,
     /// Logical shape, e.g. `[out, in]` for a weight stored column-major, `[out]` for a bias.
@@ -22,28 +22,28 @@ pub struct Segment {
 
 impl Segment {
     /// `offset..offset + len`.
-    pub fn range(&self) -> Range<usize> {
+    pub(crate) fn range(&self) -> Range<usize> {
         self.offset..self.offset + self.len
     }
 }
 
 /// An ordered list of [`Segment`]s that tile `0..len()` without gaps.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct ParamLayout {
+pub(crate) struct ParamLayout {
     segments: Vec<Segment>,
     len: usize,
 }
 
 impl ParamLayout {
     /// An empty layout.
-    pub fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self::default()
     }
 
     /// Appends a segment of the given shape and returns its range in the flat vector.
     ///
     /// Panics if `name` is already taken (checkpoints key tensors by name).
-    pub fn push(&mut self, name: impl Into<String>, shape: &[usize]) -> Range<usize> {
+    pub(crate) fn push(&mut self, name: impl Into<String>, shape: &[usize]) -> Range<usize> {
         let name = name.into();
         assert!(
             self.get(&name).is_none(),
@@ -62,32 +62,33 @@ impl ParamLayout {
     }
 
     /// Total number of parameters.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.len
     }
 
     /// Whether the layout holds no parameters.
-    pub fn is_empty(&self) -> bool {
+    #[cfg(test)]
+    pub(crate) fn is_empty(&self) -> bool {
         self.len == 0
     }
 
     /// The segment called `name`, if any.
-    pub fn get(&self, name: &str) -> Option<&Segment> {
+    pub(crate) fn get(&self, name: &str) -> Option<&Segment> {
         self.segments.iter().find(|s| s.name == name)
     }
 
     /// The segments in order of their offsets.
-    pub fn segments(&self) -> std::slice::Iter<'_, Segment> {
+    pub(crate) fn segments(&self) -> std::slice::Iter<'_, Segment> {
         self.segments.iter()
     }
 
     /// A zero vector of length [`len`](Self::len).
-    pub fn zeros(&self) -> Vec<f64> {
+    pub(crate) fn zeros(&self) -> Vec<f64> {
         vec![0.0; self.len]
     }
 
     /// The part of `params` that belongs to segment `name`.
-    pub fn slice<'a>(&self, name: &str, params: &'a [f64]) -> Option<&'a [f64]> {
+    pub(crate) fn slice<'a>(&self, name: &str, params: &'a [f64]) -> Option<&'a [f64]> {
         assert_eq!(params.len(), self.len, "ParamLayout::slice: wrong length");
         self.get(name).map(|s| &params[s.range()])
     }

@@ -17,7 +17,7 @@ use faer::traits::{ComplexField, Conjugate, RealField};
 /// `precision = "f32" | "f64"`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum Precision {
+pub(crate) enum Precision {
     /// Weights, activations and gradients in `f32`; results returned as `f64`.
     F32,
     /// `f64` throughout.
@@ -26,7 +26,7 @@ pub enum Precision {
 }
 
 /// What the kernels need of `f32` and `f64`.
-pub trait Real:
+pub(crate) trait Real:
     RealField
     + ComplexField
     + Conjugate<Canonical = Self>
@@ -104,7 +104,7 @@ impl Real for f32 {
 /// `tanh|x| = e / (e + 2)` with `e = expm1(2|x|) ≥ 0` (no cancellation), the sign copied back;
 /// `|x|` is clamped at 22, where the ratio already rounds to 1.
 #[inline(always)]
-pub fn tanh(x: f64) -> f64 {
+pub(crate) fn tanh(x: f64) -> f64 {
     let a = x.abs();
     let a = if a > 22.0 { 22.0 } else { a };
     let e = expm1_nonneg(2.0 * a);
@@ -151,7 +151,7 @@ fn expm1_nonneg(t: f64) -> f64 {
 /// 1 in `f32`) and `expm1(r)` to degree 8 (truncation below 1e-9 relative); within 2 ulp of the
 /// correctly rounded value.
 #[inline(always)]
-pub fn tanh_f32(x: f32) -> f32 {
+pub(crate) fn tanh_f32(x: f32) -> f32 {
     let a = x.abs();
     let a = if a > 9.5 { 9.5 } else { a };
     let e = expm1_nonneg_f32(2.0 * a);

@@ -16,7 +16,7 @@ use crate::nn::gaussian;
 use crate::rng::{Rng, Stream};
 
 /// An episode in progress.
-pub struct Episode<'m, 'p> {
+pub(crate) struct Episode<'m, 'p> {
     env: WalkerEnv<'m>,
     policy: &'p LoadedPolicy,
     rng: Rng,
@@ -36,7 +36,7 @@ pub struct Episode<'m, 'p> {
 
 impl<'m, 'p> Episode<'m, 'p> {
     /// Starts episode `episode` of `policy` on `model` with the checkpoint's env `spec`.
-    pub fn new(
+    pub(crate) fn new(
         model: &'m Model,
         spec: &EnvSpec,
         policy: &'p LoadedPolicy,
@@ -75,7 +75,7 @@ impl<'m, 'p> Episode<'m, 'p> {
     }
 
     /// Takes one env step, unless the episode has already ended.
-    pub fn step(&mut self) -> anyhow::Result<()> {
+    pub(crate) fn step(&mut self) -> anyhow::Result<()> {
         if self.end.is_some() {
             return Ok(());
         }
@@ -106,40 +106,32 @@ impl<'m, 'p> Episode<'m, 'p> {
     }
 
     /// How the episode ended, if it has.
-    pub fn end(&self) -> Option<Outcome> {
+    pub(crate) fn end(&self) -> Option<Outcome> {
         self.end
     }
     /// Env steps taken.
-    pub fn steps(&self) -> usize {
+    pub(crate) fn steps(&self) -> usize {
         self.steps
     }
     /// Sum of rewards so far.
-    pub fn episode_return(&self) -> f64 {
+    pub(crate) fn episode_return(&self) -> f64 {
         self.ret
     }
     /// Simulated seconds so far.
-    pub fn time(&self) -> f64 {
+    pub(crate) fn time(&self) -> f64 {
         self.steps as f64 * self.dt
     }
-    /// Forward speed over the last step, in m/s (the reward's progress term).
-    pub fn speed(&self) -> f64 {
-        self.speed
-    }
-    /// Seconds of simulated time per env step.
-    pub fn dt(&self) -> f64 {
-        self.dt
-    }
     /// The simulation, for the camera.
-    pub fn data(&self) -> &Data<'m> {
+    pub(crate) fn data(&self) -> &Data<'m> {
         self.env.data()
     }
     /// The simulation, for the renderer (which reads it through `mjData*`).
-    pub fn data_mut(&mut self) -> &mut Data<'m> {
+    pub(crate) fn data_mut(&mut self) -> &mut Data<'m> {
         self.env.data_mut()
     }
 
     /// The overlay's two columns: labels and values.
-    pub fn overlay(&self, label: &str, episode: Option<(usize, usize)>) -> (String, String) {
+    pub(crate) fn overlay(&self, label: &str, episode: Option<(usize, usize)>) -> (String, String) {
         let status = match self.end {
             Some(Outcome::Terminated) => " (fell)",
             Some(Outcome::Diverged) => " (diverged)",

@@ -12,10 +12,10 @@
 //! the number of env steps per frame (`dt` = 0.008 s for Walker2d); when the episode ends
 //! between two frames, one last frame shows its final state.
 
-pub mod encode;
+pub(crate) mod encode;
 mod episode;
-pub mod scene;
-pub mod tile;
+pub(crate) mod scene;
+pub(crate) mod tile;
 
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
@@ -25,14 +25,14 @@ use crate::error::UsageError;
 use crate::eval::{load_policy, LoadedPolicy};
 use crate::mujoco::{GlBackend, GlContext, Quality, Renderer};
 
-pub use encode::Format;
-pub use episode::Episode;
-pub use scene::CameraKind;
-pub use tile::Layout;
+pub(crate) use encode::Format;
+pub(crate) use episode::Episode;
+pub(crate) use scene::CameraKind;
+pub(crate) use tile::Layout;
 
 /// What to render.
 #[derive(Clone, Debug)]
-pub struct RenderJob {
+pub(crate) struct RenderJob {
     /// One tile per checkpoint, in order.
     pub checkpoints: Vec<PathBuf>,
     /// `.mp4`, `.gif`, or a directory for numbered PNGs.
@@ -58,8 +58,7 @@ pub struct RenderJob {
 
 /// One checkpoint's episodes as rendered.
 #[derive(Clone, Debug)]
-pub struct TileResult {
-    pub checkpoint: PathBuf,
+pub(crate) struct TileResult {
     pub label: String,
     pub returns: Vec<f64>,
     pub lengths: Vec<usize>,
@@ -67,7 +66,7 @@ pub struct TileResult {
 
 /// Seconds spent in each part of the frame loop.
 #[derive(Clone, Copy, Debug, Default)]
-pub struct Timing {
+pub(crate) struct Timing {
     /// GL context and MuJoCo render context creation.
     pub setup: f64,
     /// Physics and policy.
@@ -84,29 +83,27 @@ pub struct Timing {
 
 /// What a render produced.
 #[derive(Clone, Debug)]
-pub struct RenderReport {
+pub(crate) struct RenderReport {
     pub out: PathBuf,
-    pub format: Format,
     pub backend: GlBackend,
     pub width: usize,
     pub height: usize,
     pub fps: f64,
     pub frames: u64,
-    pub env_steps: u64,
     pub tiles: Vec<TileResult>,
     pub timing: Timing,
 }
 
 impl RenderReport {
     /// Frames rendered and encoded per second of wall time.
-    pub fn frames_per_second(&self) -> f64 {
+    pub(crate) fn frames_per_second(&self) -> f64 {
         self.frames as f64 / self.timing.wall.max(1e-9)
     }
 }
 
 /// How a checkpoint is named in its tile: `<run> <file stem> (<env steps>)`, or
 /// `<run> <env steps> steps` for a periodic `step-…` checkpoint.
-pub fn label(path: &Path, env_steps: u64) -> String {
+pub(crate) fn label(path: &Path, env_steps: u64) -> String {
     let stem = path
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
@@ -132,7 +129,7 @@ pub fn label(path: &Path, env_steps: u64) -> String {
 }
 
 /// Renders the job's episodes to its output.
-pub fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
+pub(crate) fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
     let format = Format::from_path(&job.out)?;
     if job.checkpoints.is_empty() {
         return Err(UsageError("give at least one checkpoint to render".into()).into());
@@ -192,18 +189,15 @@ pub fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
     };
 
     let steps_per_frame = 1.0 / (fps * dt);
-    let mut tiles: Vec<TileResult> = job
-        .checkpoints
+    let mut tiles: Vec<TileResult> = labels
         .iter()
-        .zip(&labels)
-        .map(|(c, l)| TileResult {
-            checkpoint: c.clone(),
+        .map(|l| TileResult {
             label: l.clone(),
             returns: Vec::new(),
             lengths: Vec::new(),
         })
         .collect();
-    let (mut frames, mut env_steps) = (0u64, 0u64);
+    let mut frames = 0u64;
     let t_wall = Instant::now();
     let (out, encode_seconds) = std::thread::scope(|s| -> anyhow::Result<(PathBuf, f64)> {
         let (frame_tx, frame_rx) = sync_channel::<Frame>(2);
@@ -256,7 +250,6 @@ pub fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
                 if shown < k && !emit(&mut eps, e, &mut timing)? {
                     return Ok(());
                 }
-                env_steps += k as u64;
                 for (t, ep) in tiles.iter_mut().zip(&eps) {
                     t.returns.push(ep.episode_return());
                     t.lengths.push(ep.steps());
@@ -277,13 +270,11 @@ pub fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
     timing.wall = t_wall.elapsed().as_secs_f64();
     Ok(RenderReport {
         out,
-        format,
         backend: gl.backend(),
         width: fw,
         height: fh,
         fps,
         frames,
-        env_steps,
         tiles,
         timing,
     })

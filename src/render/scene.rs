@@ -41,7 +41,7 @@ const EDITS: [(&str, &str, usize); 4] = [
 ];
 
 /// The built-in walker's MJCF with a checker floor, sky, light and body colours.
-pub fn dressed_builtin() -> String {
+pub(crate) fn dressed_builtin() -> String {
     let mut xml = BUILTIN_MODEL_XML.to_string();
     for (anchor, with, n) in EDITS {
         debug_assert_eq!(xml.matches(anchor).count(), n, "anchor {anchor}");
@@ -51,7 +51,7 @@ pub fn dressed_builtin() -> String {
 }
 
 /// The model to render an env spec with: the dressed built-in walker, or the spec's own file.
-pub fn render_model(spec: &EnvSpec) -> anyhow::Result<Model> {
+pub(crate) fn render_model(spec: &EnvSpec) -> anyhow::Result<Model> {
     Ok(match &spec.model {
         None => Model::from_xml_str(&dressed_builtin(), BUILTIN_MODEL_NAME)?,
         Some(_) => load_model(spec)?,
@@ -60,7 +60,7 @@ pub fn render_model(spec: &EnvSpec) -> anyhow::Result<Model> {
 
 /// Which camera the video uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum CameraKind {
+pub(crate) enum CameraKind {
     /// Follows the torso from the side, as Gymnasium's Walker2d default camera: distance 4,
     /// look-at height 1.15, elevation −20°.
     Track,
@@ -70,7 +70,7 @@ pub enum CameraKind {
 
 impl CameraKind {
     /// The view of `data` (the walker's first coordinate is the torso's x: rootx).
-    pub fn view(self, data: &Data<'_>) -> View {
+    pub(crate) fn view(self, data: &Data<'_>) -> View {
         match self {
             CameraKind::Track => View {
                 lookat: [data.qpos()[0], 0.0, 1.15],

@@ -7,7 +7,7 @@ use crate::mujoco::Rect;
 
 /// A grid of `cols` × `rows` tiles of `width` × `height` pixels each.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Layout {
+pub(crate) struct Layout {
     pub cols: usize,
     pub rows: usize,
     pub width: usize,
@@ -16,7 +16,7 @@ pub struct Layout {
 
 impl Layout {
     /// The grid for `n` tiles of `width` × `height`.
-    pub fn for_tiles(n: usize, width: usize, height: usize) -> Layout {
+    pub(crate) fn for_tiles(n: usize, width: usize, height: usize) -> Layout {
         let n = n.max(1);
         let cols = if n <= 3 {
             n
@@ -32,12 +32,12 @@ impl Layout {
     }
 
     /// The whole frame's size, `(width, height)`.
-    pub fn frame_size(&self) -> (usize, usize) {
+    pub(crate) fn frame_size(&self) -> (usize, usize) {
         (self.cols * self.width, self.rows * self.height)
     }
 
     /// Tile `i`'s rectangle, in GL's bottom-left convention (tile 0 is at the top left).
-    pub fn rect(&self, i: usize) -> Rect {
+    pub(crate) fn rect(&self, i: usize) -> Rect {
         let (col, row) = (i % self.cols, i / self.cols);
         Rect {
             left: col * self.width,

@@ -20,7 +20,9 @@
 //! Index 0 is always the constant, so `φ[1..]` is the "φ(x_0) without its constant" that eNAC
 //! takes as extra regressors.
 
-use faer::{MatMut, MatRef};
+#[cfg(test)]
+use faer::MatMut;
+use faer::MatRef;
 
 use super::{check_len, NacError};
 use crate::rng::{Rng, Stream};
@@ -28,7 +30,7 @@ use crate::rng::{Rng, Stream};
 /// Which state features follow `[1, x̄, τ, τ², τ³]` (`kind` in `[nac.basis]`, §10).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum BasisKind {
+pub(crate) enum BasisKind {
     /// Nothing more: `m = 1 + o (+ 3)`.
     Linear,
     /// All products `x̄_i x̄_j`, `i ≤ j`: `m = 1 + o (+ 3) + o(o+1)/2` (171 + 3 for `o = 17`).
@@ -41,7 +43,7 @@ pub enum BasisKind {
 /// RFF bandwidth `ν` (`rff_bandwidth`, §10): in a config, `"auto"` or a number.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(try_from = "BandwidthRepr", into = "BandwidthRepr")]
-pub enum Bandwidth {
+pub(crate) enum Bandwidth {
     /// A given `ν > 0`.
     Fixed(f64),
     /// Mean pairwise distance of a sample of normalised observations ([`auto_bandwidth`]).
@@ -81,7 +83,7 @@ impl From<Bandwidth> for BandwidthRepr {
 
 /// Settings of [`Basis::new`]; [`Default`] is the §10 proposal for Walker (`o = 17`).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BasisConfig {
+pub(crate) struct BasisConfig {
     /// Feature family (default `Rff`).
     pub kind: BasisKind,
     /// Observation length `o` (Walker: 17).
@@ -110,11 +112,11 @@ impl Default for BasisConfig {
 }
 
 /// At most this many sample rows enter [`auto_bandwidth`] in [`Basis::new`] (≈ 5·10⁵ pairs).
-pub const AUTO_BANDWIDTH_MAX_ROWS: usize = 1000;
+pub(crate) const AUTO_BANDWIDTH_MAX_ROWS: usize = 1000;
 
 /// A fixed state basis `φ(x̄, τ)` (see the module docs for the layout).
 #[derive(Clone, Debug, PartialEq)]
-pub struct Basis {
+pub(crate) struct Basis {
     kind: BasisKind,
     obs_dim: usize,
     time_features: bool,
@@ -130,7 +132,10 @@ impl Basis {
     /// Builds the basis. `sample` (`N × o`, normalised observations, `N ≥ 2`) is required when
     /// `kind = Rff` with `Bandwidth::Auto` and ignored otherwise; at most
     /// [`AUTO_BANDWIDTH_MAX_ROWS`] rows (evenly strided) are used.
-    pub fn new(cfg: &BasisConfig, sample: Option<MatRef<'_, f64>>) -> Result<Self, NacError> {
+    pub(crate) fn new(
+        cfg: &BasisConfig,
+        sample: Option<MatRef<'_, f64>>,
+    ) -> Result<Self, NacError> {
         let o = cfg.obs_dim;
         if cfg.kind != BasisKind::Rff {
             return Self::from_parts(cfg.kind, o, cfg.time_features, Vec::new(), Vec::new(), 1.0);
@@ -163,7 +168,7 @@ impl Basis {
 
     /// Rebuilds a basis from its parameters (checkpoint restore). `p`: row-major `k × o`,
     /// `c`: length `k`, `nu > 0` (for non-`Rff` kinds `p`, `c` must be empty; `nu` is ignored).
-    pub fn from_parts(
+    pub(crate) fn from_parts(
         kind: BasisKind,
         obs_dim: usize,
         time_features: bool,
@@ -201,22 +206,23 @@ impl Basis {
     }
 
     /// The feature family.
-    pub fn kind(&self) -> BasisKind {
+    #[cfg(test)]
+    pub(crate) fn kind(&self) -> BasisKind {
         self.kind
     }
 
     /// Observation length `o`.
-    pub fn obs_dim(&self) -> usize {
+    pub(crate) fn obs_dim(&self) -> usize {
         self.obs_dim
     }
 
     /// Whether `τ, τ², τ³` are included.
-    pub fn time_features(&self) -> bool {
+    pub(crate) fn time_features(&self) -> bool {
         self.time_features
     }
 
     /// Number of features `m`.
-    pub fn dim(&self) -> usize {
+    pub(crate) fn dim(&self) -> usize {
         let o = self.obs_dim;
         let base = 1 + o + if self.time_features { 3 } else { 0 };
         base + match self.kind {
@@ -227,17 +233,17 @@ impl Basis {
     }
 
     /// RFF projections `P`, row-major `k × o` (row `i` = `p_iᵀ`); empty unless `Rff`.
-    pub fn projections(&self) -> &[f64] {
+    pub(crate) fn projections(&self) -> &[f64] {
         &self.p
     }
 
     /// RFF phases `c`, length `k`; empty unless `Rff`.
-    pub fn phases(&self) -> &[f64] {
+    pub(crate) fn phases(&self) -> &[f64] {
         &self.c
     }
 
     /// RFF bandwidth `ν` (1.0 and unused unless `Rff`).
-    pub fn bandwidth(&self) -> f64 {
+    pub(crate) fn bandwidth(&self) -> f64 {
         self.nu
     }
 
@@ -246,7 +252,7 @@ impl Basis {
     ///
     /// # Panics
     /// If `x` or `out` has the wrong length.
-    pub fn eval(&self, x: &[f64], t_frac: f64, out: &mut [f64]) {
+    pub(crate) fn eval(&self, x: &[f64], t_frac: f64, out: &mut [f64]) {
         let o = self.obs_dim;
         assert_eq!(x.len(), o, "Basis::eval: observation length");
         assert_eq!(out.len(), self.dim(), "Basis::eval: output length");
@@ -284,7 +290,8 @@ impl Basis {
 
     /// Evaluates the rows of `xs` (`T × o`) with times `t_frac` (length `T`) into `out`
     /// (`T × m`).
-    pub fn eval_batch(
+    #[cfg(test)]
+    pub(crate) fn eval_batch(
         &self,
         xs: MatRef<'_, f64>,
         t_frac: &[f64],
@@ -314,7 +321,7 @@ impl Basis {
 /// (`N × o`), using at most `max_rows` rows taken at an even stride (rows `0, s, 2s, …`,
 /// `s = ⌈N / max_rows⌉`). Errors unless at least two rows are used and the mean is finite and
 /// positive.
-pub fn auto_bandwidth(sample: MatRef<'_, f64>, max_rows: usize) -> Result<f64, NacError> {
+pub(crate) fn auto_bandwidth(sample: MatRef<'_, f64>, max_rows: usize) -> Result<f64, NacError> {
     let n = sample.nrows();
     let stride = n.div_ceil(max_rows.max(2)).max(1);
     let rows: Vec<usize> = (0..n).step_by(stride).collect();

@@ -12,14 +12,18 @@
 //! matrix. They serve the linear policy and act as the reference solvers CG is tested against
 //! (§8 T10).
 
+#[cfg(test)]
 use faer::linalg::matmul::matmul;
+#[cfg(test)]
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 
-use super::{check_len, dot, lstsq_qr, solve_spd, NacError};
+use super::dot;
+#[cfg(test)]
+use super::{check_len, lstsq_qr, solve_spd, NacError};
 
 /// Outcome of [`conjugate_gradient`].
 #[derive(Clone, Debug, PartialEq)]
-pub struct CgResult {
+pub(crate) struct CgResult {
     /// The approximate solution `x ≈ (F + ρI)⁻¹ ĝ`, length `n`.
     pub x: Vec<f64>,
     /// Number of Fisher-vector products evaluated (completed CG iterations).
@@ -43,7 +47,7 @@ pub struct CgResult {
 /// positive and finite (a broken FVP, or `F` singular with `ρ = 0` and `g` outside its range)
 /// the iteration stops and returns the current iterate; `residual` then shows how far it is from
 /// converged.
-pub fn conjugate_gradient(
+pub(crate) fn conjugate_gradient(
     mut fvp: impl FnMut(&[f64], &mut [f64]),
     g: &[f64],
     damping: f64,
@@ -101,7 +105,8 @@ pub fn conjugate_gradient(
 /// The vanilla gradient estimate `ĝ = (1/N) Ψᵀ Â` (§5.1 step 3).
 ///
 /// `psi`: scores `N × n` (row `t` = `ψ_tᵀ`); `adv`: advantages, length `N`. Returns length `n`.
-pub fn compatible_gradient(psi: MatRef<'_, f64>, adv: &[f64]) -> Result<Vec<f64>, NacError> {
+#[cfg(test)]
+pub(crate) fn compatible_gradient(psi: MatRef<'_, f64>, adv: &[f64]) -> Result<Vec<f64>, NacError> {
     let (big_n, n) = (psi.nrows(), psi.ncols());
     check_len("advantages", big_n, adv.len())?;
     if big_n == 0 {
@@ -125,7 +130,8 @@ pub fn compatible_gradient(psi: MatRef<'_, f64>, adv: &[f64]) -> Result<Vec<f64>
 ///
 /// `psi`: `N × n` with `N > 0`; `v` and `out`: length `n`. Panics on mismatched lengths (it is
 /// meant to be wrapped in the closure handed to [`conjugate_gradient`]).
-pub fn sampled_fisher_product(psi: MatRef<'_, f64>, v: &[f64], out: &mut [f64]) {
+#[cfg(test)]
+pub(crate) fn sampled_fisher_product(psi: MatRef<'_, f64>, v: &[f64], out: &mut [f64]) {
     let (big_n, n) = (psi.nrows(), psi.ncols());
     assert_eq!(v.len(), n, "sampled_fisher_product: v has the wrong length");
     assert_eq!(
@@ -153,7 +159,8 @@ pub fn sampled_fisher_product(psi: MatRef<'_, f64>, v: &[f64], out: &mut [f64]) 
 }
 
 /// The sampled Fisher `F̂ = (1/N) ΨᵀΨ` as a dense `n × n` matrix (`psi`: `N × n`, `N > 0`).
-pub fn sampled_fisher(psi: MatRef<'_, f64>) -> Mat<f64> {
+#[cfg(test)]
+pub(crate) fn sampled_fisher(psi: MatRef<'_, f64>) -> Mat<f64> {
     let (big_n, n) = (psi.nrows(), psi.ncols());
     let mut f = Mat::zeros(n, n);
     matmul(
@@ -170,7 +177,8 @@ pub fn sampled_fisher(psi: MatRef<'_, f64>) -> Mat<f64> {
 /// Dense compatible solve `(F̂ + ρI) w = ĝ` with `F̂ = ΨᵀΨ/N`, `ĝ = ΨᵀÂ/N`, by faer Cholesky
 /// (§5.4 option (a')). `psi`: `N × n`; `adv`: length `N`; `damping`: `ρ ≥ 0`. Returns `w`
 /// (length `n`), or [`NacError::Singular`] if `F̂ + ρI` is not numerically positive definite.
-pub fn solve_normal_equations(
+#[cfg(test)]
+pub(crate) fn solve_normal_equations(
     psi: MatRef<'_, f64>,
     adv: &[f64],
     damping: f64,
@@ -185,7 +193,8 @@ pub fn solve_normal_equations(
 
 /// Undamped compatible least squares `w = argmin ‖Ψ w − Â‖²` by faer QR (§2: `w = (ΨᵀΨ)⁻¹ΨᵀÂ`).
 /// `psi`: `N × n` with `N ≥ n` and full column rank; `adv`: length `N`. Returns `w` (length `n`).
-pub fn solve_least_squares(psi: MatRef<'_, f64>, adv: &[f64]) -> Result<Vec<f64>, NacError> {
+#[cfg(test)]
+pub(crate) fn solve_least_squares(psi: MatRef<'_, f64>, adv: &[f64]) -> Result<Vec<f64>, NacError> {
     lstsq_qr(psi, adv, "compatible least squares Ψ")
 }
 

@@ -19,7 +19,7 @@ use crate::nn::Precision;
 /// Which estimator of the natural gradient `w = F⁻¹∇J`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum NacVariant {
+pub(crate) enum NacVariant {
     /// NAC-CG: GAE advantages, `(F + ρI) w = ĝ` by conjugate gradient (§5). For the MLP.
     #[default]
     Cg,
@@ -32,7 +32,7 @@ pub enum NacVariant {
 /// How the actor step length is chosen.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum StepRuleKind {
+pub(crate) enum StepRuleKind {
     /// `α = sqrt(2·kl_target / wᵀFw)`.
     #[default]
     Kl,
@@ -43,7 +43,7 @@ pub enum StepRuleKind {
 /// The state-value critic that NAC-CG's advantages come from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum CriticKind {
+pub(crate) enum CriticKind {
     /// The value MLP of `[policy] value_hidden`, fitted to the λ-returns by minibatch Adam on
     /// the squared error (PPO's value code, without PPO's loss and gradient clipping).
     #[default]
@@ -55,7 +55,7 @@ pub enum CriticKind {
 /// When NAC-LSTD-Q moves the actor.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum LstdUpdate {
+pub(crate) enum LstdUpdate {
     /// After every batch.
     #[default]
     Batch,
@@ -66,7 +66,7 @@ pub enum LstdUpdate {
 /// `[nac]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct NacConfig {
+pub(crate) struct NacConfig {
     /// "cg" (default), "lstd" or "episodic".
     pub variant: NacVariant,
     /// Steps each env takes per update; the batch is `envs × steps_per_env`. Default 2048.
@@ -115,7 +115,7 @@ impl Default for NacConfig {
 /// `[nac.cg]`: NAC-CG (§5), also the critic and advantages of the other variants' reports.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct NacCgConfig {
+pub(crate) struct NacCgConfig {
     /// "analytic" (default) or "sampled".
     pub fisher: Fisher,
     /// CG iterations at most. Default 10.
@@ -163,7 +163,7 @@ impl Default for NacCgConfig {
 /// `[nac.lstdq]`: NAC-LSTD-Q(λ) (§3).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct NacLstdqConfig {
+pub(crate) struct NacLstdqConfig {
     /// Peters' trace decay λ_P, with no γ factor (Sutton's λ times γ). Default 0.94.
     pub trace_decay: f64,
     /// β: the statistics are multiplied by it after each actor update (0 forgets all). Default 0.
@@ -200,7 +200,7 @@ impl Default for NacLstdqConfig {
 /// `[nac.episodic]`: eNAC (§4).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct NacEpisodicConfig {
+pub(crate) struct NacEpisodicConfig {
     /// Complete episodes per actor update; at least one per regressor. Default 300.
     pub episodes: usize,
     /// Regress on φ(x₀) too (a state-dependent baseline; without the time features). Default false.
@@ -219,7 +219,7 @@ impl Default for NacEpisodicConfig {
 /// `[nac.basis]`: the state basis `φ(x̄, τ)` (§6).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct NacBasisConfig {
+pub(crate) struct NacBasisConfig {
     /// "linear", "quadratic" or "rff" (default).
     pub kind: BasisKind,
     /// Random Fourier features for kind = "rff". Default 256.
@@ -246,7 +246,7 @@ impl Default for NacBasisConfig {
 
 impl NacBasisConfig {
     /// Number of features `m` for observations of length `obs_dim`.
-    pub fn dim(&self, obs_dim: usize) -> usize {
+    pub(crate) fn dim(&self, obs_dim: usize) -> usize {
         let base = 1 + obs_dim + if self.time_features { 3 } else { 0 };
         base + match self.kind {
             BasisKind::Linear => 0,
@@ -257,7 +257,7 @@ impl NacBasisConfig {
 }
 
 /// The largest `d = n_θ + m` dense LSTD-Q is allowed (§3.8, §10): A is `d × d`.
-pub const MAX_LSTD_DIM: usize = 2000;
+pub(crate) const MAX_LSTD_DIM: usize = 2000;
 
 impl NacConfig {
     /// The step rule the `step_rule`, `kl_target` and `lr` keys describe.

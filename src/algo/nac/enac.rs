@@ -18,7 +18,7 @@ use super::{check_len, lstsq_qr, NacError};
 
 /// Solution of the eNAC regression.
 #[derive(Clone, Debug, PartialEq)]
-pub struct EnacSolution {
+pub(crate) struct EnacSolution {
     /// Natural-gradient estimate `w`, length `n`.
     pub w: Vec<f64>,
     /// Coefficient of the constant regressor: the estimate of `J` (with extra regressors, the
@@ -32,7 +32,8 @@ pub struct EnacSolution {
 
 /// `(Ψ_e, R_e) = (Σ_t γ^t ψ_t, Σ_t γ^t r_t)` for one episode. `psi`: `H × n` (row `t` = `ψ_tᵀ`),
 /// `rewards`: length `H`. Returns `Ψ_e` (length `n`) and `R_e`.
-pub fn episode_sums(
+#[cfg(test)]
+pub(crate) fn episode_sums(
     psi: MatRef<'_, f64>,
     rewards: &[f64],
     gamma: f64,
@@ -59,7 +60,7 @@ pub fn episode_sums(
 /// Errors: [`NacError::TooFewEpisodes`] if `M < n + 1 + k`; [`NacError::Singular`] if the
 /// regressors are numerically collinear (e.g. too few distinct rollouts, or a constant column in
 /// `extra`).
-pub fn enac_solve(
+pub(crate) fn enac_solve(
     psi_sums: MatRef<'_, f64>,
     returns: &[f64],
     extra: Option<MatRef<'_, f64>>,
@@ -104,7 +105,8 @@ pub fn enac_solve(
 /// Collects per-episode statistics for [`enac_solve`]: push episodes in a fixed order (per
 /// thread, then [`EnacBatch::merge`] in thread order) and solve once per update.
 #[derive(Clone, Debug, PartialEq)]
-pub struct EnacBatch {
+#[cfg(test)]
+pub(crate) struct EnacBatch {
     n: usize,
     k: usize,
     /// Row-major `M × n`.
@@ -114,9 +116,11 @@ pub struct EnacBatch {
     extra: Vec<f64>,
 }
 
+#[cfg(test)]
 impl EnacBatch {
     /// Empty batch for `n` policy parameters and `k` extra regressors per episode.
-    pub fn new(n: usize, k: usize) -> Self {
+    #[cfg(test)]
+    pub(crate) fn new(n: usize, k: usize) -> Self {
         EnacBatch {
             n,
             k,
@@ -127,13 +131,15 @@ impl EnacBatch {
     }
 
     /// Number of episodes `M`.
-    pub fn episodes(&self) -> usize {
+    #[cfg(test)]
+    pub(crate) fn episodes(&self) -> usize {
         self.returns.len()
     }
 
     /// Adds one finished episode: `psi` (`H × n`), `rewards` (`H`), `extra` (`k`, e.g. `φ(x_0)`
     /// without its constant), discount `gamma`.
-    pub fn push_episode(
+    #[cfg(test)]
+    pub(crate) fn push_episode(
         &mut self,
         psi: MatRef<'_, f64>,
         rewards: &[f64],
@@ -146,7 +152,13 @@ impl EnacBatch {
     }
 
     /// Adds precomputed sums `Ψ_e` (length `n`), `R_e`, and the extra regressors (length `k`).
-    pub fn push_sums(&mut self, psi_sum: &[f64], ret: f64, extra: &[f64]) -> Result<(), NacError> {
+    #[cfg(test)]
+    pub(crate) fn push_sums(
+        &mut self,
+        psi_sum: &[f64],
+        ret: f64,
+        extra: &[f64],
+    ) -> Result<(), NacError> {
         check_len("episode psi sum (n)", self.n, psi_sum.len())?;
         check_len("episode extra regressors (k)", self.k, extra.len())?;
         self.psi_sums.extend_from_slice(psi_sum);
@@ -156,7 +168,8 @@ impl EnacBatch {
     }
 
     /// Appends `other`'s episodes after `self`'s.
-    pub fn merge(&mut self, other: &EnacBatch) -> Result<(), NacError> {
+    #[cfg(test)]
+    pub(crate) fn merge(&mut self, other: &EnacBatch) -> Result<(), NacError> {
         check_len("merged eNAC n", self.n, other.n)?;
         check_len("merged eNAC k", self.k, other.k)?;
         self.psi_sums.extend_from_slice(&other.psi_sums);
@@ -165,15 +178,9 @@ impl EnacBatch {
         Ok(())
     }
 
-    /// Empties the batch (after an update).
-    pub fn clear(&mut self) {
-        self.psi_sums.clear();
-        self.returns.clear();
-        self.extra.clear();
-    }
-
     /// [`enac_solve`] on the collected episodes.
-    pub fn solve(&self) -> Result<EnacSolution, NacError> {
+    #[cfg(test)]
+    pub(crate) fn solve(&self) -> Result<EnacSolution, NacError> {
         let m = self.episodes();
         let psi = MatRef::from_row_major_slice(&self.psi_sums, m, self.n);
         let extra = (self.k > 0).then(|| MatRef::from_row_major_slice(&self.extra, m, self.k));

@@ -14,7 +14,7 @@ use crate::algo::rollout::Rollout;
 
 /// Finished episodes waiting for the next update, and each env's open one.
 #[derive(Clone, Debug, PartialEq)]
-pub struct EnacState {
+pub(crate) struct EnacState {
     pub n: usize,
     pub k: usize,
     /// Row-major `M × n`: `Ψ_e = Σ_t γ^t ψ_t`.
@@ -34,7 +34,7 @@ pub struct EnacState {
 }
 
 impl EnacState {
-    pub fn new(n: usize, k: usize, envs: usize) -> EnacState {
+    pub(crate) fn new(n: usize, k: usize, envs: usize) -> EnacState {
         EnacState {
             n,
             k,
@@ -50,13 +50,13 @@ impl EnacState {
     }
 
     /// Finished episodes collected.
-    pub fn episodes(&self) -> usize {
+    pub(crate) fn episodes(&self) -> usize {
         self.returns.len()
     }
 
     /// Adds a rollout: `psi` holds its scores in env-major order (`(envs·T) × n`), `rewards`
     /// `[T·N]`; `start(k, out)` writes the start features (length `k`) of sample `k`.
-    pub fn push_rollout(
+    pub(crate) fn push_rollout(
         &mut self,
         r: &Rollout,
         rewards: &[f64],
@@ -98,7 +98,7 @@ impl EnacState {
     }
 
     /// The regression on the collected episodes.
-    pub fn solve(&self) -> Result<EnacSolution, NacError> {
+    pub(crate) fn solve(&self) -> Result<EnacSolution, NacError> {
         let m = self.episodes();
         let psi = MatRef::from_row_major_slice(&self.psi_sums, m, self.n);
         let extra = (self.k > 0).then(|| MatRef::from_row_major_slice(&self.extra, m, self.k));
@@ -107,7 +107,7 @@ impl EnacState {
 
     /// After an actor update: the collected episodes are used up and the open ones belong to the
     /// old policy.
-    pub fn clear(&mut self) {
+    pub(crate) fn clear(&mut self) {
         self.psi_sums.clear();
         self.returns.clear();
         self.extra.clear();

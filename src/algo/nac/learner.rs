@@ -45,7 +45,7 @@ use crate::metrics::{learner_columns, Columns};
 
 /// NAC's state between updates.
 #[derive(Clone, Debug)]
-pub struct Nac {
+pub(crate) struct Nac {
     pub cfg: NacConfig,
     threads: usize,
     envs: usize,

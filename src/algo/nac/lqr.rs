@@ -18,26 +18,26 @@ use super::lstdq::{Segment, StepEnd, ValueSegment};
 use crate::rng::Rng;
 
 /// `log N(u; μ, σ²)` with `σ = exp(s)`.
-pub fn gaussian_log_density(u: f64, mu: f64, s: f64) -> f64 {
+pub(crate) fn gaussian_log_density(u: f64, mu: f64, s: f64) -> f64 {
     let z = (u - mu) * (-s).exp();
     -0.5 * z * z - s - 0.5 * (std::f64::consts::TAU).ln()
 }
 
 /// Score of `N(μ, σ²)` in `(μ, s = log σ)`: `[(u−μ)/σ², (u−μ)²/σ² − 1]` (§1, §8 T1).
-pub fn gaussian_score(u: f64, mu: f64, s: f64) -> [f64; 2] {
+pub(crate) fn gaussian_score(u: f64, mu: f64, s: f64) -> [f64; 2] {
     let inv_var = (-2.0 * s).exp();
     let e = u - mu;
     [e * inv_var, e * e * inv_var - 1.0]
 }
 
 /// Diagonal of the Fisher information of `N(μ, σ²)` in `(μ, s)`: `[1/σ², 2]`.
-pub fn gaussian_fisher(s: f64) -> [f64; 2] {
+pub(crate) fn gaussian_fisher(s: f64) -> [f64; 2] {
     [(-2.0 * s).exp(), 2.0]
 }
 
 /// `KL(N(μ, σ²) ‖ N(μ', σ'²)) = log(σ'/σ) + (σ² + (μ−μ')²)/(2σ'²) − ½` with `σ = e^s`,
 /// `σ' = e^{s'}` (§1).
-pub fn gaussian_kl(mu: f64, s: f64, mu2: f64, s2: f64) -> f64 {
+pub(crate) fn gaussian_kl(mu: f64, s: f64, mu2: f64, s2: f64) -> f64 {
     let var = (2.0 * s).exp();
     let var2 = (2.0 * s2).exp();
     (s2 - s) + (var + (mu - mu2).powi(2)) / (2.0 * var2) - 0.5
@@ -45,14 +45,14 @@ pub fn gaussian_kl(mu: f64, s: f64, mu2: f64, s2: f64) -> f64 {
 
 /// Score of the linear-Gaussian policy `u ~ N(kx, σ²)` in `θ = (k, s)`:
 /// `ψ = [(u − kx) x / σ², (u − kx)²/σ² − 1]`.
-pub fn linear_gaussian_score(x: f64, u: f64, k: f64, s: f64) -> [f64; 2] {
+pub(crate) fn linear_gaussian_score(x: f64, u: f64, k: f64, s: f64) -> [f64; 2] {
     let [dmu, ds] = gaussian_score(u, k * x, s);
     [dmu * x, ds]
 }
 
 /// The scalar LQR of §8 T5 (fields as in the module docs).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ScalarLqr {
+pub(crate) struct ScalarLqr {
     /// Open-loop gain `a`.
     pub a: f64,
     /// Control gain `b`.
@@ -69,7 +69,7 @@ pub struct ScalarLqr {
 
 impl ScalarLqr {
     /// The T5 system: `a = b = q = R = 1`, `γ = 0.9`, `σ_w = 0`.
-    pub fn t5() -> Self {
+    pub(crate) fn t5() -> Self {
         ScalarLqr {
             a: 1.0,
             b: 1.0,
@@ -81,7 +81,7 @@ impl ScalarLqr {
     }
 
     /// The T12 system: as [`ScalarLqr::t5`] with `a = 0.9` (open-loop stable).
-    pub fn t12() -> Self {
+    pub(crate) fn t12() -> Self {
         ScalarLqr {
             a: 0.9,
             ..Self::t5()
@@ -89,17 +89,17 @@ impl ScalarLqr {
     }
 
     /// Closed-loop gain `c = a + b k`.
-    pub fn closed_loop(&self, k: f64) -> f64 {
+    pub(crate) fn closed_loop(&self, k: f64) -> f64 {
         self.a + self.b * k
     }
 
     /// `γ c² < 1`: the discounted cost is finite.
-    pub fn is_stable(&self, k: f64) -> bool {
+    pub(crate) fn is_stable(&self, k: f64) -> bool {
         self.gamma * self.closed_loop(k).powi(2) < 1.0
     }
 
     /// `P(k) = (q + R k²) / (1 − γ c²)` (∞ if unstable).
-    pub fn p(&self, k: f64) -> f64 {
+    pub(crate) fn p(&self, k: f64) -> f64 {
         if !self.is_stable(k) {
             return f64::INFINITY;
         }
@@ -107,7 +107,7 @@ impl ScalarLqr {
     }
 
     /// `C(k, σ) = [σ²(R + γ b² P) + γ P σ_w²] / (1 − γ)`.
-    pub fn c(&self, k: f64, sigma: f64) -> f64 {
+    pub(crate) fn c(&self, k: f64, sigma: f64) -> f64 {
         let p = self.p(k);
         (sigma * sigma * (self.r + self.gamma * self.b * self.b * p)
             + self.gamma * p * self.sigma_w * self.sigma_w)
@@ -115,17 +115,17 @@ impl ScalarLqr {
     }
 
     /// `V(x) = −P x² − C`.
-    pub fn value(&self, x: f64, k: f64, sigma: f64) -> f64 {
+    pub(crate) fn value(&self, x: f64, k: f64, sigma: f64) -> f64 {
         -self.p(k) * x * x - self.c(k, sigma)
     }
 
     /// `J = E[V(x_0)] = −P m₀ − C` with `m₀ = E[x₀²]`.
-    pub fn j(&self, k: f64, sigma: f64, m0: f64) -> f64 {
+    pub(crate) fn j(&self, k: f64, sigma: f64, m0: f64) -> f64 {
         -self.p(k) * m0 - self.c(k, sigma)
     }
 
     /// `(α₁, α₂) = (−2(R k + γ b c P), −(R + γ b² P))`.
-    pub fn advantage_coeffs(&self, k: f64) -> (f64, f64) {
+    pub(crate) fn advantage_coeffs(&self, k: f64) -> (f64, f64) {
         let p = self.p(k);
         (
             -2.0 * (self.r * k + self.gamma * self.b * self.closed_loop(k) * p),
@@ -134,27 +134,27 @@ impl ScalarLqr {
     }
 
     /// `A(x, u) = α₁ (u − kx) x + α₂ ((u − kx)² − σ²)`.
-    pub fn advantage(&self, x: f64, u: f64, k: f64, sigma: f64) -> f64 {
+    pub(crate) fn advantage(&self, x: f64, u: f64, k: f64, sigma: f64) -> f64 {
         let (a1, a2) = self.advantage_coeffs(k);
         let e = u - k * x;
         a1 * e * x + a2 * (e * e - sigma * sigma)
     }
 
     /// The natural gradient `w = F⁻¹∇J = (α₁σ², α₂σ²)` in `θ = (k, s)`.
-    pub fn natural_gradient(&self, k: f64, sigma: f64) -> [f64; 2] {
+    pub(crate) fn natural_gradient(&self, k: f64, sigma: f64) -> [f64; 2] {
         let (a1, a2) = self.advantage_coeffs(k);
         [a1 * sigma * sigma, a2 * sigma * sigma]
     }
 
     /// Discounted state second moment `M = (m₀ + γ(b²σ² + σ_w²)/(1−γ)) / (1 − γc²)`.
-    pub fn state_weight(&self, k: f64, sigma: f64, m0: f64) -> f64 {
+    pub(crate) fn state_weight(&self, k: f64, sigma: f64, m0: f64) -> f64 {
         let g = self.gamma;
         (m0 + g * (self.b * self.b * sigma * sigma + self.sigma_w * self.sigma_w) / (1.0 - g))
             / (1.0 - g * self.closed_loop(k).powi(2))
     }
 
     /// Vanilla gradient `∇J = (−2M(Rk + γbcP), −2σ²(R + γb²P)/(1 − γ))` in `(k, s)`.
-    pub fn vanilla_gradient(&self, k: f64, sigma: f64, m0: f64) -> [f64; 2] {
+    pub(crate) fn vanilla_gradient(&self, k: f64, sigma: f64, m0: f64) -> [f64; 2] {
         let p = self.p(k);
         let m = self.state_weight(k, sigma, m0);
         [
@@ -164,7 +164,7 @@ impl ScalarLqr {
     }
 
     /// Diagonal of the unnormalised discounted Fisher `F = diag(M/σ², 2/(1−γ))`.
-    pub fn fisher(&self, k: f64, sigma: f64, m0: f64) -> [f64; 2] {
+    pub(crate) fn fisher(&self, k: f64, sigma: f64, m0: f64) -> [f64; 2] {
         [
             self.state_weight(k, sigma, m0) / (sigma * sigma),
             2.0 / (1.0 - self.gamma),
@@ -173,7 +173,7 @@ impl ScalarLqr {
 
     /// The optimal gain `k*` (σ-independent), by policy iteration from the dead-beat gain
     /// `k = −a/b`: `k ← −γ a b P(k) / (R + γ b² P(k))`.
-    pub fn optimal_k(&self) -> f64 {
+    pub(crate) fn optimal_k(&self) -> f64 {
         let mut k = -self.a / self.b;
         for _ in 0..200 {
             let p = self.p(k);
@@ -188,18 +188,25 @@ impl ScalarLqr {
     }
 
     /// `P* = P(k*)`.
-    pub fn optimal_p(&self) -> f64 {
+    pub(crate) fn optimal_p(&self) -> f64 {
         self.p(self.optimal_k())
     }
 
     /// `r(x, u) = −(q x² + R u²)`.
-    pub fn reward(&self, x: f64, u: f64) -> f64 {
+    pub(crate) fn reward(&self, x: f64, u: f64) -> f64 {
         -(self.q * x * x + self.r * u * u)
     }
 
     /// Samples one episode of `horizon` steps from `x0` under `u ~ N(kx, σ²)`, `σ = e^s`,
     /// drawing the action noise then (if `σ_w > 0`) the process noise from `rng` at each step.
-    pub fn rollout(&self, k: f64, s: f64, x0: f64, horizon: usize, rng: &mut Rng) -> LqrEpisode {
+    pub(crate) fn rollout(
+        &self,
+        k: f64,
+        s: f64,
+        x0: f64,
+        horizon: usize,
+        rng: &mut Rng,
+    ) -> LqrEpisode {
         let sigma = s.exp();
         let mut x = Vec::with_capacity(horizon + 1);
         let mut u = Vec::with_capacity(horizon);
@@ -222,7 +229,7 @@ impl ScalarLqr {
 
 /// One sampled LQR episode: `x` has `H + 1` states, `u` and `r` have `H` entries.
 #[derive(Clone, Debug, PartialEq)]
-pub struct LqrEpisode {
+pub(crate) struct LqrEpisode {
     /// Policy gain used.
     pub k: f64,
     /// Policy log-std used.
@@ -238,7 +245,7 @@ pub struct LqrEpisode {
 /// LSTD inputs built from an [`LqrEpisode`] with the exact basis `φ(x) = [x², 1]` and the scores
 /// `ψ = linear_gaussian_score`; borrow them with [`LqrRows::segment`].
 #[derive(Clone, Debug)]
-pub struct LqrRows {
+pub(crate) struct LqrRows {
     /// `H × 2`: `[x_t², 1]`.
     pub phi: Mat<f64>,
     /// `H × 2`: `ψ(x_t, u_t)`.
@@ -254,7 +261,7 @@ pub struct LqrRows {
 impl LqrEpisode {
     /// The episode as LSTD rows whose last row ends with `last` (`Truncated` = bootstrap at the
     /// cut, the correct choice for a horizon limit; `Terminal` = the §8 T6 negative control).
-    pub fn rows(&self, last: StepEnd) -> LqrRows {
+    pub(crate) fn rows(&self, last: StepEnd) -> LqrRows {
         let h = self.u.len();
         let mut ends = vec![StepEnd::Continue; h];
         if let Some(e) = ends.last_mut() {
@@ -284,7 +291,7 @@ impl LqrEpisode {
 
 impl LqrRows {
     /// The rows as an LSTD-Q segment starting an episode.
-    pub fn segment(&self) -> Segment<'_> {
+    pub(crate) fn segment(&self) -> Segment<'_> {
         Segment {
             phi: self.phi.as_ref(),
             psi: self.psi.as_ref(),
@@ -296,7 +303,7 @@ impl LqrRows {
     }
 
     /// The rows as an LSTD(λ) value segment starting an episode.
-    pub fn value_segment(&self) -> ValueSegment<'_> {
+    pub(crate) fn value_segment(&self) -> ValueSegment<'_> {
         ValueSegment {
             phi: self.phi.as_ref(),
             rewards: &self.rewards,

@@ -15,7 +15,7 @@ use super::NacError;
 
 /// What LSTD-Q(λ) carries between rollouts.
 #[derive(Clone, Debug)]
-pub struct LstdqState {
+pub(crate) struct LstdqState {
     /// `A`, `b` with `d = m + n_θ`, scaled by β after each actor update.
     pub acc: LstdQ,
     /// `[envs, d]`: each env's open eligibility trace.
@@ -26,7 +26,7 @@ pub struct LstdqState {
 }
 
 impl LstdqState {
-    pub fn new(m: usize, n: usize, envs: usize, angle: AngleTest) -> LstdqState {
+    pub(crate) fn new(m: usize, n: usize, envs: usize, angle: AngleTest) -> LstdqState {
         LstdqState {
             acc: LstdQ::new(m, n),
             traces: vec![0.0; envs * (m + n)],
@@ -38,7 +38,7 @@ impl LstdqState {
     /// Adds rows `t0..t1` of every env. `rows[e]` are env `e`'s features for the whole rollout
     /// (`T` rows), `psi` its scores in env-major order (`(envs·T) × n_θ`).
     #[allow(clippy::too_many_arguments)]
-    pub fn accumulate(
+    pub(crate) fn accumulate(
         &mut self,
         rows: &[EnvRows],
         psi: MatRef<'_, f64>,
@@ -81,7 +81,7 @@ impl LstdqState {
     }
 
     /// After an actor update: statistics and traces times β, a fresh angle test.
-    pub fn forget(&mut self, beta: f64) -> Result<(), NacError> {
+    pub(crate) fn forget(&mut self, beta: f64) -> Result<(), NacError> {
         self.acc.forget(beta)?;
         self.traces.iter_mut().for_each(|z| *z *= beta);
         self.angle.reset();
@@ -90,14 +90,14 @@ impl LstdqState {
     }
 
     /// Whether there is anything a checkpoint must keep (β = 0 after an update leaves nothing).
-    pub fn holds_data(&self) -> bool {
+    pub(crate) fn holds_data(&self) -> bool {
         self.acc.rows() > 0 || self.traces.iter().any(|&z| z != 0.0) || self.since_update > 0
     }
 }
 
 /// Accumulates the state-value LSTD(λ) of §6 (`critic = "lstd"`: `LstdQ` with no ψ block) over
 /// a whole rollout, in two fixed env groups, fresh traces at the rollout start.
-pub fn lstd_v(
+pub(crate) fn lstd_v(
     rows: &[EnvRows],
     m: usize,
     gamma: f64,
@@ -127,7 +127,7 @@ pub fn lstd_v(
 }
 
 /// Features of every env of a rollout, built in two fixed env groups.
-pub fn env_rows(
+pub(crate) fn env_rows(
     basis: &Basis,
     r: &crate::algo::rollout::Rollout,
     rewards: &[f64],

@@ -33,7 +33,7 @@ use super::{check_len, dot, NacError};
 
 /// How the transition `x_t → x_{t+1}` of one row ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum StepEnd {
+pub(crate) enum StepEnd {
     /// The episode continues; `next_phi` row `t` is `φ(x_{t+1})` (which the next row starts from).
     Continue,
     /// `x_{t+1}` is a true terminal state (the walker fell): `φ̃_t = 0`, then the trace resets.
@@ -46,7 +46,7 @@ pub enum StepEnd {
 impl StepEnd {
     /// Builds the flag from the separate `terminated` / `truncated` outputs of an environment
     /// step. `terminated` wins if both are set (a fall on the last allowed step is a fall).
-    pub fn from_flags(terminated: bool, truncated: bool) -> Self {
+    pub(crate) fn from_flags(terminated: bool, truncated: bool) -> Self {
         if terminated {
             StepEnd::Terminal
         } else if truncated {
@@ -65,7 +65,7 @@ impl StepEnd {
 /// of an episode should be passed as `Continue` with `next_phi = φ(x_{t+1})`, which is the same as
 /// bootstrapping.
 #[derive(Clone, Copy, Debug)]
-pub struct Segment<'a> {
+pub(crate) struct Segment<'a> {
     /// `T × m`: row `t` is `φ(x_t)`.
     pub phi: MatRef<'a, f64>,
     /// `T × n`: row `t` is `ψ(x_t, u_t) = ∇_θ log π(u_t | x_t)`, with the unclipped `u_t`.
@@ -88,7 +88,7 @@ const MAX_CHUNK_ENTRIES: usize = 1 << 21;
 /// Sufficient statistics of LSTD-Q(λ): `A` (`d × d`), `b` (`d`), the open trace `z` (`d`), with
 /// `d = m + n` ordered as `[v (m, state basis); w (n, compatible features)]`.
 #[derive(Clone, Debug)]
-pub struct LstdQ {
+pub(crate) struct LstdQ {
     m: usize,
     n: usize,
     a: Mat<f64>,
@@ -100,7 +100,7 @@ pub struct LstdQ {
 
 impl LstdQ {
     /// Empty statistics for `m` basis functions and `n` policy parameters.
-    pub fn new(m: usize, n: usize) -> Self {
+    pub(crate) fn new(m: usize, n: usize) -> Self {
         let d = m + n;
         LstdQ {
             m,
@@ -115,7 +115,7 @@ impl LstdQ {
 
     /// Rebuilds statistics from a checkpoint: `a` is `A` flattened column-major (`d·d`), `b` and
     /// `z` have length `d`, `rows` is the transition count ([`LstdQ::rows`]).
-    pub fn from_flat(
+    pub(crate) fn from_flat(
         m: usize,
         n: usize,
         a: &[f64],
@@ -136,27 +136,28 @@ impl LstdQ {
     }
 
     /// `(m, n)`: basis size and number of policy parameters.
-    pub fn dims(&self) -> (usize, usize) {
+    pub(crate) fn dims(&self) -> (usize, usize) {
         (self.m, self.n)
     }
 
     /// `d = m + n`.
-    pub fn dim(&self) -> usize {
+    pub(crate) fn dim(&self) -> usize {
         self.m + self.n
     }
 
     /// Transitions accumulated since creation or the last `forget(0.0)` (merges add up).
-    pub fn rows(&self) -> u64 {
+    pub(crate) fn rows(&self) -> u64 {
         self.rows
     }
 
     /// `A`, `d × d`.
-    pub fn a(&self) -> MatRef<'_, f64> {
+    #[cfg(test)]
+    pub(crate) fn a(&self) -> MatRef<'_, f64> {
         self.a.as_ref()
     }
 
     /// `A` flattened column-major (`d·d`), for checkpoints.
-    pub fn a_flat(&self) -> Vec<f64> {
+    pub(crate) fn a_flat(&self) -> Vec<f64> {
         let d = self.dim();
         let mut out = Vec::with_capacity(d * d);
         for j in 0..d {
@@ -166,23 +167,20 @@ impl LstdQ {
     }
 
     /// `b`, length `d`.
-    pub fn b(&self) -> &[f64] {
+    pub(crate) fn b(&self) -> &[f64] {
         &self.b
     }
 
     /// The internal open trace `z` used by [`LstdQ::accumulate_segment`], length `d`.
-    pub fn z(&self) -> &[f64] {
+    #[cfg(test)]
+    pub(crate) fn z(&self) -> &[f64] {
         &self.z
-    }
-
-    /// Sets the internal trace to zero (an episode boundary the segments did not mark).
-    pub fn reset_trace(&mut self) {
-        self.z.fill(0.0);
     }
 
     /// Rows per batched matmul (default 2048, capped so a buffer holds at most 2²¹ entries).
     /// Results do not depend on it beyond rounding.
-    pub fn set_chunk_rows(&mut self, rows: usize) {
+    #[cfg(test)]
+    pub(crate) fn set_chunk_rows(&mut self, rows: usize) {
         self.chunk_rows = rows.max(1);
     }
 
@@ -190,7 +188,8 @@ impl LstdQ {
     /// accumulator sees one environment's steps in order.
     ///
     /// `gamma ∈ [0, 1]`, `lambda_p ∈ [0, 1]` is Peters' trace decay (no γ factor; `λ_P = γλ`).
-    pub fn accumulate_segment(
+    #[cfg(test)]
+    pub(crate) fn accumulate_segment(
         &mut self,
         seg: &Segment<'_>,
         gamma: f64,
@@ -205,7 +204,7 @@ impl LstdQ {
     /// Adds one segment with a caller-owned trace `trace` (length `d`), e.g. one trace per
     /// environment when a thread interleaves several environments. On return `trace` holds the
     /// open trace (zero if the last row ended an episode).
-    pub fn accumulate_segment_with_trace(
+    pub(crate) fn accumulate_segment_with_trace(
         &mut self,
         seg: &Segment<'_>,
         trace: &mut [f64],
@@ -289,7 +288,7 @@ impl LstdQ {
     /// `A += other.A`, `b += other.b`, `rows += other.rows` (§3.5). The trace of `self` is kept
     /// (traces belong to environments, not to the reduction). Merge per-thread accumulators in a
     /// fixed order (thread 0, 1, …) so the result does not depend on scheduling.
-    pub fn merge(&mut self, other: &LstdQ) -> Result<(), NacError> {
+    pub(crate) fn merge(&mut self, other: &LstdQ) -> Result<(), NacError> {
         check_len("merged LSTD-Q basis size m", self.m, other.m)?;
         check_len("merged LSTD-Q parameter count n", self.n, other.n)?;
         let d = self.dim();
@@ -312,7 +311,7 @@ impl LstdQ {
 
     /// Forgetting after an actor update (§3.3): `A ← βA`, `b ← βb`, `z ← βz`, `β ∈ [0, 1]`.
     /// `β = 0` clears everything (the batch on-policy default) and resets [`LstdQ::rows`].
-    pub fn forget(&mut self, beta: f64) -> Result<(), NacError> {
+    pub(crate) fn forget(&mut self, beta: f64) -> Result<(), NacError> {
         check_unit("forget", beta)?;
         if beta == 0.0 {
             self.a.as_mut().fill(0.0);
@@ -341,7 +340,7 @@ impl LstdQ {
     /// (length `n`) is the natural-gradient estimate. Errors: [`NacError::NoData`] before any
     /// row; [`NacError::NonFinite`] if `A` or `b` holds NaN/∞; [`NacError::Singular`] on a zero
     /// pivot or a non-finite solution.
-    pub fn solve(&self, ridge_rel: f64) -> Result<(Vec<f64>, Vec<f64>), NacError> {
+    pub(crate) fn solve(&self, ridge_rel: f64) -> Result<(Vec<f64>, Vec<f64>), NacError> {
         let x = solve_regularised(
             self.a.as_ref(),
             &self.b,
@@ -418,7 +417,7 @@ fn solve_regularised(
 
 /// `cos∠(a, b) = ⟨a, b⟩ / (‖a‖‖b‖)`, or `None` if either vector is zero or the result is not
 /// finite (the angle is then undefined).
-pub fn cos_angle(a: &[f64], b: &[f64]) -> Option<f64> {
+pub(crate) fn cos_angle(a: &[f64], b: &[f64]) -> Option<f64> {
     if a.len() != b.len() {
         return None;
     }
@@ -434,7 +433,7 @@ pub fn cos_angle(a: &[f64], b: &[f64]) -> Option<f64> {
 /// which fires on disagreement; §3.9.) Until `h + 1` previous estimates exist it reports
 /// "not converged"; keep the hard cap on steps between updates (§3.3) in the caller.
 #[derive(Clone, Debug)]
-pub struct AngleTest {
+pub(crate) struct AngleTest {
     cos_eps: f64,
     window: usize,
     history: VecDeque<Vec<f64>>,
@@ -442,7 +441,7 @@ pub struct AngleTest {
 
 impl AngleTest {
     /// `angle_deg = ε` in degrees (`[0, 180]`), `window = h`.
-    pub fn new(angle_deg: f64, window: usize) -> Result<Self, NacError> {
+    pub(crate) fn new(angle_deg: f64, window: usize) -> Result<Self, NacError> {
         if !(0.0..=180.0).contains(&angle_deg) {
             return Err(NacError::InvalidParameter {
                 name: "angle_deg",
@@ -459,7 +458,7 @@ impl AngleTest {
 
     /// Tests `w` against the stored estimates, then stores it (keeping the `h + 1` most
     /// recent). Returns `true` if `w` has converged. A zero or non-finite `w` never converges.
-    pub fn push(&mut self, w: &[f64]) -> bool {
+    pub(crate) fn push(&mut self, w: &[f64]) -> bool {
         let converged = self.history.len() == self.window + 1
             && self
                 .history
@@ -474,20 +473,21 @@ impl AngleTest {
 
     /// Forgets the stored estimates (after an actor update with `β = 0`, the old estimates
     /// belong to another policy).
-    pub fn reset(&mut self) {
+    pub(crate) fn reset(&mut self) {
         self.history.clear();
     }
 
     /// The stored estimates, oldest first (for checkpoints; re-[`push`](AngleTest::push) them
     /// into a fresh test to restore).
-    pub fn history(&self) -> impl Iterator<Item = &[f64]> {
+    pub(crate) fn history(&self) -> impl Iterator<Item = &[f64]> {
         self.history.iter().map(|w| w.as_slice())
     }
 }
 
 /// One contiguous run of steps for [`LstdV`]; same conventions as [`Segment`] without `psi`.
 #[derive(Clone, Copy, Debug)]
-pub struct ValueSegment<'a> {
+#[cfg(test)]
+pub(crate) struct ValueSegment<'a> {
     /// `T × m`: row `t` is `φ(x_t)`.
     pub phi: MatRef<'a, f64>,
     /// `T`: `r_t`.
@@ -500,7 +500,9 @@ pub struct ValueSegment<'a> {
     pub episode_start: bool,
 }
 
+#[cfg(test)]
 impl<'a> ValueSegment<'a> {
+    #[cfg(test)]
     fn with_empty_psi(&self) -> Segment<'a> {
         Segment {
             phi: self.phi,
@@ -518,20 +520,24 @@ impl<'a> ValueSegment<'a> {
 /// `γλ`), and the same episode rules as [`LstdQ`]. It is exactly [`LstdQ`] with `n = 0` and
 /// `λ_P = γλ`.
 #[derive(Clone, Debug)]
-pub struct LstdV {
+#[cfg(test)]
+pub(crate) struct LstdV {
     inner: LstdQ,
 }
 
+#[cfg(test)]
 impl LstdV {
     /// Empty statistics for `m` basis functions.
-    pub fn new(m: usize) -> Self {
+    #[cfg(test)]
+    pub(crate) fn new(m: usize) -> Self {
         LstdV {
             inner: LstdQ::new(m, 0),
         }
     }
 
     /// Rebuilds from a checkpoint (`a`: `m·m` column-major, `b`, `z`: `m`).
-    pub fn from_flat(
+    #[cfg(test)]
+    pub(crate) fn from_flat(
         m: usize,
         a: &[f64],
         b: &[f64],
@@ -543,13 +549,9 @@ impl LstdV {
         })
     }
 
-    /// Basis size `m`.
-    pub fn dim(&self) -> usize {
-        self.inner.m
-    }
-
     /// Adds a segment using the internal trace; `lambda` is Sutton's λ ∈ [0, 1].
-    pub fn accumulate_segment(
+    #[cfg(test)]
+    pub(crate) fn accumulate_segment(
         &mut self,
         seg: &ValueSegment<'_>,
         gamma: f64,
@@ -560,60 +562,39 @@ impl LstdV {
             .accumulate_segment(&seg.with_empty_psi(), gamma, gamma * lambda)
     }
 
-    /// Adds a segment with a caller-owned trace (length `m`).
-    pub fn accumulate_segment_with_trace(
-        &mut self,
-        seg: &ValueSegment<'_>,
-        trace: &mut [f64],
-        gamma: f64,
-        lambda: f64,
-    ) -> Result<(), NacError> {
-        check_unit("gae_lambda", lambda)?;
-        self.inner.accumulate_segment_with_trace(
-            &seg.with_empty_psi(),
-            trace,
-            gamma,
-            gamma * lambda,
-        )
-    }
-
-    /// See [`LstdQ::merge`].
-    pub fn merge(&mut self, other: &LstdV) -> Result<(), NacError> {
-        self.inner.merge(&other.inner)
-    }
-
-    /// See [`LstdQ::forget`].
-    pub fn forget(&mut self, beta: f64) -> Result<(), NacError> {
-        self.inner.forget(beta)
-    }
-
     /// Solves `(A + ε I) v = b` (see [`LstdQ::solve`]); returns `v`, length `m`.
-    pub fn solve(&self, ridge_rel: f64) -> Result<Vec<f64>, NacError> {
+    #[cfg(test)]
+    pub(crate) fn solve(&self, ridge_rel: f64) -> Result<Vec<f64>, NacError> {
         Ok(self.inner.solve(ridge_rel)?.0)
     }
 
     /// `A` (`m × m`).
-    pub fn a(&self) -> MatRef<'_, f64> {
+    #[cfg(test)]
+    pub(crate) fn a(&self) -> MatRef<'_, f64> {
         self.inner.a()
     }
 
     /// `A` flattened column-major.
-    pub fn a_flat(&self) -> Vec<f64> {
+    #[cfg(test)]
+    pub(crate) fn a_flat(&self) -> Vec<f64> {
         self.inner.a_flat()
     }
 
     /// `b` (length `m`).
-    pub fn b(&self) -> &[f64] {
+    #[cfg(test)]
+    pub(crate) fn b(&self) -> &[f64] {
         self.inner.b()
     }
 
     /// The internal open trace (length `m`).
-    pub fn z(&self) -> &[f64] {
+    #[cfg(test)]
+    pub(crate) fn z(&self) -> &[f64] {
         self.inner.z()
     }
 
     /// Transitions accumulated.
-    pub fn rows(&self) -> u64 {
+    #[cfg(test)]
+    pub(crate) fn rows(&self) -> u64 {
         self.inner.rows()
     }
 }
@@ -621,7 +602,12 @@ impl LstdV {
 /// TD errors `δ_t = r_t + γ φ(x_{t+1})ᵀv − φ(x_t)ᵀv` of a linear critic `v` (length `m`), with
 /// `φ(x_{t+1})ᵀv := 0` on `Terminal` rows and the bootstrapped `φ(x_T)` on `Truncated` rows
 /// (§5.1 step 2). Returns length `T`; GAE is the caller's (`Â_t = Σ_l (γλ)^l δ_{t+l}`).
-pub fn td_errors(v: &[f64], seg: &ValueSegment<'_>, gamma: f64) -> Result<Vec<f64>, NacError> {
+#[cfg(test)]
+pub(crate) fn td_errors(
+    v: &[f64],
+    seg: &ValueSegment<'_>,
+    gamma: f64,
+) -> Result<Vec<f64>, NacError> {
     let t_len = seg.rewards.len();
     let m = v.len();
     check_len("phi rows", t_len, seg.phi.nrows())?;

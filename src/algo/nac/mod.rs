@@ -23,25 +23,26 @@
 //!   features, and what LSTD-Q(λ) and eNAC carry between rollouts.
 //! - [`learner`]: [`Nac`], the update step of the training loop, and its checkpoint state.
 
-pub mod basis;
-pub mod cg;
-pub mod config;
-pub mod enac;
-pub mod episodic;
-pub mod learner;
-pub mod lqr;
-pub mod lstd_variant;
-pub mod lstdq;
-pub mod policy;
-pub mod segments;
-pub mod step;
+pub(crate) mod basis;
+pub(crate) mod cg;
+pub(crate) mod config;
+pub(crate) mod enac;
+pub(crate) mod episodic;
+pub(crate) mod learner;
+#[cfg(test)]
+pub(crate) mod lqr;
+pub(crate) mod lstd_variant;
+pub(crate) mod lstdq;
+pub(crate) mod policy;
+pub(crate) mod segments;
+pub(crate) mod step;
 
-pub use config::NacConfig;
-pub use learner::Nac;
+pub(crate) use config::NacConfig;
+pub(crate) use learner::Nac;
 
 /// Everything that can go wrong in the NAC numerics. Each variant says what failed and why.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-pub enum NacError {
+pub(crate) enum NacError {
     /// An input had the wrong length or shape.
     #[error("{what}: expected {expected}, got {got}")]
     Shape {
@@ -152,6 +153,7 @@ fn lstsq_qr(x: faer::MatRef<'_, f64>, y: &[f64], what: &'static str) -> Result<V
 /// Solves the symmetric positive definite system `S x = rhs` by faer's Cholesky (`llt`). Fails
 /// with [`NacError::Singular`] if the factorisation breaks down or `S` is numerically singular
 /// (`min_i L_ii² ≤ n · ε · max_i L_ii²`).
+#[cfg(test)]
 fn solve_spd(
     s: faer::MatRef<'_, f64>,
     rhs: &[f64],

@@ -29,12 +29,12 @@ use crate::nn::{gaussian, Mlp, MlpWorkspace};
 use crate::parallel;
 
 /// Columns per chunk of a half.
-pub const CHUNK: usize = 2048;
+pub(crate) const CHUNK: usize = 2048;
 
 /// Which Fisher matrix a product uses (`[nac.cg] fisher = "analytic" | "sampled"`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum Fisher {
+pub(crate) enum Fisher {
     /// `F̄`: the expectation over actions in closed form.
     #[default]
     Analytic,
@@ -68,7 +68,7 @@ struct Ctx<'a> {
 }
 
 /// The policy on fixed batch samples, with the forward activations kept.
-pub struct PolicyBatch {
+pub(crate) struct PolicyBatch {
     mlp: Mlp,
     /// The mean network's parameters `[n_μ]`.
     theta: Vec<f64>,
@@ -84,7 +84,7 @@ impl PolicyBatch {
     /// `params[..n_μ]`) and log-std `log_std` (`[A]`), on the samples `idx` of `obs`
     /// (`[obs_dim, ·]`, column-major) and `actions` (`[A, ·]`, unclipped). `parallel`: run the
     /// two halves on two threads.
-    pub fn new(
+    pub(crate) fn new(
         mlp: &Mlp,
         params: &[f64],
         log_std: &[f64],
@@ -154,22 +154,14 @@ impl PolicyBatch {
         }
     }
 
-    /// Samples in the batch.
-    pub fn len(&self) -> usize {
-        self.n
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.n == 0
-    }
-
     /// Mean-network parameters `n_μ`.
-    pub fn n_mean(&self) -> usize {
+    pub(crate) fn n_mean(&self) -> usize {
         self.theta.len()
     }
 
     /// Policy parameters `n_θ = n_μ + A`.
-    pub fn dim(&self) -> usize {
+    #[cfg(test)]
+    pub(crate) fn dim(&self) -> usize {
         self.theta.len() + self.log_std.len()
     }
 
@@ -204,7 +196,7 @@ impl PolicyBatch {
 
     /// `Σ_t a_t ψ_t` (a sum, not a mean) for per-sample weights `a` `[N]` in batch order;
     /// length `n_θ`.
-    pub fn weighted_score_sum(&mut self, a: &[f64]) -> Vec<f64> {
+    pub(crate) fn weighted_score_sum(&mut self, a: &[f64]) -> Vec<f64> {
         assert_eq!(a.len(), self.n, "weighted_score_sum: weights");
         let (nm, ad) = (self.n_mean(), self.log_std.len());
         self.reduce(nm + ad, |cx, c, out| {
@@ -222,7 +214,7 @@ impl PolicyBatch {
     }
 
     /// `out = F v` with `F` the batch mean of the chosen Fisher (`v`, `out`: `[n_θ]`).
-    pub fn fisher_product(&mut self, kind: Fisher, v: &[f64], out: &mut [f64]) {
+    pub(crate) fn fisher_product(&mut self, kind: Fisher, v: &[f64], out: &mut [f64]) {
         let (nm, ad) = (self.n_mean(), self.log_std.len());
         assert_eq!(v.len(), nm + ad, "fisher_product: v");
         assert_eq!(out.len(), nm + ad, "fisher_product: out");
@@ -277,7 +269,7 @@ impl PolicyBatch {
 
     /// The exact mean KL `(1/N) Σ_t KL(π_θ(·|x_t) ‖ π_θ'(·|x_t))` to the policy with mean-network
     /// parameters `theta` `[n_μ]` and log-std `log_std` `[A]`.
-    pub fn mean_kl(&mut self, theta: &[f64], log_std: &[f64]) -> f64 {
+    pub(crate) fn mean_kl(&mut self, theta: &[f64], log_std: &[f64]) -> f64 {
         assert_eq!(theta.len(), self.n_mean(), "mean_kl: theta");
         let (od, ad) = (self.mlp.n_in(), self.log_std.len());
         let sum = self.reduce(1, |cx, c, acc| {
@@ -301,7 +293,7 @@ impl PolicyBatch {
     }
 
     /// The per-sample scores ψ_t as rows of an `N × n_θ` matrix, in batch order.
-    pub fn scores(&self) -> Mat<f64> {
+    pub(crate) fn scores(&self) -> Mat<f64> {
         let (nm, ad, od) = (self.n_mean(), self.log_std.len(), self.mlp.n_in());
         let cx = Ctx {
             mlp: &self.mlp,

@@ -14,7 +14,7 @@ use super::lstdq::{Segment, StepEnd};
 use crate::algo::rollout::Rollout;
 
 /// One env's rows of a rollout, with owned features.
-pub struct EnvRows {
+pub(crate) struct EnvRows {
     /// `T × m`: `φ(x̄_t, τ_t)`.
     pub phi: Mat<f64>,
     /// `T × m`: `φ(x̄_{t+1}, τ_t + 1/H)`.
@@ -26,7 +26,7 @@ pub struct EnvRows {
 impl EnvRows {
     /// The features of env `env`'s rows `t0..t1` of `r`, with `rewards` `[T·N]` (scaled as the
     /// learner sees them) and episodes of at most `horizon` steps.
-    pub fn new(
+    pub(crate) fn new(
         basis: &Basis,
         r: &Rollout,
         rewards: &[f64],
@@ -64,7 +64,7 @@ impl EnvRows {
     }
 
     /// The segment with scores `psi` (`T × n`, same rows), continuing the env's open trace.
-    pub fn segment<'a>(&'a self, psi: faer::MatRef<'a, f64>) -> Segment<'a> {
+    pub(crate) fn segment<'a>(&'a self, psi: faer::MatRef<'a, f64>) -> Segment<'a> {
         Segment {
             phi: self.phi.as_ref(),
             psi,
@@ -78,7 +78,7 @@ impl EnvRows {
 
 /// Sample indices in env-major order (env 0's steps in time order, then env 1's, ...): the
 /// order in which the dense variants want scores, so that each env's rows are contiguous.
-pub fn env_major(steps: usize, envs: usize) -> Vec<usize> {
+pub(crate) fn env_major(steps: usize, envs: usize) -> Vec<usize> {
     (0..envs)
         .flat_map(|e| (0..steps).map(move |t| t * envs + e))
         .collect()

@@ -16,7 +16,7 @@ use super::{dot, NacError};
 
 /// How the actor step length is chosen (`step_rule` in §10).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub enum StepRule {
+pub(crate) enum StepRule {
     /// `α = sqrt(2 kl_target / wᵀFw)` (`step_rule = "kl"`, default `kl_target = 0.01`).
     Kl {
         /// Target mean KL per step `δ_KL > 0`.
@@ -31,7 +31,7 @@ pub enum StepRule {
 
 impl StepRule {
     /// Checks the rule's parameter (`kl_target` or `lr` must be finite and `> 0`).
-    pub fn validate(&self) -> Result<(), NacError> {
+    pub(crate) fn validate(&self) -> Result<(), NacError> {
         let (name, value) = match *self {
             StepRule::Kl { kl_target } => ("kl_target", kl_target),
             StepRule::Fixed { lr } => ("lr", lr),
@@ -51,7 +51,7 @@ impl StepRule {
     ///
     /// For [`StepRule::Fixed`] `w_fisher_w` is ignored (pass anything, e.g. `f64::NAN`, if it
     /// was not computed). For [`StepRule::Kl`] see [`kl_step_size`] for the guards.
-    pub fn step_size(&self, w_fisher_w: f64) -> Result<f64, NacError> {
+    pub(crate) fn step_size(&self, w_fisher_w: f64) -> Result<f64, NacError> {
         self.validate()?;
         match *self {
             StepRule::Kl { kl_target } => kl_step_size(w_fisher_w, kl_target),
@@ -68,7 +68,7 @@ impl StepRule {
 ///   product; the caller should skip the update and report it);
 /// - `w_fisher_w == 0` → `Ok(0.0)`: the direction is zero or in the null space of `F`, where no
 ///   finite step reaches the KL target, so no step is taken.
-pub fn kl_step_size(w_fisher_w: f64, kl_target: f64) -> Result<f64, NacError> {
+pub(crate) fn kl_step_size(w_fisher_w: f64, kl_target: f64) -> Result<f64, NacError> {
     StepRule::Kl { kl_target }.validate()?;
     if !w_fisher_w.is_finite() || w_fisher_w < 0.0 {
         return Err(NacError::BadCurvature { value: w_fisher_w });
@@ -81,14 +81,15 @@ pub fn kl_step_size(w_fisher_w: f64, kl_target: f64) -> Result<f64, NacError> {
 
 /// `wᵀFw` from one Fisher-vector product: `fvp(v, out)` overwrites `out` with `F v`
 /// (same contract as [`super::cg::conjugate_gradient`]). `w` has length `n`.
-pub fn fisher_norm_sq(mut fvp: impl FnMut(&[f64], &mut [f64]), w: &[f64]) -> f64 {
+pub(crate) fn fisher_norm_sq(mut fvp: impl FnMut(&[f64], &mut [f64]), w: &[f64]) -> f64 {
     let mut fw = vec![0.0; w.len()];
     fvp(w, &mut fw);
     dot(w, &fw)
 }
 
 /// The second-order KL predicted for the step `αw`: `½ α² wᵀFw`.
-pub fn predicted_kl(alpha: f64, w_fisher_w: f64) -> f64 {
+#[cfg(test)]
+pub(crate) fn predicted_kl(alpha: f64, w_fisher_w: f64) -> f64 {
     0.5 * alpha * alpha * w_fisher_w
 }
 

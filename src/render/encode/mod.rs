@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use crate::error::UsageError;
 
 /// A video being written. Frames are RGB, `[height, width, 3]`, rows from the top.
-pub trait Encoder: Send {
+pub(crate) trait Encoder: Send {
     /// Appends one frame.
     fn push(&mut self, rgb: &[u8]) -> anyhow::Result<()>;
     /// Completes the file (or directory) and returns where it is.
@@ -29,18 +29,18 @@ pub trait Encoder: Send {
 
 /// The kind of output a path asks for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Format {
+pub(crate) enum Format {
     Mp4,
     Gif,
     PngDir,
 }
 
 /// GIF delays count hundredths of a second, and browsers slow any delay under 2/100 s to 1/10 s.
-pub const GIF_MAX_FPS: f64 = 50.0;
+pub(crate) const GIF_MAX_FPS: f64 = 50.0;
 
 impl Format {
     /// `.mp4`, `.gif`, or a directory (a path with no extension, or one that is a directory).
-    pub fn from_path(path: &Path) -> Result<Format, UsageError> {
+    pub(crate) fn from_path(path: &Path) -> Result<Format, UsageError> {
         if path.is_dir() {
             return Ok(Format::PngDir);
         }
@@ -58,7 +58,7 @@ impl Format {
 
     /// The frame rate that plays `dt`-second env steps in real time in this format: one frame
     /// per step, except GIF, which gets one frame per 0.04 s (a step of 0.008 s, every fifth).
-    pub fn default_fps(self, dt: f64) -> f64 {
+    pub(crate) fn default_fps(self, dt: f64) -> f64 {
         match self {
             Format::Gif => 25.0,
             Format::Mp4 | Format::PngDir => 1.0 / dt,
@@ -66,7 +66,7 @@ impl Format {
     }
 
     /// Checks what this format can hold before any work is done.
-    pub fn check(self, width: usize, height: usize, fps: f64) -> Result<(), UsageError> {
+    pub(crate) fn check(self, width: usize, height: usize, fps: f64) -> Result<(), UsageError> {
         if !(fps > 0.0 && fps.is_finite()) {
             return Err(UsageError(format!("--fps must be > 0, got {fps}")));
         }
@@ -94,7 +94,7 @@ impl Format {
 }
 
 /// Opens the output `path` for frames of `width` × `height` at `fps`.
-pub fn open(
+pub(crate) fn open(
     format: Format,
     path: &Path,
     width: usize,
