@@ -1,6 +1,6 @@
 //! Fitting the value network to λ-returns by minibatch Adam: the value half of PPO's update
 //! (Schulman et al. 2017, eq. 9, with the clipped loss of the reference implementations), and
-//! NAC-CG's critic (`notes/nac.md` §6: "shared with PPO").
+//! NAC-CG's critic (`docs/nac.md` §6: "shared with PPO").
 //!
 //! [`ValueSide`] owns nothing but scratch: it borrows the value network's slice of the flat
 //! parameter vector and the matching slices of Adam's moments, so that PPO can run it on a

@@ -1,4 +1,4 @@
-//! Critic state basis `φ(x, τ)` (`notes/nac.md` §6; §0 item 5).
+//! Critic state basis `φ(x, τ)` (`docs/nac.md` §6; §0 item 5).
 //!
 //! Layout of `φ`, by [`BasisKind`] (`x̄` = normalised observation of length `o`, `τ = t/1000`):
 //!
@@ -361,7 +361,7 @@ mod tests {
 
     /// Sizes: the §6 defaults give m = 277 (rff, 17, 256), 18 + 3 (linear), 171 + 3 (quadratic).
     #[test]
-    fn dims_match_the_note() {
+    fn dims_match_the_docs() {
         let sample = Mat::from_fn(10, 17, |i, j| (i * 17 + j) as f64 * 0.01);
         let rff = Basis::new(&BasisConfig::default(), Some(sample.as_ref())).unwrap();
         assert_eq!(rff.dim(), 277);

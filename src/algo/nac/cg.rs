@@ -1,4 +1,4 @@
-//! NAC-CG (`notes/nac.md` §5): the compatible least-squares problem solved matrix-free.
+//! NAC-CG (`docs/nac.md` §5): the compatible least-squares problem solved matrix-free.
 //!
 //! The natural gradient is the compatible critic weight vector `w` that minimises
 //! `Σ_t (ψ_tᵀ w − Â_t)² + ρ‖w‖²`, i.e. the solution of `(F + ρI) w = ĝ` (§2; Kakade 2001, Thm. 1;

@@ -1,4 +1,4 @@
-//! `[nac]`: the Natural Actor-Critic's knobs (`notes/nac.md` §10), and their checks.
+//! `[nac]`: the Natural Actor-Critic's knobs (`docs/nac.md` §10), and their checks.
 //!
 //! Three estimators of the natural gradient share the section: `variant = "cg"` (NAC-CG, §5:
 //! GAE advantages from a critic, the compatible least-squares problem solved by conjugate
@@ -547,7 +547,7 @@ mod tests {
 
     /// Parameter counts of §1: 5 708 for the 64-64 MLP, 396 for 17-16-6, 114 for linear.
     #[test]
-    fn policy_parameter_counts_match_the_note() {
+    fn policy_parameter_counts_match_the_docs() {
         let mut p = crate::config::PolicyConfig::default();
         assert_eq!(p.policy_params(17, 6), 5708);
         p.hidden = vec![16];

@@ -1,4 +1,4 @@
-//! Episodic Natural Actor-Critic, eNAC (`notes/nac.md` §4; Peters & Schaal 2008, Neural
+//! Episodic Natural Actor-Critic, eNAC (`docs/nac.md` §4; Peters & Schaal 2008, Neural
 //! Networks 21, and Neurocomputing 71).
 //!
 //! For rollout `e` of length `H_e`, with `Ψ_e = Σ_{t<H_e} γ^t ψ(x_t, u_t)` and
@@ -257,7 +257,7 @@ mod tests {
         let expected = [0.35, 5.76, -1.6, -0.25, -2.88, -0.32];
         assert!(max_abs_diff(&sol.w, &expected) < 1e-9, "{:?}", sol.w);
         assert!((sol.j - -9.065).abs() < 1e-9);
-        // The closed form of the note, w_μ,i = −2c_iσ_i²d_i, w_s,i = −c_iσ_i².
+        // The closed form of docs/nac.md §8 T3, w_μ,i = −2c_iσ_i²d_i, w_s,i = −c_iσ_i².
         for i in 0..3 {
             let d = mu[i] - target[i];
             assert!((expected[i] - -2.0 * c[i] * sigma[i] * sigma[i] * d).abs() < 1e-12);

@@ -1,4 +1,4 @@
-//! eNAC across rollouts (`notes/nac.md` §4): complete episodes are collected until there are
+//! eNAC across rollouts (`docs/nac.md` §4): complete episodes are collected until there are
 //! enough for one regression `R_e ≈ Ψ_eᵀ w + J (+ φ(x₀)ᵀc)`.
 //!
 //! Only episodes that start under the current policy count: each env's open episode is summed as

@@ -1,4 +1,4 @@
-//! The Natural Actor-Critic as a learner of the one training loop (`notes/nac.md` §3–§5).
+//! The Natural Actor-Critic as a learner of the one training loop (`docs/nac.md` §3–§5).
 //!
 //! Each update estimates the natural gradient `w = F⁻¹∇J` of the policy's parameters θ (mean
 //! network and log-std) from one rollout, then steps `θ ← θ + α w` with the KL-normalised

@@ -1,5 +1,5 @@
 //! Test support: the scalar Gaussian and the scalar LQR with a linear-Gaussian policy, in closed
-//! form (`notes/nac.md` §8 T1 and T5). These are the analytic oracles the NAC estimators are
+//! form (`docs/nac.md` §8 T1 and T5). These are the analytic oracles the NAC estimators are
 //! checked against; they are public so integration tests can use them too.
 //!
 //! System: `x_{t+1} = a x_t + b u_t + σ_w ε_t`, reward `r = −(q x² + R u²)`, policy
@@ -405,7 +405,7 @@ mod tests {
         assert_eq!(gaussian_kl(mu, s, mu, s), 0.0);
     }
 
-    /// T5: the closed-form numbers of the note (a = b = q = R = 1, γ = 0.9, k = −0.5, σ = 0.5,
+    /// T5: the closed-form numbers of docs/nac.md §8 T5 (a = b = q = R = 1, γ = 0.9, k = −0.5, σ = 0.5,
     /// m₀ = 1, σ_w = 0), to 1e-13 relative.
     #[test]
     fn t5_closed_form_numbers() {

@@ -1,4 +1,4 @@
-//! NAC-LSTD-Q(λ) across rollouts (`notes/nac.md` §3.3–3.5): the statistics `A`, `b`, one open
+//! NAC-LSTD-Q(λ) across rollouts (`docs/nac.md` §3.3–3.5): the statistics `A`, `b`, one open
 //! trace per env, the angle test, and the steps since the actor last moved.
 //!
 //! Rows are accumulated per env in two fixed groups of envs (one accumulator each, run on two

@@ -1,4 +1,4 @@
-//! NAC-LSTD-Q(λ) (`notes/nac.md` §3; Peters, Vijayakumar & Schaal 2003, 2005; Peters & Schaal
+//! NAC-LSTD-Q(λ) (`docs/nac.md` §3; Peters, Vijayakumar & Schaal 2003, 2005; Peters & Schaal
 //! 2008, Table 1) and plain LSTD(λ) for the state value (§6; Boyan 2002).
 //!
 //! With `φ̂_t = [φ(x_t); ψ(x_t,u_t)]` (length `d = m + n`) and `φ̃_t = [φ(x_{t+1}); 0_n]`, Peters'

@@ -1,6 +1,6 @@
 //! Numerical core of the Natural Actor-Critic (`algo = "nac"`), independent of the policy network.
 //!
-//! Specification: `notes/nac.md`. The three estimators of the natural gradient `w = F⁻¹∇J`
+//! Specification: `docs/nac.md`. The three estimators of the natural gradient `w = F⁻¹∇J`
 //! (Kakade 2001, Thm. 1; Peters, Vijayakumar & Schaal 2003/2005; Peters & Schaal 2008):
 //!
 //! - [`cg`]: NAC-CG (§5) — the compatible least-squares problem `(F + ρI) w = ĝ` solved by

@@ -1,4 +1,4 @@
-//! The Gaussian policy's score geometry on a batch of states (`notes/nac.md` §1, §5.2): the
+//! The Gaussian policy's score geometry on a batch of states (`docs/nac.md` §1, §5.2): the
 //! vanilla gradient `Σ_t a_t ψ_t`, Fisher-vector products (analytic and sampled), per-sample
 //! scores ψ_t for the dense variants, and the exact mean KL to other parameters.
 //!

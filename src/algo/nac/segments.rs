@@ -1,5 +1,5 @@
 //! From the `[T, N]` rollout to the per-env rows the dense NAC variants accumulate
-//! (`notes/nac.md` §3.4, §3.5): state features `φ(x̄_t, τ_t)` with `τ = t / max_episode_steps`,
+//! (`docs/nac.md` §3.4, §3.5): state features `φ(x̄_t, τ_t)` with `τ = t / max_episode_steps`,
 //! the next state's features, rewards, and how each step ended.
 //!
 //! Env `n` of the rollout is one contiguous stream of steps `k = t·N + n`, `t = 0..T`, that may

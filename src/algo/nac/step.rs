@@ -1,4 +1,4 @@
-//! Actor step size (`notes/nac.md` §3.6, §5.1 step 5, §8 T11).
+//! Actor step size (`docs/nac.md` §3.6, §5.1 step 5, §8 T11).
 //!
 //! The update is `θ ← θ + α w` with `w` the natural-gradient estimate. The default rule fixes the
 //! second-order KL of the step, `½ (αw)ᵀ F (αw) = δ_KL`, which gives
