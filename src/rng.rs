@@ -36,7 +36,8 @@ pub enum Stream {
     Action = 6,
 }
 
-/// xoshiro256++ with a cached second normal deviate from Box–Muller.
+/// xoshiro256++; normal deviates by Box–Muller (one per two uniforms, none cached, so a stream's
+/// position is its whole state).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Rng {
     s: [u64; 4],

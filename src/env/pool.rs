@@ -1,6 +1,6 @@
 //! N walker envs sharing one model, stepped by T persistent worker threads.
 //!
-//! Env `i` lives on worker `i * T / N` for the whole run (contiguous chunks), owns its own
+//! Worker `w` owns envs `⌊wN/T⌋ .. ⌊(w+1)N/T⌋` for the whole run (contiguous chunks); env `i` owns its own
 //! random stream `(seed, Env, i)`, and writes into slot `i` of the batch buffers. No result
 //! depends on which thread ran an env or when, so a seed gives the same bits for any T.
 //!

@@ -1,6 +1,6 @@
 //! Critic state basis `φ(x, τ)` (`docs/nac.md` §6; §0 item 5).
 //!
-//! Layout of `φ`, by [`BasisKind`] (`x̄` = normalised observation of length `o`, `τ = t/1000`):
+//! Layout of `φ`, by [`BasisKind`] (`x̄` = normalised observation of length `o`, `τ = t / max_episode_steps`):
 //!
 //! ```text
 //! index:  0 | 1 ..= o | τ, τ², τ³ (if time_features) | kind-specific block
@@ -247,7 +247,7 @@ impl Basis {
         self.nu
     }
 
-    /// Writes `φ(x̄, τ)` into `out`. `x`: normalised observation, length `o`; `t_frac`: `τ = t/1000`
+    /// Writes `φ(x̄, τ)` into `out`. `x`: normalised observation, length `o`; `t_frac`: `τ = t / max_episode_steps`
     /// (ignored without time features); `out`: length [`Basis::dim`].
     ///
     /// # Panics
