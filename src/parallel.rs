@@ -372,7 +372,7 @@ mod learners {
             let first = ppo.update(&mut agent, &r, &adv, &ret, 3e-4, 64);
             ppo.cfg.target_kl = 1e-9;
             let second = ppo.update(&mut agent, &r, &adv, &ret, 2e-4, 64);
-            assert_eq!(second.epochs, 1, "the KL target stops the second update");
+            assert_eq!(second.epochs, 1.0, "the KL target stops the second update");
             (format!("{first:?} {second:?}"), agent.params, ppo.adam)
         };
         let (s1, p1, a1) = run(1);

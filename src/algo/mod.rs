@@ -97,38 +97,93 @@ pub(crate) struct Setup {
     pub(crate) max_episode_steps: usize,
 }
 
-/// What PPO's update computes. Fields that it does not compute are NaN.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) struct UpdateStats {
-    pub policy_loss: f64,
-    pub value_loss: f64,
-    pub entropy: f64,
-    /// Mean approx-KL (k3 estimator) between the acting and the updated policy.
-    pub approx_kl: f64,
-    /// Fraction of samples whose ratio left [1−ε, 1+ε].
-    pub clip_frac: f64,
-    /// Explained variance of the value predictions for the λ-returns.
-    pub explained_variance: f64,
-    /// Mean global gradient norm before clipping.
-    pub grad_norm: f64,
-    pub lr: f64,
-    pub epochs: usize,
-    pub log_std_mean: f64,
-}
+#[cfg(test)]
+mod tests {
+    use super::agent::Agent;
+    use super::rollout::{Collector, Rollout};
+    use crate::checkpoint::{TensorBag, Walk};
+    use crate::config::{prepare, Plan, RunHome, Source};
+    use crate::env::normalize::ObsNormalizer;
+    use crate::env::EnvPool;
 
-impl Default for UpdateStats {
-    fn default() -> Self {
-        UpdateStats {
-            policy_loss: f64::NAN,
-            value_loss: f64::NAN,
-            entropy: f64::NAN,
-            approx_kl: f64::NAN,
-            clip_frac: f64::NAN,
-            explained_variance: f64::NAN,
-            grad_norm: f64::NAN,
-            lr: f64::NAN,
-            epochs: 0,
-            log_std_mean: f64::NAN,
-        }
+    /// A plan of `text` and a real two-rollout batch from its env, policy and normaliser.
+    fn setup(text: &str) -> (Plan, Agent, Vec<Rollout>) {
+        let source = Source::text(text, "t.toml");
+        let (plan, model) = prepare(source.parse().unwrap(), &source, RunHome::Fresh).unwrap();
+        let n = plan.config.run.envs;
+        let agent = Agent::new(&plan.config.policy, plan.precision, 17, 6, 3);
+        let rollouts = std::thread::scope(|s| {
+            let mut pool = EnvPool::new(s, &model, &plan.env, n, 1, 3).unwrap();
+            let mut collector = Collector::new(3, n);
+            let norm = ObsNormalizer::new(17);
+            (0..2)
+                .map(|_| {
+                    let mut r = Rollout::default();
+                    collector
+                        .collect(&mut pool, &agent, &norm, plan.steps_per_env, &mut r)
+                        .unwrap();
+                    r
+                })
+                .collect()
+        });
+        (plan, agent, rollouts)
+    }
+
+    /// A learner's checkpoint state walks both ways: after an update, saved, loaded into a
+    /// fresh learner and saved again, it is the same bag; and the loaded learner's next update
+    /// is the original's, bit for bit.
+    fn round_trip(text: &str) {
+        let (plan, mut agent, rollouts) = setup(text);
+        let n_params = agent.params.len();
+        let mut a = plan.learner(n_params);
+        a.update(&mut agent, &rollouts[0], &rollouts[0].rewards, 0.0);
+        let mut saved = TensorBag::new();
+        a.walk(&mut Walk::saving(&mut saved), &agent).unwrap();
+        let mut b = plan.learner(n_params);
+        b.walk(&mut Walk::loading(&saved), &agent).unwrap();
+        let mut again = TensorBag::new();
+        b.walk(&mut Walk::saving(&mut again), &agent).unwrap();
+        assert_eq!(saved, again, "the bag saved after loading differs");
+        let (mut agent_a, mut agent_b) = (agent.clone(), agent);
+        let r = &rollouts[1];
+        let ua = a.update(&mut agent_a, r, &r.rewards, 0.5);
+        let ub = b.update(&mut agent_b, r, &r.rewards, 0.5);
+        let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&ua.metrics), bits(&ub.metrics));
+        assert_eq!(bits(&agent_a.params), bits(&agent_b.params));
+    }
+
+    const RUN: &str = "[run]\nenvs = 2\n[policy]\nhidden = [16]\nvalue_hidden = [16]\n";
+
+    #[test]
+    fn ppo_state_round_trips() {
+        round_trip(&format!(
+            "algo = \"ppo\"\n{RUN}[ppo]\nsteps_per_env = 64\nepochs = 2\nminibatches = 4\n"
+        ));
+    }
+
+    #[test]
+    fn nac_cg_state_round_trips() {
+        round_trip(&format!(
+            "algo = \"nac\"\n{RUN}[nac]\nsteps_per_env = 128\n[nac.cg]\nvalue_minibatches = 4\n"
+        ));
+    }
+
+    /// Forgetting β > 0 keeps LSTD-Q's statistics and traces across updates.
+    #[test]
+    fn nac_lstd_state_round_trips() {
+        round_trip(&format!(
+            "algo = \"nac\"\n{RUN}[nac]\nvariant = \"lstd\"\nsteps_per_env = 128\n\
+             [nac.lstdq]\nforget = 0.5\n[nac.basis]\nrff_features = 16\n"
+        ));
+    }
+
+    /// eNAC carries its finished and open episodes across updates.
+    #[test]
+    fn nac_episodic_state_round_trips() {
+        round_trip(
+            "algo = \"nac\"\n[run]\nenvs = 2\n[policy]\nkind = \"linear\"\n[nac]\n\
+             variant = \"episodic\"\nsteps_per_env = 128\n[nac.episodic]\nepisodes = 120\n",
+        );
     }
 }

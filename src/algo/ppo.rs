@@ -28,7 +28,7 @@ use super::minibatch::Minibatch;
 use super::ppo_loss::clipped_surrogate;
 use super::rollout::Rollout;
 use super::value::{ValueLoss, ValueOut, ValueSide};
-use super::{Learner, Update, UpdateStats};
+use super::{Learner, Update};
 use crate::metrics::{learner_columns, Columns};
 
 /// The value lane lets go of an epoch's order with its last minibatch, before that answer.
@@ -155,7 +155,7 @@ impl Ppo {
         rewards: &[f64],
         progress: f64,
         minibatch: usize,
-    ) -> UpdateStats {
+    ) -> PpoStats {
         let (mut adv, mut ret) = (std::mem::take(&mut self.adv), std::mem::take(&mut self.ret));
         adv.resize(r.len(), 0.0);
         ret.resize(r.len(), 0.0);
@@ -197,7 +197,7 @@ impl Ppo {
         ret: &[f64],
         lr: f64,
         minibatch: usize,
-    ) -> UpdateStats {
+    ) -> PpoStats {
         let c = self.cfg.clone();
         let adam = AdamConfig {
             eps: c.adam_eps,
@@ -230,8 +230,14 @@ impl Ppo {
                     let v = value.answer();
                     let norm = (p.sum_sq + v.sum_sq).sqrt();
                     policy.apply(t, norm);
-                    let entropy = gaussian::entropy(policy.log_std());
-                    sums.add(p.loss, v.loss, entropy, p.approx_kl, p.clip_frac, norm);
+                    sums.add(Figures {
+                        policy_loss: p.loss,
+                        value_loss: v.loss,
+                        entropy: gaussian::entropy(policy.log_std()),
+                        approx_kl: p.approx_kl,
+                        clip_frac: p.clip_frac,
+                        grad_norm: norm,
+                    });
                     epoch_kl += p.approx_kl;
                     batches += 1.0;
                 }
@@ -244,7 +250,7 @@ impl Ppo {
         nn::clear_upper_simd_state();
         let mut stats = sums.mean();
         stats.explained_variance = explained_variance(&r.values, ret);
-        stats.epochs = epochs;
+        stats.epochs = epochs as f64;
         stats.lr = lr;
         stats.log_std_mean = agent.log_std().iter().sum::<f64>() / agent.act_dim() as f64;
         stats
@@ -347,9 +353,9 @@ impl PolicySide<'_> {
     }
 }
 
-#[derive(Default)]
-struct Sums {
-    n: f64,
+/// One minibatch's figures, summed over an update for their means.
+#[derive(Clone, Copy, Default)]
+struct Figures {
     policy_loss: f64,
     value_loss: f64,
     entropy: f64,
@@ -358,26 +364,36 @@ struct Sums {
     grad_norm: f64,
 }
 
+/// The update's running sums of [`Figures`].
+#[derive(Default)]
+struct Sums {
+    n: f64,
+    total: Figures,
+}
+
 impl Sums {
-    fn add(&mut self, p: f64, v: f64, e: f64, kl: f64, cf: f64, gn: f64) {
+    fn add(&mut self, f: Figures) {
         self.n += 1.0;
-        self.policy_loss += p;
-        self.value_loss += v;
-        self.entropy += e;
-        self.approx_kl += kl;
-        self.clip_frac += cf;
-        self.grad_norm += gn;
+        let t = &mut self.total;
+        t.policy_loss += f.policy_loss;
+        t.value_loss += f.value_loss;
+        t.entropy += f.entropy;
+        t.approx_kl += f.approx_kl;
+        t.clip_frac += f.clip_frac;
+        t.grad_norm += f.grad_norm;
     }
-    fn mean(&self) -> UpdateStats {
-        let n = self.n.max(1.0);
-        UpdateStats {
-            policy_loss: self.policy_loss / n,
-            value_loss: self.value_loss / n,
-            entropy: self.entropy / n,
-            approx_kl: self.approx_kl / n,
-            clip_frac: self.clip_frac / n,
-            grad_norm: self.grad_norm / n,
-            ..UpdateStats::default()
+
+    /// The means, in PPO's columns (the others NaN until the update fills them).
+    fn mean(&self) -> PpoStats {
+        let (n, t) = (self.n.max(1.0), &self.total);
+        PpoStats {
+            policy_loss: t.policy_loss / n,
+            value_loss: t.value_loss / n,
+            entropy: t.entropy / n,
+            approx_kl: t.approx_kl / n,
+            clip_frac: t.clip_frac / n,
+            grad_norm: t.grad_norm / n,
+            ..PpoStats::default()
         }
     }
 }
@@ -403,23 +419,14 @@ learner_columns! {
         lr,
         /// The mean log standard deviation after the update.
         log_std_mean,
+        /// Epochs run (fewer than `epochs` when `target_kl` stopped the update early).
+        epochs,
     }
 }
 
 impl Learner for Ppo {
     fn update(&mut self, agent: &mut Agent, r: &Rollout, rewards: &[f64], progress: f64) -> Update {
-        let s = self.learn(agent, r, rewards, progress, self.minibatch);
-        Update::of(&PpoStats {
-            policy_loss: s.policy_loss,
-            value_loss: s.value_loss,
-            entropy: s.entropy,
-            approx_kl: s.approx_kl,
-            clip_frac: s.clip_frac,
-            explained_variance: s.explained_variance,
-            grad_norm: s.grad_norm,
-            lr: s.lr,
-            log_std_mean: s.log_std_mean,
-        })
+        Update::of(&self.learn(agent, r, rewards, progress, self.minibatch))
     }
 
     fn columns(&self) -> &'static [&'static str] {

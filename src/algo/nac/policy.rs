@@ -467,14 +467,7 @@ mod tests {
         }
     }
 
-    fn rel_err(a: &[f64], b: &[f64]) -> f64 {
-        let scale = b.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f64::max)
-            / scale
-    }
+    use crate::test_util::max_rel_diff as rel_err;
 
     fn mat_vec(m: &Mat<f64>, v: &[f64]) -> Vec<f64> {
         (0..m.nrows())
