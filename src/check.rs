@@ -98,12 +98,23 @@ pub(crate) fn divides(key: &str, parts: usize, batch: usize, of: &str) -> Result
     )))
 }
 
-/// The divisor of `n` nearest to `want`.
+/// The divisor of `n` nearest to `want` (the smaller on a tie), found in O(√n) steps, so a
+/// huge batch gets its suggestion at once.
 pub(crate) fn nearest_divisor(n: usize, want: usize) -> usize {
-    (1..=n)
-        .filter(|d| n.is_multiple_of(*d))
-        .min_by_key(|&d| d.abs_diff(want))
-        .unwrap_or(1)
+    let mut best = 1usize;
+    let mut d = 1usize;
+    while d <= n / d {
+        if n.is_multiple_of(d) {
+            for c in [d, n / d] {
+                let (dc, db) = (c.abs_diff(want), best.abs_diff(want));
+                if dc < db || (dc == db && c < best) {
+                    best = c;
+                }
+            }
+        }
+        d += 1;
+    }
+    best
 }
 
 #[cfg(test)]
@@ -115,5 +126,9 @@ mod tests {
         assert_eq!(nearest_divisor(30, 7), 6);
         assert_eq!(nearest_divisor(2048, 32), 32);
         assert_eq!(nearest_divisor(7, 3), 1);
+        assert_eq!(nearest_divisor(12, 5), 4);
+        assert_eq!(nearest_divisor(1, 9), 1);
+        // 8e9 steps per update: answered in about 90 000 trials, not 8e9.
+        assert_eq!(nearest_divisor(8_000_000_000, 3), 2);
     }
 }

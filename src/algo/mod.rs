@@ -80,6 +80,8 @@ pub(crate) trait LearnerConfig {
 /// What a learner's checks know beyond its own section.
 pub(crate) struct LearnerContext<'a> {
     pub(crate) envs: usize,
+    /// Env steps per update, `envs × steps_per_env` (checked not to overflow).
+    pub(crate) batch: usize,
     pub(crate) policy: &'a agent::PolicyConfig,
     pub(crate) obs_dim: usize,
     pub(crate) act_dim: usize,

@@ -100,7 +100,7 @@ impl LearnerConfig for PpoConfig {
         divides(
             "ppo.minibatches",
             self.minibatches,
-            cx.envs * self.steps_per_env,
+            cx.batch,
             &format!(
                 "run.envs {} × ppo.steps_per_env {}",
                 cx.envs, self.steps_per_env

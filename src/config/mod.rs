@@ -368,11 +368,25 @@ impl Config {
     ) -> Result<Plan, ConfigError> {
         let fail = |e: Invalid| source.error(e);
         let r = &self.run;
-        if r.name.is_empty() || r.name.contains(['/', '\\']) {
-            return Err(fail(Invalid::new(
-                "run.name",
-                "must be a non-empty name without slashes",
-            )));
+        let plain = !r.name.is_empty()
+            && r.name != "."
+            && r.name != ".."
+            && !r
+                .name
+                .chars()
+                .any(|c| c == '/' || c == '\\' || c.is_control());
+        if !plain {
+            return Err(fail(
+                Invalid::new(
+                    "run.name",
+                    format!(
+                        "{:?} is not a plain directory name (it must not be empty, `.` or `..`, \
+                         nor hold slashes or control characters)",
+                        r.name
+                    ),
+                )
+                .hint("use a name such as \"ppo-seed1\""),
+            ));
         }
         at_least_one("run.envs", r.envs as u64).map_err(fail)?;
         at_least_one("run.total_steps", r.total_steps).map_err(fail)?;
@@ -380,8 +394,20 @@ impl Config {
         self.policy.check().map_err(fail)?;
         let learner = self.algo.learner();
         let (obs_dim, act_dim) = (model.nq() - 1 + model.nv(), model.nu());
+        let steps_per_env = learner.steps_per_env();
+        let batch = r.envs.checked_mul(steps_per_env).ok_or_else(|| {
+            fail(Invalid::new(
+                "run.envs",
+                format!(
+                    "{} envs × {steps_per_env} steps per env is more env steps per update than \
+                     this machine can count",
+                    r.envs
+                ),
+            ))
+        })?;
         let cx = LearnerContext {
             envs: r.envs,
+            batch,
             policy: &self.policy,
             obs_dim,
             act_dim,
@@ -394,8 +420,6 @@ impl Config {
         // The resolved config records every key of the task, presets expanded.
         self.env = EnvConfig::from(&env);
         let r = &self.run;
-        let steps_per_env = learner.steps_per_env();
-        let batch = r.envs * steps_per_env;
         let threads = if r.threads == 0 {
             std::thread::available_parallelism().map_or(1, |n| n.get())
         } else {
@@ -511,6 +535,42 @@ mod tests {
         assert_eq!(
             planned("algo = \"nac\"\n[policy]\nprecision = \"f32\"\n").precision,
             Precision::F32
+        );
+    }
+
+    /// The error `text` plans to, as the user reads it.
+    fn refused(text: &str) -> String {
+        let source = Source::text(text, "t.toml");
+        prepare(source.parse().unwrap(), &source, RunHome::Fresh)
+            .unwrap_err()
+            .to_string()
+    }
+
+    /// A run name is one plain directory name: `.`, `..`, separators and control characters
+    /// would put the run somewhere else than `<out>/<name>` (issue 9).
+    #[test]
+    fn run_names_stay_one_plain_directory() {
+        for name in ["", ".", "..", "a/b", "..\\x", "tab\there"] {
+            let e = refused(&format!("[run]\nname = '{name}'\n"));
+            assert!(
+                e.contains("key `run.name`") && e.contains("not a plain directory name"),
+                "{name:?}: {e}"
+            );
+        }
+        assert_eq!(
+            planned("[run]\nname = \"ppo-seed1.v2\"\n").run_dir,
+            PathBuf::from("runs/ppo-seed1.v2")
+        );
+    }
+
+    /// envs × steps_per_env that does not fit a usize is refused, not wrapped (issue 9), and a
+    /// huge batch still gets its divisor suggestion at once.
+    #[test]
+    fn batch_overflow_is_refused() {
+        let e = refused("[run]\nenvs = 4611686018427387904\n");
+        assert!(
+            e.contains("key `run.envs`") && e.contains("more env steps"),
+            "{e}"
         );
     }
 

@@ -338,7 +338,7 @@ impl NacConfig {
             divides(
                 "nac.cg.value_minibatches",
                 c.value_minibatches,
-                cx.envs * self.steps_per_env,
+                cx.batch,
                 &format!(
                     "run.envs {} × nac.steps_per_env {}",
                     cx.envs, self.steps_per_env
