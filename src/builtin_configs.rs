@@ -1,11 +1,11 @@
 //! The configs compiled into the binary, by name: `ppo` (the default), `nac` and `nac-linear`,
-//! the texts of `configs/<name>.toml`. `walker train --config NAME` falls back to them when
+//! the texts of `configs/<name>.toml` (the first two are the config module's own constants). `walker train --config NAME` falls back to them when
 //! NAME is not a file, and `walker config list|show` prints them.
 
 /// `(name, text)` of every built-in config, the default first.
 pub(crate) const BUILTIN: &[(&str, &str)] = &[
-    ("ppo", include_str!("../configs/ppo.toml")),
-    ("nac", include_str!("../configs/nac.toml")),
+    ("ppo", crate::config::DEFAULT_CONFIG),
+    ("nac", crate::config::NAC_CONFIG),
     ("nac-linear", include_str!("../configs/nac-linear.toml")),
 ];
 
