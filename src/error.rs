@@ -10,9 +10,17 @@ pub struct Interrupted(pub String);
 #[error("{0}")]
 pub struct UsageError(pub String);
 
+/// A failure already reported, by this process or by another rank of its MPI job: exit with
+/// its code and print nothing more.
+#[derive(Debug, thiserror::Error)]
+#[error("stopped with exit code {0} (reported by another rank)")]
+pub struct Quiet(pub u8);
+
 /// The exit code for an error returned by [`crate::run`].
 pub fn exit_code(e: &anyhow::Error) -> u8 {
-    if e.downcast_ref::<Interrupted>().is_some() {
+    if let Some(Quiet(code)) = e.downcast_ref::<Quiet>() {
+        *code
+    } else if e.downcast_ref::<Interrupted>().is_some() {
         130
     } else if e.downcast_ref::<UsageError>().is_some()
         || e.downcast_ref::<crate::config::ConfigError>().is_some()

@@ -35,6 +35,7 @@ mod render;
 pub mod rng;
 mod run_dir;
 mod state;
+mod team;
 mod tensorboard;
 #[cfg(test)]
 mod test_util;

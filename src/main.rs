@@ -5,7 +5,9 @@ fn main() -> ExitCode {
     match walker::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            if e.downcast_ref::<walker::error::Quiet>().is_none() {
+                eprintln!("error: {e:#}");
+            }
             ExitCode::from(walker::error::exit_code(&e))
         }
     }

@@ -63,13 +63,15 @@ pub(crate) struct MetricsRow {
     pub sim_seconds: f64,
     /// Seconds of this update spent learning (GAE and the update).
     pub learn_seconds: f64,
+    /// Seconds of this update spent exchanging collected data between MPI ranks (0 alone).
+    pub comm_seconds: f64,
 }
 
 /// The shared columns before the learner's.
 const LEADING: &str =
     "update,env_steps,wall_seconds,episodes,return_mean,return_min,return_max,length_mean";
 /// The shared columns after the learner's.
-const TRAILING: &str = "diverged,steps_per_s,sim_seconds,learn_seconds";
+const TRAILING: &str = "diverged,steps_per_s,sim_seconds,learn_seconds,comm_seconds";
 
 /// The CSV header for a learner with the columns `learner`.
 pub(crate) fn header(learner: &[&str]) -> String {
@@ -102,8 +104,12 @@ impl MetricsRow {
         }
         write!(
             line,
-            ",{},{:.1},{:.4},{:.4}",
-            self.diverged, self.steps_per_s, self.sim_seconds, self.learn_seconds
+            ",{},{:.1},{:.4},{:.4},{:.4}",
+            self.diverged,
+            self.steps_per_s,
+            self.sim_seconds,
+            self.learn_seconds,
+            self.comm_seconds
         )
         .expect("writing to a String");
         line

@@ -139,7 +139,14 @@ impl TrainState {
     }
 
     /// The metrics row after an update.
-    pub(crate) fn metrics_row(&self, u: &Update, batch: usize, sim: f64, learn: f64) -> MetricsRow {
+    pub(crate) fn metrics_row(
+        &self,
+        u: &Update,
+        batch: usize,
+        sim: f64,
+        comm: f64,
+        learn: f64,
+    ) -> MetricsRow {
         let c = &self.counters;
         let k = self.recent.len() as f64;
         let (mut mean, mut min, mut max, mut len) = (f64::NAN, f64::NAN, f64::NAN, f64::NAN);
@@ -168,8 +175,9 @@ impl TrainState {
             length_mean: len,
             learner: u.metrics.clone(),
             diverged: c.diverged,
-            steps_per_s: batch as f64 / (sim + learn),
+            steps_per_s: batch as f64 / (sim + comm + learn),
             sim_seconds: sim,
+            comm_seconds: comm,
             learn_seconds: learn,
         }
     }

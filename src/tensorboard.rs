@@ -34,7 +34,7 @@ pub(crate) fn tag(column: &str) -> String {
     match column {
         "update" | "env_steps" | "episodes" | "return_mean" | "return_min" | "return_max"
         | "length_mean" | "diverged" => format!("train/{column}"),
-        "wall_seconds" | "steps_per_s" | "sim_seconds" | "learn_seconds" => {
+        "wall_seconds" | "steps_per_s" | "sim_seconds" | "learn_seconds" | "comm_seconds" => {
             format!("perf/{column}")
         }
         c => match c.strip_suffix("_loss") {
@@ -72,6 +72,7 @@ pub(crate) fn columns(row: &MetricsRow, learner: &[&str]) -> Vec<(String, f64)> 
             ("steps_per_s", row.steps_per_s),
             ("sim_seconds", row.sim_seconds),
             ("learn_seconds", row.learn_seconds),
+            ("comm_seconds", row.comm_seconds),
         ]
         .map(|(c, v)| (c.to_string(), v)),
     );

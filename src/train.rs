@@ -19,6 +19,7 @@ use crate::error::Interrupted;
 use crate::metrics::{MetricsRow, MetricsWriter};
 use crate::mujoco::Model;
 use crate::state::TrainState;
+use crate::team::{checksum, Team, Unanimous};
 
 /// Hears about each finished update (the CLI's progress bar; tests collect rows).
 pub(crate) trait Reporter {
@@ -75,56 +76,62 @@ pub(crate) fn checkpoint_dir(run_dir: &Path) -> PathBuf {
 
 /// Trains according to `plan`, from scratch or from a checkpoint's state. `stop` is polled
 /// between updates: when set, a checkpoint is written and `Interrupted` returned.
-/// `model` is the one `plan.env` names, loaded once by the caller.
+/// `model` is the one `plan.env` names, loaded once by the caller. `team` is the processes
+/// that share the run's envs ([`crate::team`]); its rank 0 alone writes the run directory.
 pub(crate) fn run(
     plan: &Plan,
     model: &Model,
     resume: Option<&TensorBag>,
     reporter: &mut dyn Reporter,
     stop: &AtomicBool,
+    team: &Team,
 ) -> anyhow::Result<TrainSummary> {
     let cfg = &plan.config;
     let seed = cfg.run.seed;
     let n = cfg.run.envs;
     let run_dir = plan.run_dir.clone();
-    // A resumed state is checked whole before anything is written.
-    let loaded = resume
-        .map(|bag| TrainState::load(bag, plan, plan.obs_dim, plan.act_dim))
-        .transpose()?;
     let ckpt_dir = checkpoint_dir(&run_dir);
-    if resume.is_none() {
-        crate::run_dir::create(&run_dir)?;
-    }
-    for dir in [&run_dir, &ckpt_dir] {
-        for stale in crate::checkpoint::remove_stale_temps(dir) {
-            reporter.warn(&format!(
-                "removed {}, left by a write that was killed",
-                stale.display()
-            ));
-        }
-    }
-    std::fs::create_dir_all(&ckpt_dir)
-        .with_context(|| format!("cannot create directory {}", ckpt_dir.display()))?;
-    crate::checkpoint::write_atomic(&run_dir.join("config.toml"), cfg.to_toml().as_bytes())
-        .with_context(|| format!("cannot write {}", run_dir.join("config.toml").display()))?;
+    // A resumed state is checked whole before anything is written; every rank goes on only
+    // if every rank's state loaded and rank 0 could set up the run directory.
+    let loaded = team.agree(
+        resume
+            .map(|bag| TrainState::load(bag, plan, plan.obs_dim, plan.act_dim))
+            .transpose()
+            .map_err(anyhow::Error::from)
+            .and_then(|loaded| {
+                if team.is_root() {
+                    set_up(plan, resume.is_some(), reporter)?;
+                }
+                Ok(loaded)
+            }),
+        |_| 0,
+    )?;
 
     std::thread::scope(|scope| -> anyhow::Result<TrainSummary> {
-        let mut pool = EnvPool::new(scope, model, &plan.env, n, plan.threads, seed)?;
+        let share = team.share(n);
+        let mut pool = EnvPool::of_share(scope, model, &plan.env, share, plan.threads, seed)?;
         let (od, ad) = (pool.obs_dim(), pool.act_dim());
         let mut st = match loaded {
             Some((st, envs)) => {
-                pool.restore(&envs)?;
+                pool.restore(&envs[share.range()])?;
                 st
             }
             None => TrainState::new(plan, od, ad),
         };
         let columns = st.learner.columns();
         let keep = resume.map(|_| st.counters.update);
-        let mut metrics = MetricsWriter::open(&run_dir, &cfg.run.name, columns, keep)
-            .with_context(|| format!("cannot write metrics in {}", run_dir.display()))?;
         let resumed_at = resume.map(|_| st.counters.env_steps);
-        let mut events = crate::tensorboard::EventWriter::create(&run_dir, columns, resumed_at)
-            .with_context(|| format!("cannot write a TensorBoard file in {}", run_dir.display()))?;
+        let mut writers = if team.is_root() {
+            let metrics = MetricsWriter::open(&run_dir, &cfg.run.name, columns, keep)
+                .with_context(|| format!("cannot write metrics in {}", run_dir.display()))?;
+            let events = crate::tensorboard::EventWriter::create(&run_dir, columns, resumed_at)
+                .with_context(|| {
+                    format!("cannot write a TensorBoard file in {}", run_dir.display())
+                })?;
+            Some((metrics, events))
+        } else {
+            None
+        };
         let mut warnings = Warnings::default();
         let mut rows = Vec::new();
         let mut rollout = Rollout::default();
@@ -134,9 +141,17 @@ pub(crate) fn run(
         let steps = plan.steps_per_env;
         let mut last_saved: Option<PathBuf> = None;
         while st.counters.env_steps < plan.step_budget {
-            if stop.load(Ordering::Relaxed) {
-                let path = save(&mut st, &mut pool, plan, &ckpt_dir, "interrupted")?;
-                metrics.plot().ok();
+            // The one exchange of every update: the ranks stop together and still agree.
+            let stopping = team.after_update(
+                stop.load(Ordering::Relaxed),
+                checksum(&st.agent.params),
+                st.counters.update,
+            )?;
+            if stopping {
+                let path = save(&mut st, &mut pool, plan, &ckpt_dir, "interrupted", team)?;
+                if let Some((metrics, _)) = &writers {
+                    metrics.plot().ok();
+                }
                 return Err(Interrupted(format!(
                     "checkpoint written to {}; continue with `walker train --resume {}`",
                     path.display(),
@@ -156,13 +171,16 @@ pub(crate) fn run(
                         &mut rollout,
                     )?;
                     pool.rest()?;
+                    let sim_seconds = t0.elapsed().as_secs_f64();
+                    let t_comm = Instant::now();
+                    team.gather_rollout(share, &mut rollout);
+                    let comm_seconds = t_comm.elapsed().as_secs_f64();
+                    let t1 = Instant::now();
                     if cfg.policy.normalize_obs {
                         st.obs_norm.update(&rollout.raw_obs);
                     }
-                    let sim_seconds = t0.elapsed().as_secs_f64();
 
                     // update (GAE inside: each learner estimates advantages its own way)
-                    let t1 = Instant::now();
                     let len = rollout.len();
                     scaled.resize(len, 0.0);
                     if plan.normalize_reward {
@@ -183,6 +201,7 @@ pub(crate) fn run(
                         steps: len as u64,
                         diverged: rollout.diverged as u64,
                         sim_seconds,
+                        comm_seconds,
                         learn_seconds: t1.elapsed().as_secs_f64(),
                     }
                 }
@@ -193,19 +212,21 @@ pub(crate) fn run(
                     &mut st.obs_norm,
                     cfg.policy.normalize_obs,
                     &mut pool,
+                    team,
                 )?,
             };
             let (update, len) = (&it.update, it.steps as usize);
             let (sim_seconds, learn_seconds) = (it.sim_seconds, it.learn_seconds);
             diverging(&it, n, st.counters.update + 1, last_saved.as_deref())?;
             if let Some(i) = st.agent.params.iter().position(|x| !x.is_finite()) {
-                anyhow::bail!(
+                return Err(Unanimous(format!(
                     "update {} made policy parameter {i} {}: learning diverged (a learning rate \
                      or step size too large for this task?); {}",
                     st.counters.update + 1,
                     st.agent.params[i],
                     kept(last_saved.as_deref())
-                );
+                ))
+                .into());
             }
 
             // report
@@ -224,10 +245,12 @@ pub(crate) fn run(
             if let Some(w) = &update.warning {
                 warnings.pass(st.counters.update, w, reporter);
             }
-            let row = st.metrics_row(update, len, sim_seconds, learn_seconds);
+            let row = st.metrics_row(update, len, sim_seconds, it.comm_seconds, learn_seconds);
             let done = st.counters.env_steps >= plan.step_budget;
-            metrics.push(&row, done)?;
-            events.push(&row)?;
+            if let Some((metrics, events)) = &mut writers {
+                metrics.push(&row, done)?;
+                events.push(&row)?;
+            }
             reporter.update(&row, plan);
             rows.push(row.clone());
 
@@ -235,15 +258,15 @@ pub(crate) fn run(
             if row.return_mean > st.counters.best_return && st.recent.len() == cfg.run.return_window
             {
                 st.counters.best_return = row.return_mean;
-                last_saved = Some(save(&mut st, &mut pool, plan, &ckpt_dir, "best")?);
+                last_saved = Some(save(&mut st, &mut pool, plan, &ckpt_dir, "best", team)?);
             }
             let every = cfg.run.checkpoint_every;
             if every > 0 && st.counters.update.is_multiple_of(every) && !done {
                 let name = format!("step-{:012}", st.counters.env_steps);
-                last_saved = Some(save(&mut st, &mut pool, plan, &ckpt_dir, &name)?);
+                last_saved = Some(save(&mut st, &mut pool, plan, &ckpt_dir, &name, team)?);
             }
         }
-        let final_checkpoint = save(&mut st, &mut pool, plan, &ckpt_dir, "final")?;
+        let final_checkpoint = save(&mut st, &mut pool, plan, &ckpt_dir, "final", team)?;
         Ok(TrainSummary {
             final_checkpoint,
             rows,
@@ -258,13 +281,14 @@ pub(crate) fn run(
 fn diverging(it: &Iteration, envs: usize, update: u64, saved: Option<&Path>) -> anyhow::Result<()> {
     let ended = it.episodes.len() as u64;
     if it.diverged >= envs as u64 && 2 * it.diverged > ended {
-        anyhow::bail!(
+        return Err(Unanimous(format!(
             "the simulation diverged in {} of the {ended} episodes that ended in update {update}: \
              the model's actuator gears or timestep are likely too large for MuJoCo to integrate \
              (the built-in walker's gears are 100 with a 0.002 s timestep); {}",
             it.diverged,
             kept(saved)
-        );
+        ))
+        .into());
     }
     Ok(())
 }
@@ -277,18 +301,46 @@ fn kept(saved: Option<&Path>) -> String {
     }
 }
 
-/// Writes a checkpoint of the whole state as `<dir>/<name>.safetensors`. A failure here is
-/// the run's (disk full, a non-finite number), not the user's input.
+/// Creates (or, resuming, reopens) the run directory and writes its `config.toml`, removing
+/// what killed writes left behind.
+fn set_up(plan: &Plan, resumed: bool, reporter: &mut dyn Reporter) -> anyhow::Result<()> {
+    let run_dir = &plan.run_dir;
+    let ckpt_dir = checkpoint_dir(run_dir);
+    if !resumed {
+        crate::run_dir::create(run_dir)?;
+    }
+    for dir in [run_dir, &ckpt_dir] {
+        for stale in crate::checkpoint::remove_stale_temps(dir) {
+            reporter.warn(&format!(
+                "removed {}, left by a write that was killed",
+                stale.display()
+            ));
+        }
+    }
+    std::fs::create_dir_all(&ckpt_dir)
+        .with_context(|| format!("cannot create directory {}", ckpt_dir.display()))?;
+    let config = run_dir.join("config.toml");
+    crate::checkpoint::write_atomic(&config, plan.config.to_toml().as_bytes())
+        .with_context(|| format!("cannot write {}", config.display()))
+}
+
+/// Writes a checkpoint of the whole state as `<dir>/<name>.safetensors`: every rank sends its
+/// envs, rank 0 writes. A failure here is the run's (disk full, a non-finite number), not the
+/// user's input.
 fn save(
     st: &mut TrainState,
     pool: &mut EnvPool<'_>,
     plan: &Plan,
     dir: &Path,
     name: &str,
+    team: &Team,
 ) -> anyhow::Result<PathBuf> {
-    let mut envs = pool.states()?;
-    let mut bag = TensorBag::new();
     let path = dir.join(format!("{name}.safetensors"));
+    let mut envs = team.gather_envs(pool.share(), pool.states()?, &mut st.collector.action_rngs);
+    if !team.is_root() {
+        return Ok(path);
+    }
+    let mut bag = TensorBag::new();
     let written = st
         .walk(&mut Walk::saving(&mut bag), plan, &mut envs)
         .and_then(|()| bag.save(&path));

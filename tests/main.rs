@@ -12,4 +12,5 @@ mod cli_train;
 mod compat;
 mod hostile;
 mod learning;
+mod mpi;
 mod support;

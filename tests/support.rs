@@ -114,6 +114,7 @@ pub(crate) fn deterministic_metrics(path: &Path) -> Vec<String> {
         "steps_per_s",
         "sim_seconds",
         "learn_seconds",
+        "comm_seconds",
     ];
     text.lines()
         .skip(1)

@@ -87,6 +87,8 @@ pub(crate) struct Iteration {
     pub steps: u64,
     pub diverged: u64,
     pub sim_seconds: f64,
+    /// Seconds spent exchanging the collected data between ranks (0 for one process).
+    pub comm_seconds: f64,
     pub learn_seconds: f64,
 }
 
@@ -274,7 +276,10 @@ mod tests {
         pool: &mut EnvPool<'_>,
     ) -> super::Iteration {
         match l.collect() {
-            Collect::Episodes(e) => super::fd::iterate(e, agent, norm, normalize, pool).unwrap(),
+            Collect::Episodes(e) => {
+                super::fd::iterate(e, agent, norm, normalize, pool, &crate::team::Team::solo())
+                    .unwrap()
+            }
             Collect::Rollouts(_) => panic!("fd collects episodes"),
         }
     }

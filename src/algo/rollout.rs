@@ -48,6 +48,8 @@ pub(crate) struct Rollout {
     pub truncated: Vec<bool>,
     /// Episodes that ended during the rollout, in sample order: (return, length).
     pub episodes: Vec<(f64, usize)>,
+    /// The sample `k` at which each of `episodes` ended.
+    pub episode_ends: Vec<usize>,
     /// Of those, how many ended because the simulation diverged.
     pub diverged: usize,
 }
@@ -61,7 +63,8 @@ impl Rollout {
 
 /// The acting side of training: per-env action streams and reusable buffers.
 pub(crate) struct Collector {
-    /// One action stream per env, `(seed, Action, env)`.
+    /// One action stream per env of the run, `(seed, Action, env)`; a pool that steps a share
+    /// of the envs draws from its share's streams.
     pub action_rngs: Vec<Rng>,
     scratch: ActScratch,
     norm_obs: Vec<f64>,
@@ -111,7 +114,14 @@ impl Collector {
         out.terminated.resize(len, false);
         out.truncated.resize(len, false);
         out.episodes.clear();
+        out.episode_ends.clear();
         out.diverged = 0;
+        let share = pool.share().range();
+        assert_eq!(
+            self.action_rngs.len(),
+            pool.share().total,
+            "one action stream per env"
+        );
         self.mean.resize(n * ad, 0.0);
         self.values.resize(n, 0.0);
         let log_std = agent.log_std().to_vec();
@@ -133,7 +143,7 @@ impl Collector {
             );
             out.values[rows.clone()].copy_from_slice(&self.values);
             let acts = &mut out.actions[rows.start * ad..rows.end * ad];
-            for (e, rng) in self.action_rngs.iter_mut().enumerate() {
+            for (e, rng) in self.action_rngs[share.clone()].iter_mut().enumerate() {
                 let a = &mut acts[e * ad..(e + 1) * ad];
                 gaussian::sample(&self.mean[e * ad..(e + 1) * ad], &log_std, rng, a);
                 out.logp[rows.start + e] =
@@ -152,6 +162,7 @@ impl Collector {
                 if b.outcome[e].done() {
                     out.episodes
                         .push((b.episode_return[e], b.episode_length[e]));
+                    out.episode_ends.push(k);
                     out.diverged += usize::from(b.outcome[e] == Outcome::Diverged);
                 }
             }

@@ -47,6 +47,7 @@ pub(super) fn run(
     cfg.run.envs = envs;
     let (plan, model) = prepare(cfg, &source, RunHome::Fresh)?;
     let seed = plan.config.run.seed;
+    let solo = crate::team::Team::solo();
     std::thread::scope(|s| {
         let mut pool = EnvPool::new(s, &model, &plan.env, envs, threads, seed)?;
         let (od, ad) = (pool.obs_dim(), pool.act_dim());
@@ -59,7 +60,7 @@ pub(super) fn run(
         let (mut iterations, mut episodes, mut steps) = (0u64, 0u64, 0u64);
         let start = Instant::now();
         while iterations == 0 || start.elapsed() < budget {
-            let it = iterate(search, &mut agent, &mut norm, true, &mut pool)?;
+            let it = iterate(search, &mut agent, &mut norm, true, &mut pool, &solo)?;
             iterations += 1;
             episodes += it.episodes.len() as u64;
             steps += it.steps;

@@ -134,6 +134,7 @@ pub(super) fn run(
         None,
         &mut crate::train::Silent,
         &AtomicBool::new(false),
+        &crate::team::Team::solo(),
     );
     let _ = std::fs::remove_dir_all(&out);
     let nac = nac_update(spec, threads, &out);

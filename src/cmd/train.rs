@@ -5,7 +5,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use super::progress::ProgressReporter;
-use crate::error::UsageError;
+use crate::error::{Interrupted, Quiet, UsageError};
+use crate::team::Team;
 use crate::{checkpoint, config};
 
 #[derive(Debug, clap::Args)]
@@ -73,9 +74,90 @@ pub(super) fn source(a: &Args) -> anyhow::Result<config::Source> {
 }
 
 pub(crate) fn run(a: Args) -> anyhow::Result<()> {
+    let team = Team::join()?;
     if let Some(spec) = &a.seeds {
-        return super::train_group::run(&a, spec);
+        return super::train_group::run(&a, spec, &team);
     }
+    // Every rank checks its own input; all go on only if all accept the same (`Team::agree`).
+    let prepared = prepare(&a).and_then(|p| fits(&team, p));
+    let (mut plan, model, resume) = team.agree(prepared, fingerprint)?;
+    plan.threads = team_threads(&team, plan.threads, team.share(plan.config.run.envs).len);
+    let result = train(&team, &plan, &model, resume.as_ref());
+    settle(&team, result)
+}
+
+/// What the ranks of a job must have alike, hashed: the config, the model text and where a
+/// resumed run starts.
+fn fingerprint((plan, _, resume): &Prepared) -> u64 {
+    let start = resume.as_ref().map(|b| {
+        let n = |k| b.meta_num::<u64>(k).unwrap_or(u64::MAX);
+        (n("update"), n("env_steps"))
+    });
+    crate::team::fnv1a(
+        format!("{}\0{}\0{start:?}", plan.config.to_toml(), plan.model.xml).into_bytes(),
+    )
+}
+
+/// A job of K ranks needs at least K envs, so that every rank steps at least one.
+fn fits(team: &Team, p: Prepared) -> anyhow::Result<Prepared> {
+    let envs = p.0.config.run.envs;
+    if team.size() > envs {
+        return Err(UsageError(format!(
+            "{} ranks share run.envs = {envs}: every rank needs at least one env; start at \
+             most {envs} ranks or raise run.envs",
+            team.size()
+        ))
+        .into());
+    }
+    Ok(p)
+}
+
+/// Threads for this rank: the plan's, but when several ranks share a host and the config
+/// left threads to walker, each takes its share of the host's cores.
+fn team_threads(team: &Team, planned: usize, share: usize) -> usize {
+    let local = std::env::var("OMPI_COMM_WORLD_LOCAL_SIZE")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+        .unwrap_or(1)
+        .max(1);
+    if team.size() == 1 || local == 1 {
+        return planned;
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    planned.min((cores / local).max(1)).min(share).max(1)
+}
+
+/// How a rank's part of a job ends. Alone, the error is the command's. In a job, an error all
+/// ranks reached together (Ctrl-C, a diverged run) is reported by rank 0; any other error is
+/// this rank's own, so it says so and ends the whole job, which would otherwise wait for it.
+fn settle(team: &Team, result: anyhow::Result<()>) -> anyhow::Result<()> {
+    let Err(e) = result else {
+        return Ok(());
+    };
+    if team.size() == 1 || e.downcast_ref::<Quiet>().is_some() {
+        return Err(e);
+    }
+    let together = e.downcast_ref::<Interrupted>().is_some()
+        || e.downcast_ref::<crate::team::Unanimous>().is_some();
+    if together {
+        return if team.is_root() {
+            Err(e)
+        } else {
+            Err(Quiet(crate::error::exit_code(&e)).into())
+        };
+    }
+    eprintln!("error: {}: {e:#}", team.who());
+    team.abort(crate::error::exit_code(&e))
+}
+
+type Prepared = (
+    config::Plan,
+    crate::mujoco::Model,
+    Option<checkpoint::TensorBag>,
+);
+
+/// The plan of a new run from `--config`, or of a resumed one from its checkpoint.
+fn prepare(a: &Args) -> anyhow::Result<Prepared> {
     let overrides = config::Overrides {
         seed: a.seed,
         threads: a.threads,
@@ -99,31 +181,50 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
             (plan, model, Some(bag))
         }
         None => {
-            let source = source(&a)?;
+            let source = source(a)?;
             let cfg = source.parse()?.with(&overrides);
             let (plan, model) = config::prepare(cfg, &source, config::RunHome::Fresh)?;
             (plan, model, None)
         }
     };
+    Ok((plan, model, resume))
+}
+
+/// Trains the plan; rank 0 talks to the user, the other ranks are silent.
+fn train(
+    team: &Team,
+    plan: &config::Plan,
+    model: &crate::mujoco::Model,
+    resume: Option<&checkpoint::TensorBag>,
+) -> anyhow::Result<()> {
+    let stop = interrupt_flag();
+    if !team.is_root() {
+        crate::train::run(plan, model, resume, &mut crate::train::Silent, &stop, team)?;
+        return Ok(());
+    }
     let start = resume
-        .as_ref()
         .and_then(|b| b.meta_num::<u64>("env_steps").ok())
         .unwrap_or(0);
     for note in &plan.notes {
         eprintln!("{note}");
     }
+    let ranks = if team.size() > 1 {
+        format!("{} ranks, ", team.size())
+    } else {
+        String::new()
+    };
     eprintln!(
-        "training {} for {} updates of {} steps ({} envs, {} threads) into {}",
+        "training {} for {} updates of {} steps ({} envs, {ranks}{} threads{}) into {}",
         plan.config.algo_name(),
         plan.updates,
         plan.batch,
         plan.config.run.envs,
         plan.threads,
+        if team.size() > 1 { " each" } else { "" },
         plan.run_dir.display()
     );
-    let mut bar = ProgressReporter::new(&plan, start);
-    let stop = interrupt_flag();
-    let result = crate::train::run(&plan, &model, resume.as_ref(), &mut bar, &stop);
+    let mut bar = ProgressReporter::new(plan, start);
+    let result = crate::train::run(plan, model, resume, &mut bar, &stop, team);
     bar.finish();
     let summary = result?;
     let last = summary.rows.last();

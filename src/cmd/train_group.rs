@@ -15,10 +15,11 @@ use super::progress::ProgressReporter;
 use super::train::{interrupt_flag, source, Args};
 use crate::checkpoint::TensorBag;
 use crate::config::{self, Overrides, Plan, RunHome};
-use crate::error::{Interrupted, UsageError};
+use crate::error::{Interrupted, Quiet, UsageError};
 use crate::experiment::group::{self, Progress};
 use crate::metrics::MetricsRow;
 use crate::mujoco::Model;
+use crate::team::Team;
 use crate::train::{Reporter, TrainSummary};
 
 /// One seed to train: its plan, model and, when resuming, its checkpoint.
@@ -38,7 +39,16 @@ impl Reporter for SeedLines {
     }
 }
 
-pub(super) fn run(a: &Args, spec: &str) -> anyhow::Result<()> {
+/// What the group will train: the seeds still to do, how many at a time, and where.
+struct Group {
+    todo: Vec<Job>,
+    jobs: usize,
+    group_dir: PathBuf,
+    algo: &'static str,
+}
+
+/// Plans every seed of the group still to train.
+fn plan_group(a: &Args, spec: &str, cores: Option<usize>) -> anyhow::Result<Group> {
     let seeds = crate::experiment::seeds::parse(spec)?;
     if a.jobs == 0 {
         return Err(UsageError("--jobs must be at least 1".into()).into());
@@ -74,9 +84,9 @@ pub(super) fn run(a: &Args, spec: &str) -> anyhow::Result<()> {
     }
     let jobs = a.jobs.min(progress.len()).max(1);
     let threads = if jobs > 1 {
-        Some((super::threads_or_cores(a.threads) / jobs).max(1))
+        Some((cores.unwrap_or_else(|| super::threads_or_cores(a.threads)) / jobs).max(1))
     } else {
-        a.threads
+        a.threads.or(cores)
     };
     let mut todo = Vec::new();
     for (seed, dir, p) in progress {
@@ -118,11 +128,60 @@ pub(super) fn run(a: &Args, spec: &str) -> anyhow::Result<()> {
             }
         }
     }
-    if let Some(j) = todo.first() {
+    Ok(Group {
+        todo,
+        jobs,
+        group_dir,
+        algo,
+    })
+}
+
+/// Trains the group. Under MPI every rank plans the same group, and rank `r` of `K` trains
+/// every K-th seed still to do, starting at the r-th; rank 0 reports them all at the end and
+/// writes the group's summary.
+pub(super) fn run(a: &Args, spec: &str, team: &Team) -> anyhow::Result<()> {
+    // With several ranks on a host, each trains with its share of the host's cores.
+    let cores = (team.size() > 1 && a.threads.is_none()).then(|| {
+        let local = std::env::var("OMPI_COMM_WORLD_LOCAL_SIZE")
+            .ok()
+            .and_then(|v| v.parse::<usize>().ok())
+            .unwrap_or(1)
+            .max(1);
+        (super::threads_or_cores(None) / local).max(1)
+    });
+    let plan = plan_group(a, spec, cores);
+    let Group {
+        todo,
+        jobs,
+        group_dir,
+        algo,
+    } = team.agree(plan, |g| {
+        let seeds: Vec<(u64, bool)> = g
+            .todo
+            .iter()
+            .map(|j| (j.seed, j.resume.is_some()))
+            .collect();
+        crate::team::fnv1a(format!("{seeds:?}").into_bytes())
+    })?;
+    let (rank, ranks) = (team.rank(), team.size());
+    let total = todo.len();
+    let todo: Vec<Job> = todo
+        .into_iter()
+        .enumerate()
+        .filter(|(i, _)| i % ranks == rank)
+        .map(|(_, j)| j)
+        .collect();
+    let jobs = jobs.min(todo.len()).max(1);
+    if let Some(j) = todo.first().filter(|_| team.is_root()) {
+        let ranks_note = if ranks > 1 {
+            format!(" on each of {ranks} ranks")
+        } else {
+            String::new()
+        };
         eprintln!(
-            "training {} seed{} of {} ({} updates of {} steps each, {} at a time, {} threads each) into {}",
-            todo.len(),
-            if todo.len() == 1 { "" } else { "s" },
+            "training {} seed{} of {} ({} updates of {} steps each, {} at a time{ranks_note}, {} threads each) into {}",
+            total,
+            if total == 1 { "" } else { "s" },
             j.plan.config.algo_name(),
             j.plan.updates,
             j.plan.batch,
@@ -132,11 +191,14 @@ pub(super) fn run(a: &Args, spec: &str) -> anyhow::Result<()> {
         );
     }
     let stop = interrupt_flag();
-    let results = if jobs == 1 {
+    let results = if jobs == 1 && ranks == 1 {
         one_after_another(todo, &stop)
     } else {
         side_by_side(todo, jobs, &stop)
     };
+    if ranks > 1 {
+        return settle_ranks(team, results, &group_dir, algo);
+    }
     let mut stopped = Vec::new();
     let mut failed = None;
     for (seed, result) in results {
@@ -173,6 +235,77 @@ pub(super) fn run(a: &Args, spec: &str) -> anyhow::Result<()> {
         group_dir.display()
     );
     Ok(())
+}
+
+/// Under MPI: waits for every rank's seeds, then rank 0 reports them all and writes the
+/// group's summary; a failure anywhere is the group's exit code.
+fn settle_ranks(
+    team: &Team,
+    results: Vec<SeedResult>,
+    group_dir: &std::path::Path,
+    algo: &str,
+) -> anyhow::Result<()> {
+    use crate::team::wire::{Reader, Writer};
+    let mut w = Writer::default();
+    w.u64(results.len() as u64);
+    for (seed, r) in &results {
+        let (code, line) = match r {
+            Ok(s) => (
+                0,
+                format!(
+                    "done, recent return {:.1}; final checkpoint {}",
+                    s.rows.last().map_or(f64::NAN, |r| r.return_mean),
+                    s.final_checkpoint.display()
+                ),
+            ),
+            Err(e) => (crate::error::exit_code(e), format!("{e:#}")),
+        };
+        w.u64(*seed).u64(code.into()).text(&line);
+    }
+    team.wait_for_all();
+    let mut all: Vec<(u64, u8, String, usize)> = Vec::new();
+    for (rank, bytes) in team.all_gather(&w.bytes).iter().enumerate() {
+        let mut r = Reader::new(bytes);
+        for _ in 0..r.usize() {
+            all.push((r.u64(), r.u64() as u8, r.text(), rank));
+        }
+    }
+    all.sort_by_key(|x| x.0);
+    let worst = all
+        .iter()
+        .map(|x| x.1)
+        .filter(|&c| c != 0)
+        .max_by_key(|&c| c != 130);
+    if !team.is_root() {
+        return worst.map_or(Ok(()), |c| Err(Quiet(c).into()));
+    }
+    for (seed, code, line, rank) in &all {
+        match code {
+            0 => eprintln!("seed {seed} (rank {rank}): {line}"),
+            130 => eprintln!("seed {seed} (rank {rank}): stopped and checkpointed"),
+            _ => eprintln!("seed {seed} (rank {rank}): failed: {line}"),
+        }
+    }
+    match worst {
+        Some(130) => Err(Interrupted(format!(
+            "run the same command again to resume the group in {}",
+            group_dir.display()
+        ))
+        .into()),
+        Some(c) => {
+            eprintln!("error: some seeds failed (above)");
+            Err(Quiet(c).into())
+        }
+        None => {
+            let summary = group::write_summary(group_dir, algo)?;
+            eprintln!("group summary: {}", summary.display());
+            eprintln!(
+                "evaluate the group with: walker eval {}",
+                group_dir.display()
+            );
+            Ok(())
+        }
+    }
 }
 
 /// Refuses a new seed whose config differs from a seed already in the group: the group's
@@ -217,7 +350,15 @@ fn one_after_another(todo: Vec<Job>, stop: &AtomicBool) -> Vec<SeedResult> {
             .and_then(|b| b.meta_num::<u64>("env_steps").ok())
             .unwrap_or(0);
         let mut bar = ProgressReporter::new(&job.plan, start);
-        let r = crate::train::run(&job.plan, &job.model, job.resume.as_ref(), &mut bar, stop);
+        let solo = Team::solo();
+        let r = crate::train::run(
+            &job.plan,
+            &job.model,
+            job.resume.as_ref(),
+            &mut bar,
+            stop,
+            &solo,
+        );
         bar.finish();
         let failed = r.is_err();
         results.push((job.seed, r));
@@ -247,8 +388,14 @@ fn side_by_side(todo: Vec<Job>, jobs: usize, stop: &AtomicBool) -> Vec<SeedResul
                     job.plan.run_dir.display()
                 );
                 let mut lines = SeedLines(job.seed);
-                let r =
-                    crate::train::run(&job.plan, &job.model, job.resume.as_ref(), &mut lines, stop);
+                let r = crate::train::run(
+                    &job.plan,
+                    &job.model,
+                    job.resume.as_ref(),
+                    &mut lines,
+                    stop,
+                    &Team::solo(),
+                );
                 results.lock().expect("results lock").push((job.seed, r));
             });
         }

@@ -7,7 +7,7 @@ mod spec;
 mod walker;
 
 pub use episodes::{Act, Controller, EpisodePlan, EpisodeScore};
-pub use pool::{Batch, EnvPool, PoolCounters};
+pub use pool::{Batch, EnvPool, PoolCounters, Share};
 pub use spec::{EnvConfig, EnvSpec, Preset, ProgressReward};
 pub use walker::{
     load_model, EnvError, EnvState, ModelText, Outcome, Step, WalkerEnv, BUILTIN_MODEL_NAME,

@@ -23,6 +23,40 @@ use super::episodes::{run_share, Controller, EpisodeJob, EpisodePlan, EpisodeSco
 use super::spec::EnvSpec;
 use super::walker::{EnvError, EnvState, Outcome, WalkerEnv};
 
+/// Which of a run's envs a pool steps: `first .. first + len` of `total`. One process steps
+/// them all; rank `r` of `K` steps `⌊rN/K⌋ .. ⌊(r+1)N/K⌋` ([`crate::team`]). Env `i` is the same
+/// env (streams `(seed, i)`) in any share.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Share {
+    pub first: usize,
+    pub len: usize,
+    pub total: usize,
+}
+
+impl Share {
+    /// All of `total` envs.
+    pub fn all(total: usize) -> Share {
+        Share {
+            first: 0,
+            len: total,
+            total,
+        }
+    }
+    /// Part `part` of `parts` equal-as-can-be contiguous parts of `total`.
+    pub fn of(part: usize, parts: usize, total: usize) -> Share {
+        let (first, end) = (part * total / parts, (part + 1) * total / parts);
+        Share {
+            first,
+            len: end - first,
+            total,
+        }
+    }
+    /// The run's env indices in this share.
+    pub fn range(&self) -> std::ops::Range<usize> {
+        self.first..self.first + self.len
+    }
+}
+
 /// The outputs of the last [`EnvPool::step`], env-major: env `i` owns row `i`.
 #[derive(Clone, Debug, Default)]
 pub struct Batch {
@@ -119,6 +153,7 @@ pub struct EnvPool<'m> {
     act_dim: usize,
     counters: PoolCounters,
     memory_per_env: usize,
+    share: Share,
 }
 
 impl<'m> EnvPool<'m> {
@@ -134,10 +169,27 @@ impl<'m> EnvPool<'m> {
     where
         'm: 'scope,
     {
+        Self::of_share(scope, model, spec, Share::all(n_envs), n_threads, seed)
+    }
+
+    /// Builds the envs of `share` (numbered as in the whole run) on `n_threads` workers; rows
+    /// of the batch are the share's envs in order.
+    pub fn of_share<'scope>(
+        scope: &'scope Scope<'scope, '_>,
+        model: &'m Model,
+        spec: &EnvSpec,
+        share: Share,
+        n_threads: usize,
+        seed: u64,
+    ) -> Result<EnvPool<'m>, EnvError>
+    where
+        'm: 'scope,
+    {
+        let n_envs = share.len;
         assert!(n_envs > 0, "an env pool needs at least one env");
         let t = n_threads.clamp(1, n_envs);
         let mut envs = Vec::with_capacity(n_envs);
-        for i in 0..n_envs {
+        for i in share.range() {
             envs.push(WalkerEnv::new(model, spec, seed, i)?);
         }
         let (obs_dim, act_dim) = (envs[0].obs_dim(), envs[0].act_dim());
@@ -152,7 +204,8 @@ impl<'m> EnvPool<'m> {
             let mine: Vec<WalkerEnv<'m>> = rest.drain(..end - first).collect();
             let (job_tx, job_rx) = channel::<(Job, Chunk)>();
             let (done_tx, done_rx) = channel::<Chunk>();
-            scope.spawn(move || serve(mine, first, job_rx, done_tx));
+            let index = share.first + first;
+            scope.spawn(move || serve(mine, index, job_rx, done_tx));
             workers.push(Worker {
                 first,
                 len: end - first,
@@ -171,13 +224,19 @@ impl<'m> EnvPool<'m> {
             act_dim,
             counters: PoolCounters::default(),
             memory_per_env,
+            share,
         };
         pool.reset_all()?;
         Ok(pool)
     }
 
+    /// The envs this pool steps (its share's).
     pub fn n_envs(&self) -> usize {
         self.n
+    }
+    /// Which of the run's envs this pool steps.
+    pub fn share(&self) -> Share {
+        self.share
     }
     pub fn n_threads(&self) -> usize {
         self.workers.len() + 1
@@ -284,35 +343,47 @@ impl<'m> EnvPool<'m> {
     /// Runs `plan`'s episodes with `controller` and returns their scores in episode order:
     /// episode `e` is test policy `e / plan.per_policy`, run on env `e mod N` from a fresh
     /// reset (see [`super::episodes`]). Afterwards `batch().obs` is stale: call
-    /// [`EnvPool::reset_all`] before stepping the pool again.
+    /// [`EnvPool::reset_all`] before stepping the pool again. The pool must hold all the
+    /// run's envs; a share runs its part with [`EnvPool::run_episodes_of_share`].
     pub fn run_episodes(
         &mut self,
         controller: Arc<dyn Controller>,
         plan: EpisodePlan,
     ) -> Result<Vec<EpisodeScore>, EnvError> {
+        assert_eq!(
+            self.share.len, self.share.total,
+            "run_episodes needs every env"
+        );
+        let mine = self.run_episodes_of_share(controller, plan)?;
+        debug_assert!(mine.iter().enumerate().all(|(i, (e, _))| i == *e));
+        Ok(mine.into_iter().map(|(_, s)| s).collect())
+    }
+
+    /// The episodes of `plan` that fall on this pool's share of envs (episode `e` on env
+    /// `e mod N` of the whole run), as `(e, score)` in increasing `e`.
+    pub fn run_episodes_of_share(
+        &mut self,
+        controller: Arc<dyn Controller>,
+        plan: EpisodePlan,
+    ) -> Result<Vec<(usize, EpisodeScore)>, EnvError> {
         let job = EpisodeJob {
             controller,
             plan,
-            envs: self.n,
+            envs: self.share.total,
         };
         self.run(|_| Job::Episodes(job.clone()))?;
-        let mut slots: Vec<Option<EpisodeScore>> = vec![None; plan.episodes()];
         let chunks = std::iter::once(&mut self.local_chunk).chain(
             self.workers
                 .iter_mut()
                 .map(|w| w.chunk.as_mut().expect("chunk is home")),
         );
+        let mut scores: Vec<(usize, EpisodeScore)> = Vec::new();
         for chunk in chunks {
-            for (e, score) in chunk.scores.drain(..) {
-                slots[e] = Some(score);
-            }
+            scores.append(&mut chunk.scores);
         }
-        let scores: Vec<EpisodeScore> = slots
-            .into_iter()
-            .map(|s| s.expect("every episode has an env"))
-            .collect();
+        scores.sort_by_key(|(e, _)| *e);
         let c = &mut self.counters;
-        for s in &scores {
+        for (_, s) in &scores {
             c.steps += s.length as u64;
             c.episodes += 1;
             c.diverged += u64::from(s.diverged);
@@ -330,7 +401,13 @@ impl<'m> EnvPool<'m> {
                 .send((job(i + 1), chunk))
                 .expect("env worker stopped unexpectedly");
         }
-        let mut first_error = run_job(&mut self.local, 0, local_job, &mut self.local_chunk).err();
+        let mut first_error = run_job(
+            &mut self.local,
+            self.share.first,
+            local_job,
+            &mut self.local_chunk,
+        )
+        .err();
         let d = self.obs_dim;
         gather(&mut self.batch, &self.local_chunk, 0, self.local.len(), d);
         for w in &mut self.workers {

@@ -9,7 +9,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 # walker's column -> tag rule (src/tensorboard.rs).
 TRAIN = {"update", "env_steps", "episodes", "return_mean", "return_min", "return_max",
          "length_mean", "diverged"}
-PERF = {"wall_seconds", "steps_per_s", "sim_seconds", "learn_seconds"}
+PERF = {"wall_seconds", "steps_per_s", "sim_seconds", "learn_seconds", "comm_seconds"}
 
 
 def tag(column):

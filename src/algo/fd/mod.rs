@@ -16,6 +16,8 @@ mod kohl_stone;
 use std::sync::Arc;
 use std::time::Instant;
 
+use crate::team::Team;
+
 use crate::algo::agent::Agent;
 use crate::algo::{Collect, EpisodeLearner, Iteration, Learner, Setup, TestPolicies, Update};
 use crate::checkpoint::{CheckpointError, Walk};
@@ -209,13 +211,18 @@ pub(crate) fn iterate(
     norm: &mut ObsNormalizer,
     normalize: bool,
     pool: &mut EnvPool<'_>,
+    team: &Team,
 ) -> Result<Iteration, EnvError> {
     let t0 = Instant::now();
     let mut tests = learner.propose(agent);
     tests.plan.obs_moments = normalize && !norm.frozen;
+    let episodes = tests.plan.episodes();
     let controller = TestController::new(agent, norm, tests.params);
-    let scores = pool.run_episodes(Arc::new(controller), tests.plan)?;
+    let mine = pool.run_episodes_of_share(Arc::new(controller), tests.plan)?;
     pool.rest()?;
+    let t_comm = Instant::now();
+    let scores = team.gather_scores(mine, episodes);
+    let comm_seconds = t_comm.elapsed().as_secs_f64();
     for s in &scores {
         if let Some((mean, var)) = &s.obs_moments {
             norm.rms.update_from_moments(mean, var, s.length as f64);
@@ -229,7 +236,8 @@ pub(crate) fn iterate(
         episodes: scores.iter().map(|s| (s.ret, s.length)).collect(),
         steps: scores.iter().map(|s| s.length as u64).sum(),
         diverged: scores.iter().filter(|s| s.diverged).count() as u64,
-        sim_seconds,
+        sim_seconds: sim_seconds - comm_seconds,
+        comm_seconds,
         learn_seconds: t1.elapsed().as_secs_f64(),
     })
 }

@@ -1,0 +1,142 @@
+//! The wire between ranks: nothing for one process, MPI (rsmpi) with the `mpi` feature. The
+//! only collective walker needs is an all-gather of bytes in rank order; everything else is
+//! built on it in [`super`].
+
+/// How many ranks the launcher started, from the variables `mpirun` (Open MPI, MPICH's Hydra)
+/// and Slurm's `srun` (PMI/PMIx) set; `None` when no launcher did.
+pub(super) fn launched_size() -> Option<usize> {
+    [
+        "OMPI_COMM_WORLD_SIZE",
+        "PMI_SIZE",
+        "PMIX_SIZE",
+        "SLURM_NTASKS",
+    ]
+    .iter()
+    .find_map(|v| std::env::var(v).ok()?.trim().parse().ok())
+}
+
+pub(super) enum Link {
+    Solo,
+    #[cfg(feature = "mpi")]
+    Mpi {
+        world: mpi::topology::SimpleCommunicator,
+        /// Finalises MPI when the team is dropped.
+        _universe: mpi::environment::Universe,
+    },
+}
+
+impl Link {
+    /// Joins the job the launcher started (`launched` ranks, if it said).
+    #[cfg(feature = "mpi")]
+    pub(super) fn connect(_launched: usize) -> anyhow::Result<Link> {
+        use mpi::traits::Communicator;
+        // Only the main thread talks MPI; the env pool's threads never do.
+        let (universe, _) = mpi::initialize_with_threading(mpi::Threading::Funneled)
+            .ok_or_else(|| anyhow::anyhow!("MPI was already initialised in this process"))?;
+        let world = universe.world();
+        if world.size() == 1 {
+            return Ok(Link::Solo);
+        }
+        Ok(Link::Mpi {
+            world,
+            _universe: universe,
+        })
+    }
+
+    #[cfg(not(feature = "mpi"))]
+    pub(super) fn connect(launched: usize) -> anyhow::Result<Link> {
+        Err(crate::error::UsageError(format!(
+            "this process is one of {} ranks of an MPI job, but this walker was built without \
+             MPI: rebuild it with `cargo build --release --features mpi` (needs \
+             libopenmpi-dev), or run it without mpirun",
+            launched
+        ))
+        .into())
+    }
+
+    /// (rank, size, host name).
+    pub(super) fn place(&self) -> (usize, usize, String) {
+        match self {
+            Link::Solo => (0, 1, host_name()),
+            #[cfg(feature = "mpi")]
+            Link::Mpi { world, .. } => {
+                use mpi::traits::Communicator;
+                let host = mpi::environment::processor_name().unwrap_or_else(|_| host_name());
+                (world.rank() as usize, world.size() as usize, host)
+            }
+        }
+    }
+
+    pub(super) fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>> {
+        match self {
+            Link::Solo => vec![mine.to_vec()],
+            #[cfg(feature = "mpi")]
+            Link::Mpi { world, .. } => {
+                use mpi::datatype::PartitionMut;
+                use mpi::traits::{Communicator, CommunicatorCollectives};
+                let k = world.size() as usize;
+                let len = mpi::Count::try_from(mine.len())
+                    .expect("a message between ranks is over 2 GiB");
+                let mut counts = vec![0 as mpi::Count; k];
+                world.all_gather_into(&len, &mut counts[..]);
+                let displs: Vec<mpi::Count> = counts
+                    .iter()
+                    .scan(0, |at, &c| {
+                        let d = *at;
+                        *at += c;
+                        Some(d)
+                    })
+                    .collect();
+                let total: usize = counts.iter().map(|&c| c as usize).sum();
+                let mut buf = vec![0u8; total];
+                {
+                    let mut part = PartitionMut::new(&mut buf[..], &counts[..], &displs[..]);
+                    world.all_gather_varcount_into(mine, &mut part);
+                }
+                counts
+                    .iter()
+                    .zip(&displs)
+                    .map(|(&c, &d)| buf[d as usize..(d + c) as usize].to_vec())
+                    .collect()
+            }
+        }
+    }
+
+    /// Returns once every rank has called it, sleeping between polls rather than spinning, so
+    /// that a rank that finished its share early leaves the cores to those still working.
+    pub(super) fn wait_for_all(&self) {
+        match self {
+            Link::Solo => {}
+            #[cfg(feature = "mpi")]
+            Link::Mpi { world, .. } => {
+                use mpi::traits::CommunicatorCollectives;
+                let mut request = world.immediate_barrier();
+                loop {
+                    match request.test() {
+                        Ok(_) => return,
+                        Err(pending) => request = pending,
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                }
+            }
+        }
+    }
+
+    pub(super) fn abort(&self, code: u8) -> ! {
+        match self {
+            Link::Solo => std::process::exit(code.into()),
+            #[cfg(feature = "mpi")]
+            Link::Mpi { world, .. } => {
+                use mpi::traits::Communicator;
+                world.abort(code.into())
+            }
+        }
+    }
+}
+
+/// This machine's name, from the kernel.
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|s| s.trim().to_string())
+        .unwrap_or_else(|_| "this host".into())
+}

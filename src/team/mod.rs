@@ -1,0 +1,232 @@
+//! The processes of one training job: one process alone, or the K ranks `mpirun -np K` starts
+//! (with the `mpi` feature). See `docs/mpi.md`.
+//!
+//! The decomposition is chosen so that K never changes a bit. Each rank steps a fixed,
+//! contiguous share of the run's envs ([`Share`]); env `i` keeps its random streams
+//! `(seed, i)` wherever it lives, and the policy's forward pass gives each env the same bits in
+//! any batch (see `nn::kernel`). After collecting, the ranks all-gather what they collected —
+//! a rollout's rows, or a policy search's episode scores — and lay it out exactly as one
+//! process would have collected it. Every rank then runs the same update on the same data, so
+//! the parameters stay identical on every rank and equal to one process's. A checksum of the
+//! parameters, exchanged after every update, proves it.
+//!
+//! Why gather data rather than all-reduce gradients: walker's updates take hundreds of small
+//! minibatch steps (PPO: 320 per update). Reducing each step's gradient would cost 320
+//! latency-bound exchanges of every parameter per update; the rollout they are computed from
+//! is one exchange of about a megabyte. `docs/mpi.md` gives the measured costs and where the
+//! trade turns.
+//!
+//! Every exchange is a collective that every rank reaches in the same order, because every
+//! decision that leads to one (stop, save, the next update) is made from replicated numbers.
+//! A rank that fails inside the loop ends the whole job ([`Team::abort`]); bad input is
+//! agreed on before the first collective of the loop ([`Team::agree`]).
+
+mod gather;
+mod link;
+pub(crate) mod wire;
+
+use crate::env::Share;
+use crate::error::Quiet;
+use link::Link;
+use wire::{Reader, Writer};
+
+/// This process's place in its job.
+pub(crate) struct Team {
+    rank: usize,
+    size: usize,
+    host: String,
+    link: Link,
+}
+
+/// A replicated error: every rank hit it at the same point from the same numbers (a diverged
+/// run, ranks that disagree). Rank 0 reports it; the others end quietly with its exit code.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub(crate) struct Unanimous(pub(crate) String);
+
+impl Team {
+    /// One process, no MPI.
+    pub(crate) fn solo() -> Team {
+        Team {
+            rank: 0,
+            size: 1,
+            host: String::new(),
+            link: Link::Solo,
+        }
+    }
+
+    /// This process's team: its MPI job when `mpirun` (or `srun`) started it, else alone.
+    /// Without the `mpi` feature a process started as one of several ranks is refused, since
+    /// each would otherwise train the whole run on its own into the same directory.
+    pub(crate) fn join() -> anyhow::Result<Team> {
+        let Some(launched) = link::launched_size() else {
+            return Ok(Team::solo());
+        };
+        if launched <= 1 && !cfg!(feature = "mpi") {
+            return Ok(Team::solo());
+        }
+        let link = Link::connect(launched)?;
+        let (rank, size, host) = link.place();
+        Ok(Team {
+            rank,
+            size,
+            host,
+            link,
+        })
+    }
+
+    pub(crate) fn rank(&self) -> usize {
+        self.rank
+    }
+    pub(crate) fn size(&self) -> usize {
+        self.size
+    }
+    /// Rank 0 writes the run directory and talks to the user.
+    pub(crate) fn is_root(&self) -> bool {
+        self.rank == 0
+    }
+    /// `rank 1 on node7`, for messages.
+    pub(crate) fn who(&self) -> String {
+        format!("rank {} on {}", self.rank, self.host)
+    }
+
+    /// This rank's envs of a run with `envs` of them: rank `r` of `K` steps envs
+    /// `r·N/K .. (r+1)·N/K`. Checked by the caller to leave none empty.
+    pub(crate) fn share(&self, envs: usize) -> Share {
+        Share::of(self.rank, self.size, envs)
+    }
+
+    /// Every rank's `mine`, in rank order (a copy of `mine` alone for one process).
+    pub(crate) fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>> {
+        self.link.all_gather(mine)
+    }
+
+    /// Waits, without spinning, until every rank gets here (ranks with unequal work).
+    pub(crate) fn wait_for_all(&self) {
+        self.link.wait_for_all()
+    }
+
+    /// Ends every rank of the job at once with `code`, after this rank has said why. One
+    /// process just exits.
+    pub(crate) fn abort(&self, code: u8) -> ! {
+        self.link.abort(code)
+    }
+
+    /// The job's first exchange: each rank's verdict on its input (config, model, checkpoint)
+    /// and a fingerprint of it. All ranks go on only if all accepted the same input. Otherwise
+    /// the lowest failing rank reports its error — as one process would have when every rank
+    /// failed alike, prefixed with the rank and host when only some did — and the rest end
+    /// quietly with its exit code.
+    pub(crate) fn agree<T>(
+        &self,
+        mine: anyhow::Result<T>,
+        fingerprint: impl Fn(&T) -> u64,
+    ) -> anyhow::Result<T> {
+        if self.size == 1 {
+            return mine;
+        }
+        let mut w = Writer::default();
+        match &mine {
+            Ok(v) => w.u64(1).u64(fingerprint(v)).u64(0).text(""),
+            Err(e) => w
+                .u64(0)
+                .u64(0)
+                .u64(crate::error::exit_code(e).into())
+                .text(&format!("{e:#}")),
+        };
+        w.text(&self.host).text(env!("CARGO_PKG_VERSION"));
+        let verdicts: Vec<(bool, u64, u8, String, String)> = self
+            .all_gather(&w.bytes)
+            .iter()
+            .map(|b| {
+                let mut r = Reader::new(b);
+                let ok = r.u64() == 1;
+                let (print, code) = (r.u64(), r.u64() as u8);
+                r.text(); // the message, for the failing rank to print itself
+                (ok, print, code, r.text(), r.text())
+            })
+            .collect();
+        if let Some(r) = (1..self.size).find(|&r| verdicts[r].4 != verdicts[0].4) {
+            // Different versions may lay out their messages otherwise: stop before the loop.
+            return Err(if self.is_root() {
+                anyhow::Error::from(crate::error::UsageError(format!(
+                    "rank {r} on {} runs walker {}, rank 0 runs {}: start every rank with the \
+                     same walker build",
+                    verdicts[r].3, verdicts[r].4, verdicts[0].4
+                )))
+            } else {
+                Quiet(2).into()
+            });
+        }
+        let failed: Vec<usize> = (0..self.size).filter(|&r| !verdicts[r].0).collect();
+        if let Some(&first) = failed.first() {
+            let code = verdicts[first].2;
+            return match mine {
+                Err(e) if self.rank == first && failed.len() == self.size => Err(e),
+                Err(e) if self.rank == first => Err(e.context(self.who())),
+                _ => Err(Quiet(code).into()),
+            };
+        }
+        let root = verdicts[0].1;
+        if let Some(r) = (1..self.size).find(|&r| verdicts[r].1 != root) {
+            if self.is_root() {
+                return Err(crate::error::UsageError(format!(
+                    "rank {r} on {} was given another config, model or checkpoint than rank 0 \
+                     on {}: every rank must read the same files (put them on a shared \
+                     directory, or copy them to the same path on every host)",
+                    verdicts[r].3, self.host
+                ))
+                .into());
+            }
+            return Err(Quiet(2).into());
+        }
+        mine
+    }
+
+    /// The exchange after every update: whether any rank was asked to stop (Ctrl-C reaches
+    /// ranks at different moments; all stop at the same update), and the parameters'
+    /// checksum, which must be rank 0's on every rank.
+    pub(crate) fn after_update(
+        &self,
+        stop: bool,
+        checksum: u64,
+        update: u64,
+    ) -> Result<bool, Unanimous> {
+        if self.size == 1 {
+            return Ok(stop);
+        }
+        let mut w = Writer::default();
+        w.u64(u64::from(stop)).u64(checksum);
+        let all: Vec<(bool, u64)> = self
+            .all_gather(&w.bytes)
+            .iter()
+            .map(|b| {
+                let mut r = Reader::new(b);
+                (r.u64() == 1, r.u64())
+            })
+            .collect();
+        if let Some(r) = (1..self.size).find(|&r| all[r].1 != all[0].1) {
+            return Err(Unanimous(format!(
+                "after update {update} the parameters on rank {r} differ from rank 0's \
+                 (checksums {:016x} and {:016x}): the ranks no longer compute alike (different \
+                 CPU kinds — FMA or not — or different walker builds); run every rank on the \
+                 same kind of machine with the same binary",
+                all[r].1, all[0].1
+            )));
+        }
+        Ok(all.iter().any(|&(s, _)| s))
+    }
+}
+
+/// FNV-1a over bytes: the fingerprint of inputs and parameters. Not cryptographic: it catches
+/// accidents (a different file on one host, a rank that drifted), not adversaries.
+pub(crate) fn fnv1a(bytes: impl IntoIterator<Item = u8>) -> u64 {
+    bytes.into_iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// The checksum of a parameter vector, over its bits.
+pub(crate) fn checksum(params: &[f64]) -> u64 {
+    fnv1a(params.iter().flat_map(|x| x.to_bits().to_le_bytes()))
+}

@@ -1,0 +1,361 @@
+//! `mpirun -np K walker train`: the same bits as one process for every learner and K = 1, 2, 4,
+//! resume across K, a killed rank, a bad input on one rank, seeds spread over ranks. Every job
+//! runs over Open MPI's TCP transport (`--mca btl tcp,self`), not shared memory.
+//!
+//! These tests need the `mpi` feature (and `mpirun` on the PATH); built without it they print
+//! why they are skipped and pass.
+
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use crate::support::{deterministic_metrics, tensors, Walker};
+
+/// Whether this build can run the MPI tests; says why not when it cannot.
+fn mpi_built() -> bool {
+    if !cfg!(feature = "mpi") {
+        eprintln!(
+            "skipped: walker was built without the `mpi` feature (cargo test --features mpi)"
+        );
+        return false;
+    }
+    true
+}
+
+/// `mpirun` over TCP with `k` ranks of the walker binary, in `w`'s temp dir. Root may run it
+/// (CI runs as root) and ranks may exceed cores.
+fn mpirun(w: &Walker, k: usize, args: &[&str]) -> Command {
+    let mut c = Command::new("mpirun");
+    c.args([
+        "--oversubscribe",
+        "--mca",
+        "btl",
+        "tcp,self",
+        "-np",
+        &k.to_string(),
+    ])
+    .arg(env!("CARGO_BIN_EXE_walker"))
+    .args(args)
+    .current_dir(w.dir.path())
+    .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+    .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1");
+    c
+}
+
+fn run(c: &mut Command) -> (Option<i32>, String) {
+    let out: Output = c.output().expect("run mpirun (is openmpi-bin installed?)");
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    (out.status.code(), err)
+}
+
+/// Asserts the run `name` is run `theirs` of `b`, bit for bit: deterministic metrics and the
+/// tensors of every checkpoint file of `a` (the final one and each step's).
+fn same_run(a: &Walker, name: &str, b: &Walker, theirs: &str) {
+    let (ra, rb) = (
+        a.path(&format!("runs/{name}")),
+        b.path(&format!("runs/{theirs}")),
+    );
+    assert_eq!(
+        deterministic_metrics(&ra.join("metrics.csv")),
+        deterministic_metrics(&rb.join("metrics.csv")),
+        "metrics of {name} and {theirs} differ"
+    );
+    let files = checkpoints(&ra);
+    assert!(files.len() >= 2, "{name} wrote checkpoints");
+    for f in files {
+        let other = rb.join("checkpoints").join(f.file_name().unwrap());
+        assert_eq!(tensors(&f), tensors(&other), "{} differs", f.display());
+    }
+}
+
+fn checkpoints(run: &Path) -> Vec<std::path::PathBuf> {
+    let mut v: Vec<_> = std::fs::read_dir(run.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "safetensors"))
+        .collect();
+    v.sort();
+    v
+}
+
+const RUN: &str = "[env]\nmax_episode_steps = 120\n[run]\nname = \"one\"\nseed = 7\nenvs = 4\n\
+                   checkpoint_every = 2\nreturn_window = 5\n";
+
+/// One tiny config per learner, each with 4 envs so that K = 4 gives every rank one.
+fn learners() -> Vec<(&'static str, String)> {
+    vec![
+        (
+            "ppo",
+            format!(
+                "algo = \"ppo\"\n{RUN}total_steps = 1536\n[policy]\nhidden = [16]\n\
+                 value_hidden = [16]\n[ppo]\nsteps_per_env = 64\nepochs = 2\nminibatches = 4\n"
+            ),
+        ),
+        (
+            "nac-cg",
+            format!(
+                "algo = \"nac\"\n{RUN}total_steps = 2048\n[policy]\nhidden = [16]\n\
+                 value_hidden = [16]\n[nac]\nvariant = \"cg\"\nsteps_per_env = 128\n\
+                 kl_target = 0.002\n[nac.cg]\nvalue_minibatches = 4\n"
+            ),
+        ),
+        (
+            "lstd-q",
+            format!(
+                "algo = \"nac\"\n{RUN}total_steps = 2048\n[policy]\nkind = \"linear\"\n\
+                 [nac]\nvariant = \"lstd\"\nsteps_per_env = 128\nkl_target = 0.002\n\
+                 [nac.basis]\nrff_features = 32\n"
+            ),
+        ),
+        (
+            "fd",
+            format!(
+                "algo = \"fd\"\n{RUN}total_steps = 2400\n[policy]\nkind = \"linear\"\n\
+                 [fd]\nmethod = \"ars\"\ndirections = 3\ntop_directions = 2\nhorizon = 60\n"
+            ),
+        ),
+    ]
+}
+
+/// For each learner: K = 1, 2 and 4 ranks (one thread each) give one process's metrics and
+/// every checkpoint's tensors, bit for bit; one process ran on two threads.
+#[test]
+fn k_ranks_give_the_bits_of_one_process() {
+    if !mpi_built() {
+        return;
+    }
+    for (learner, config) in learners() {
+        let w = Walker::new(&["train", "-c", "c.toml", "--threads", "2"]).file("c.toml", &config);
+        let (w, _, _) = w.status(0);
+        for k in [1, 2, 4] {
+            let name = format!("k{k}");
+            let (code, err) = run(&mut mpirun(
+                &w,
+                k,
+                &["train", "-c", "c.toml", "--name", &name, "--threads", "1"],
+            ));
+            assert_eq!(code, Some(0), "{learner}, K = {k}:\n{err}");
+            if k > 1 {
+                assert!(err.contains(&format!("{k} ranks")), "{learner}: {err}");
+            }
+            same_run(&w, &name, &w, "one");
+        }
+        eprintln!("{learner}: K = 1, 2, 4 match one process");
+    }
+}
+
+/// A checkpoint written by 2 ranks resumes on 4 ranks, and on one process, to the same end
+/// as the uninterrupted run.
+#[test]
+fn a_checkpoint_resumes_with_another_number_of_ranks() {
+    if !mpi_built() {
+        return;
+    }
+    let (_, config) = learners().remove(0);
+    let w = Walker::new(&["train", "-c", "c.toml"]).file("c.toml", &config);
+    let (w, _, _) = w.status(0);
+    let (code, err) = run(&mut mpirun(
+        &w,
+        2,
+        &["train", "-c", "c.toml", "--name", "two"],
+    ));
+    assert_eq!(code, Some(0), "{err}");
+    for (k, copy) in [(4, "four"), (1, "alone")] {
+        // Continue a copy of the 2-rank run from its first step checkpoint.
+        let src = w.path("runs/two");
+        let dst = w.path(&format!("runs/{copy}"));
+        copy_dir(&src, &dst);
+        let first = checkpoints(&dst)
+            .into_iter()
+            .find(|p| {
+                p.file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with("step-")
+            })
+            .expect("a step checkpoint");
+        let first = first.to_string_lossy().into_owned();
+        let (code, err) = if k == 1 {
+            run(Command::new(env!("CARGO_BIN_EXE_walker"))
+                .args(["train", "--resume", &first])
+                .current_dir(w.dir.path()))
+        } else {
+            run(&mut mpirun(&w, k, &["train", "--resume", &first]))
+        };
+        assert_eq!(code, Some(0), "resume on {k}:\n{err}");
+        let final_of =
+            |run: &str| tensors(&w.path(&format!("runs/{run}/checkpoints/final.safetensors")));
+        assert_eq!(final_of(copy), final_of("one"), "resumed on {k} ranks");
+        assert_eq!(
+            deterministic_metrics(&w.path(&format!("runs/{copy}/metrics.csv"))),
+            deterministic_metrics(&w.path("runs/one/metrics.csv"))
+        );
+    }
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to.join("checkpoints")).unwrap();
+    for sub in ["", "checkpoints"] {
+        for e in std::fs::read_dir(from.join(sub)).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_file() {
+                std::fs::copy(&p, to.join(sub).join(p.file_name().unwrap())).unwrap();
+            }
+        }
+    }
+}
+
+/// The pid of rank `rank` among `parent`'s children (mpirun starts local ranks itself).
+fn rank_pid(parent: u32, rank: usize) -> Option<u32> {
+    for e in std::fs::read_dir("/proc").ok()? {
+        let Ok(pid) = e.ok()?.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+            continue;
+        };
+        // Field 4, after the parenthesised command name, is the parent pid.
+        let ppid = stat.rsplit(')').next()?.split_whitespace().nth(1)?;
+        if ppid != parent.to_string() {
+            continue;
+        }
+        let env = std::fs::read(format!("/proc/{pid}/environ")).unwrap_or_default();
+        let want = format!("OMPI_COMM_WORLD_RANK={rank}");
+        if env.split(|&b| b == 0).any(|v| v == want.as_bytes()) {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+/// SIGKILL to one rank of a training job ends the whole job within 10 s, with a non-zero exit
+/// and a last checkpoint that loads and resumes.
+#[test]
+fn a_killed_rank_ends_the_job_and_leaves_a_checkpoint() {
+    if !mpi_built() {
+        return;
+    }
+    let (_, config) = learners().remove(0);
+    let config = config.replace("total_steps = 1536", "total_steps = 10000000");
+    let w = Walker::new(&[]).file("c.toml", &config);
+    let mut child = mpirun(&w, 2, &["train", "-c", "c.toml", "--threads", "1"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start mpirun");
+    let run_dir = w.path("runs/one");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !run_dir.join("checkpoints").exists() || checkpoints(&run_dir).len() < 2 {
+        assert!(Instant::now() < deadline, "no checkpoint within 60 s");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let victim = rank_pid(child.id(), 1).expect("rank 1's process");
+    let killed = Instant::now();
+    Command::new("kill")
+        .args(["-KILL", &victim.to_string()])
+        .status()
+        .unwrap();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            killed.elapsed() < Duration::from_secs(10),
+            "the job still runs 10 s after a rank was killed"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    eprintln!(
+        "job ended {:.2} s after the kill",
+        killed.elapsed().as_secs_f64()
+    );
+    assert!(!status.success());
+    // Step checkpoints sort last, the latest last of all.
+    let last = checkpoints(&w.path("runs/one")).pop().unwrap();
+    let bag = walker::checkpoint::TensorBag::load(&last).expect("the last checkpoint loads");
+    let at: u64 = bag.meta_num("env_steps").unwrap();
+    let more = (at + 512).to_string();
+    let resumed = w.again(&[
+        "train",
+        "--resume",
+        &last.to_string_lossy(),
+        "--steps",
+        &more,
+    ]);
+    resumed.status(0);
+}
+
+/// A config only one rank cannot use stops every rank before training, with one error line
+/// naming that rank, exit 2 and no run directory; two valid but different configs are refused
+/// the same way.
+#[test]
+fn a_bad_input_on_one_rank_stops_all_ranks() {
+    if !mpi_built() {
+        return;
+    }
+    let (_, good) = learners().remove(0);
+    let bad = good.replace("envs = 4", "envs = 0");
+    let other = good.replace("seed = 7", "seed = 8");
+    let w = Walker::new(&[])
+        .file("good.toml", &good)
+        .file("bad.toml", &bad)
+        .file("other.toml", &other);
+    let bin = env!("CARGO_BIN_EXE_walker");
+    for (second, want) in [("bad.toml", "rank 1"), ("other.toml", "another config")] {
+        let mut c = mpirun(&w, 1, &["train", "-c", "good.toml"]);
+        c.args([":", "-np", "1", bin, "train", "-c", second]);
+        let started = Instant::now();
+        let (code, err) = run(&mut c);
+        assert_eq!(code, Some(2), "{second}:\n{err}");
+        let errors: Vec<&str> = err.lines().filter(|l| l.starts_with("error")).collect();
+        assert_eq!(errors.len(), 1, "{second}: one error line:\n{err}");
+        assert!(errors[0].contains(want), "{second}: {err}");
+        assert!(!w.path("runs/one").exists(), "{second}: nothing written");
+        assert!(started.elapsed() < Duration::from_secs(30));
+    }
+}
+
+/// More ranks than envs is refused on every rank alike.
+#[test]
+fn more_ranks_than_envs_is_refused() {
+    if !mpi_built() {
+        return;
+    }
+    let (_, config) = learners().remove(0);
+    let w = Walker::new(&[]).file("c.toml", &config.replace("envs = 4", "envs = 1"));
+    let (code, err) = run(&mut mpirun(&w, 2, &["train", "-c", "c.toml"]));
+    assert_eq!(code, Some(2), "{err}");
+    assert_eq!(
+        err.lines().filter(|l| l.starts_with("error")).count(),
+        1,
+        "{err}"
+    );
+    assert!(err.contains("at least one env"), "{err}");
+}
+
+/// `--seeds` under mpirun spreads the seeds over the ranks: each seed is the run one process
+/// trains for it, and rank 0 writes the group's summary.
+#[test]
+fn seeds_spread_over_ranks() {
+    if !mpi_built() {
+        return;
+    }
+    let (_, config) = learners().remove(0);
+    let w = Walker::new(&[]).file("c.toml", &config);
+    let (code, err) = run(&mut mpirun(
+        &w,
+        2,
+        &["train", "-c", "c.toml", "--seeds", "1-3", "--name", "g"],
+    ));
+    assert_eq!(code, Some(0), "{err}");
+    for seed in 1..=3 {
+        assert!(
+            err.contains(&format!("seed {seed} (rank {})", (seed - 1) % 2)),
+            "{err}"
+        );
+    }
+    assert!(err.contains("group summary"), "{err}");
+    let w = w.again(&["train", "-c", "c.toml", "--seed", "2", "--name", "solo"]);
+    let (w, _, _) = w.status(0);
+    same_run(&w, "g/seed-2", &w, "solo");
+}
