@@ -152,6 +152,9 @@ pub(crate) fn run(
                 if let Some((metrics, _)) = &writers {
                     metrics.plot().ok();
                 }
+                // No rank ends before rank 0 has written: a launcher ends the whole job when
+                // any rank exits with an error.
+                team.wait_for_all();
                 return Err(Interrupted(format!(
                     "checkpoint written to {}; continue with `walker train --resume {}`",
                     path.display(),

@@ -307,9 +307,14 @@ fn a_bad_input_on_one_rank_stops_all_ranks() {
         let started = Instant::now();
         let (code, err) = run(&mut c);
         assert_eq!(code, Some(2), "{second}:\n{err}");
-        let errors: Vec<&str> = err.lines().filter(|l| l.starts_with("error")).collect();
-        assert_eq!(errors.len(), 1, "{second}: one error line:\n{err}");
-        assert!(errors[0].contains(want), "{second}: {err}");
+        // mpirun's own banner may run into a rank's line, so count messages, not line starts.
+        assert_eq!(
+            err.matches("error: ").count(),
+            1,
+            "{second}: one error:\n{err}"
+        );
+        let line = err.lines().find(|l| l.contains("error: ")).unwrap();
+        assert!(line.contains(want), "{second}: {err}");
         assert!(!w.path("runs/one").exists(), "{second}: nothing written");
         assert!(started.elapsed() < Duration::from_secs(30));
     }
@@ -358,4 +363,88 @@ fn seeds_spread_over_ranks() {
     let w = w.again(&["train", "-c", "c.toml", "--seed", "2", "--name", "solo"]);
     let (w, _, _) = w.status(0);
     same_run(&w, "g/seed-2", &w, "solo");
+}
+
+/// Ctrl-C on `mpirun` (it sends every rank SIGTERM, then SIGKILL a second later): the ranks
+/// stop at the same update, rank 0 writes `interrupted.safetensors` and says so, and the
+/// checkpoint resumes.
+#[test]
+fn ctrl_c_on_mpirun_checkpoints_the_job() {
+    if !mpi_built() {
+        return;
+    }
+    let (_, config) = learners().remove(0);
+    let config = config.replace("total_steps = 1536", "total_steps = 10000000");
+    let w = Walker::new(&[]).file("c.toml", &config);
+    let child = mpirun(&w, 2, &["train", "-c", "c.toml", "--threads", "1"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start mpirun");
+    let metrics = w.path("runs/one/metrics.csv");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) < 3 {
+        assert!(Instant::now() < deadline, "training never started");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("interrupted: checkpoint written"), "{err}");
+    let ckpt = w.path("runs/one/checkpoints/interrupted.safetensors");
+    let bag = walker::checkpoint::TensorBag::load(&ckpt).expect("interrupted checkpoint loads");
+    let more = (bag.meta_num::<u64>("env_steps").unwrap() + 512).to_string();
+    w.again(&[
+        "train",
+        "--resume",
+        "runs/one/checkpoints/interrupted.safetensors",
+        "--steps",
+        &more,
+    ])
+    .status(0);
+}
+
+/// Two "hosts" as network namespaces joined by a veth pair (`scripts/mpi-netns.sh`): rank 1
+/// runs in the other namespace and the ranks talk TCP across the pair; the run is one
+/// process's, bit for bit. Needs root's network privileges; without them it says so.
+#[test]
+fn a_job_across_two_network_namespaces() {
+    if !mpi_built() {
+        return;
+    }
+    let probe = Command::new("ip")
+        .args(["netns", "add", "walker-probe"])
+        .output();
+    match probe {
+        Ok(o) if o.status.success() => {
+            Command::new("ip")
+                .args(["netns", "del", "walker-probe"])
+                .status()
+                .unwrap();
+        }
+        other => {
+            eprintln!("skipped: cannot create a network namespace here ({other:?})");
+            return;
+        }
+    }
+    let (_, config) = learners().remove(0);
+    let w = Walker::new(&["train", "-c", "c.toml"]).file("c.toml", &config);
+    let (w, _, _) = w.status(0);
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/mpi-netns.sh");
+    let out = Command::new(script)
+        .args(["train", "-c", "c.toml", "--name", "netns", "--threads", "1"])
+        .env("WALKER", env!("CARGO_BIN_EXE_walker"))
+        .current_dir(w.dir.path())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("2 ranks"), "{err}");
+    same_run(&w, "netns", &w, "one");
+    // Nothing is left behind.
+    let list = Command::new("ip").args(["netns", "list"]).output().unwrap();
+    assert!(!String::from_utf8_lossy(&list.stdout).contains("walker-"));
 }

@@ -13,6 +13,7 @@
 
 mod fd;
 mod learning;
+pub(crate) mod mpi;
 mod nac;
 mod sim;
 

@@ -34,6 +34,10 @@ pub struct Args {
     /// controls: a trained walker's contacts cost more physics per step than falling does.
     #[arg(long, value_name = "CHECKPOINT")]
     pub policy: Option<PathBuf>,
+    /// Under `mpirun -np K` (a build with the `mpi` feature): time the exchanges between ranks
+    /// and a short PPO run over them, split into simulation, communication and learning.
+    #[arg(long)]
+    pub mpi: bool,
 }
 
 pub(crate) fn run(a: Args) -> anyhow::Result<()> {
@@ -42,6 +46,26 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     }
     if a.envs == 0 {
         return Err(UsageError("--envs must be at least 1".into()).into());
+    }
+    if a.mpi {
+        let team = crate::team::Team::join()?;
+        let report = crate::bench::mpi::run(&team, a.seconds, a.threads);
+        let report = match report {
+            Ok(r) => r,
+            Err(e) if team.size() > 1 => {
+                eprintln!("error: {}: {e:#}", team.who());
+                team.abort(crate::error::exit_code(&e))
+            }
+            Err(e) => return Err(e),
+        };
+        if team.is_root() {
+            if a.json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                println!("{report}");
+            }
+        }
+        return Ok(());
     }
     let opts = BenchOptions {
         seconds: a.seconds,

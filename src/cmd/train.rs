@@ -140,11 +140,12 @@ fn settle(team: &Team, result: anyhow::Result<()>) -> anyhow::Result<()> {
     let together = e.downcast_ref::<Interrupted>().is_some()
         || e.downcast_ref::<crate::team::Unanimous>().is_some();
     if together {
-        return if team.is_root() {
-            Err(e)
-        } else {
-            Err(Quiet(crate::error::exit_code(&e)).into())
-        };
+        // Said now, before MPI is finalised: when the launcher is ending the job (Ctrl-C on
+        // mpirun), finalising may never return before its SIGKILL.
+        if team.is_root() {
+            eprintln!("error: {e:#}");
+        }
+        return Err(Quiet(crate::error::exit_code(&e)).into());
     }
     eprintln!("error: {}: {e:#}", team.who());
     team.abort(crate::error::exit_code(&e))

@@ -531,6 +531,24 @@ mod tests {
     use crate::mujoco::Model;
     use crate::test_util::builtin_model;
 
+    /// K shares of N envs tile 0..N in order, none empty when K ≤ N, sizes within one.
+    #[test]
+    fn shares_tile_the_envs() {
+        for n in 1..=9 {
+            for k in 1..=n {
+                let shares: Vec<Share> = (0..k).map(|r| Share::of(r, k, n)).collect();
+                let mut next = 0;
+                for s in &shares {
+                    assert_eq!((s.first, s.total), (next, n));
+                    assert!(s.len == n / k || s.len == n / k + 1, "n {n} k {k}: {s:?}");
+                    next += s.len;
+                }
+                assert_eq!(next, n);
+            }
+        }
+        assert_eq!(Share::all(5), Share::of(0, 1, 5));
+    }
+
     #[test]
     fn absurd_gear_diverges_and_the_pool_carries_on() {
         let xml = BUILTIN_MODEL_XML.replace("gear=\"100\"", "gear=\"1e30\"");

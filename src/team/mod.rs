@@ -85,6 +85,10 @@ impl Team {
     pub(crate) fn is_root(&self) -> bool {
         self.rank == 0
     }
+    /// The host this rank runs on.
+    pub(crate) fn host(&self) -> &str {
+        &self.host
+    }
     /// `rank 1 on node7`, for messages.
     pub(crate) fn who(&self) -> String {
         format!("rank {} on {}", self.rank, self.host)

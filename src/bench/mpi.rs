@@ -1,0 +1,236 @@
+//! `walker bench --mpi`, started by `mpirun -np K`: where a multi-rank update's time goes.
+//!
+//! Two measurements, in one sitting:
+//! - the exchanges themselves: all-gathers of the sizes walker sends (the per-update check,
+//!   one PPO update's rollout, one parameter vector), each timed over many repetitions;
+//! - a short PPO training run (the built-in config) over the K ranks, whose metrics split each
+//!   update into simulation, communication and learning.
+//!
+//! From the parameter-vector all-gather it also prices the alternative walker does not take:
+//! reducing a gradient at every minibatch step (PPO: epochs × minibatches per update).
+
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::algo::agent::Agent;
+use crate::config::{prepare, AlgoConfig, Overrides, RunHome, Source};
+use crate::team::Team;
+
+/// One exchange size, timed.
+#[derive(Clone, Debug, Serialize)]
+pub(crate) struct Exchange {
+    pub(crate) what: &'static str,
+    /// Bytes each rank sends.
+    pub(crate) bytes: usize,
+    /// Median seconds of one all-gather.
+    pub(crate) seconds: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub(crate) struct MpiReport {
+    pub(crate) ranks: usize,
+    pub(crate) hosts: Vec<String>,
+    pub(crate) threads_per_rank: usize,
+    pub(crate) exchanges: Vec<Exchange>,
+    pub(crate) updates: usize,
+    /// Median seconds per update of each part, over the training run's updates.
+    pub(crate) sim_seconds: f64,
+    pub(crate) comm_seconds: f64,
+    pub(crate) learn_seconds: f64,
+    /// Env steps per second of the whole run (wall clock).
+    pub(crate) steps_per_s: f64,
+    /// What all-reducing the gradient at each of PPO's minibatch steps would cost per update,
+    /// priced from the parameter-vector all-gather.
+    pub(crate) gradient_reduce_seconds: f64,
+    pub(crate) minibatch_steps: usize,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Median seconds of an all-gather of `bytes` per rank, over about `budget` seconds (at least
+/// 20 repetitions). Every rank runs the same number of repetitions: rank 0's count is agreed
+/// on after a first timed round.
+fn time_exchange(team: &Team, bytes: usize, budget: f64) -> f64 {
+    let msg = vec![0x5au8; bytes];
+    let t = Instant::now();
+    for _ in 0..3 {
+        team.all_gather(&msg);
+    }
+    let per = t.elapsed().as_secs_f64() / 3.0;
+    let mine = ((budget / per.max(1e-7)) as u64).clamp(20, 20_000);
+    let reps = crate::team::wire::Reader::new(&team.all_gather(&mine.to_le_bytes())[0]).u64();
+    let times: Vec<f64> = (0..reps)
+        .map(|_| {
+            let t = Instant::now();
+            team.all_gather(&msg);
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
+    median(times)
+}
+
+pub(crate) fn run(team: &Team, seconds: f64, threads: Option<usize>) -> anyhow::Result<MpiReport> {
+    let source = Source::default_config();
+    let cfg = source.parse()?;
+    let AlgoConfig::Ppo(ppo) = &cfg.algo else {
+        anyhow::bail!("the built-in config is PPO's");
+    };
+    let minibatch_steps = ppo.epochs * ppo.minibatches;
+    let (envs, steps) = (cfg.run.envs, ppo.steps_per_env);
+    if team.size() > envs {
+        return Err(crate::error::UsageError(format!(
+            "the benchmark's run has {envs} envs: start at most {envs} ranks"
+        ))
+        .into());
+    }
+    let obs_dim = 17;
+    // A PPO rollout row: obs, raw and next obs, action, five scalars, time and two flags.
+    let row_bytes = 8 * (3 * obs_dim + 6 + 5 + 1) + 2;
+    let share_rows = team.share(envs).len * steps;
+    let hosts: Vec<String> = team
+        .all_gather(team.host().as_bytes())
+        .into_iter()
+        .map(|h| String::from_utf8_lossy(&h).into_owned())
+        .collect();
+    // The run directory is rank 0's: named by its pid, the same on every rank.
+    let id = crate::team::wire::Reader::new(
+        &team.all_gather(&u64::from(std::process::id()).to_le_bytes())[0],
+    )
+    .u64();
+    let out = std::env::temp_dir().join(format!("walker-bench-mpi-{id}"));
+    let probe = Overrides {
+        threads,
+        out: Some(out.clone()),
+        name: Some("bench".into()),
+        ..Overrides::default()
+    };
+    let (plan, _) = prepare(cfg.clone().with(&probe), &source, RunHome::Fresh)?;
+    let n_params = Agent::new(&plan.config.policy, plan.precision, obs_dim, 6, 0)
+        .params
+        .len();
+
+    let slice = seconds * 0.1;
+    let exchanges = vec![
+        Exchange {
+            what: "per-update check (stop flag, checksum)",
+            bytes: 16,
+            seconds: time_exchange(team, 16, slice),
+        },
+        Exchange {
+            what: "one update's rollout share",
+            bytes: share_rows * row_bytes,
+            seconds: time_exchange(team, share_rows * row_bytes, slice),
+        },
+        Exchange {
+            what: "one parameter vector",
+            bytes: n_params * 8,
+            seconds: time_exchange(team, n_params * 8, slice),
+        },
+    ];
+    let gradient_reduce_seconds = exchanges[2].seconds * minibatch_steps as f64;
+
+    // A short training run over the ranks, about 60% of the budget at 2048 steps per update
+    // and (a guess, corrected by nothing) 4000 steps/s per rank.
+    let batch = envs * steps;
+    let guess = 4000.0 * team.size() as f64;
+    let updates = ((seconds * 0.6 * guess / batch as f64) as usize).clamp(3, 500);
+    let o = Overrides {
+        total_steps: Some((updates * batch) as u64),
+        ..probe
+    };
+    let mut cfg = cfg.with(&o);
+    cfg.run.checkpoint_every = 0;
+    let (mut plan, model) = prepare(cfg, &source, RunHome::Fresh)?;
+    plan.threads = plan.threads.min(team.share(envs).len).max(1);
+    let summary = crate::train::run(
+        &plan,
+        &model,
+        None,
+        &mut crate::train::Silent,
+        &AtomicBool::new(false),
+        team,
+    );
+    if team.is_root() {
+        let _ = std::fs::remove_dir_all(&out);
+    }
+    let rows = summary?.rows;
+    let last = rows.last().expect("at least one update");
+    // The first update warms caches and connections; leave it out.
+    let steady = &rows[1.min(rows.len() - 1)..];
+    let part = |f: fn(&crate::metrics::MetricsRow) -> f64| median(steady.iter().map(f).collect());
+    Ok(MpiReport {
+        ranks: team.size(),
+        hosts,
+        threads_per_rank: plan.threads,
+        exchanges,
+        updates: rows.len(),
+        sim_seconds: part(|r| r.sim_seconds),
+        comm_seconds: part(|r| r.comm_seconds),
+        learn_seconds: part(|r| r.learn_seconds),
+        steps_per_s: last.env_steps as f64 / last.wall_seconds,
+        gradient_reduce_seconds,
+        minibatch_steps,
+    })
+}
+
+impl std::fmt::Display for MpiReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mut hosts = self.hosts.clone();
+        hosts.dedup();
+        writeln!(
+            f,
+            "MPI: {} ranks on {} ({} threads each)",
+            self.ranks,
+            hosts.join(", "),
+            self.threads_per_rank
+        )?;
+        writeln!(f, "all-gather, median of many:")?;
+        for e in &self.exchanges {
+            writeln!(
+                f,
+                "  {:<40} {:>10} B/rank  {:>9.1} µs",
+                e.what,
+                e.bytes,
+                e.seconds * 1e6
+            )?;
+        }
+        writeln!(
+            f,
+            "PPO training, {} updates of the built-in config, median per update:",
+            self.updates
+        )?;
+        let total = self.sim_seconds + self.comm_seconds + self.learn_seconds;
+        for (what, s) in [
+            ("simulation (and acting)", self.sim_seconds),
+            ("communication", self.comm_seconds),
+            ("learning", self.learn_seconds),
+        ] {
+            writeln!(
+                f,
+                "  {what:<24} {:>8.2} ms  {:>5.1}%",
+                s * 1e3,
+                100.0 * s / total
+            )?;
+        }
+        writeln!(
+            f,
+            "  training rate            {:>8.0} env steps/s",
+            self.steps_per_s
+        )?;
+        write!(
+            f,
+            "all-reducing the gradient at each of PPO's {} minibatch steps instead would cost \
+             about {:.2} ms per update ({} parameter-vector exchanges), against {:.2} ms for \
+             the rollout walker sends",
+            self.minibatch_steps,
+            self.gradient_reduce_seconds * 1e3,
+            self.minibatch_steps,
+            self.comm_seconds * 1e3
+        )
+    }
+}
