@@ -448,3 +448,40 @@ fn a_job_across_two_network_namespaces() {
     let list = Command::new("ip").args(["netns", "list"]).output().unwrap();
     assert!(!String::from_utf8_lossy(&list.stdout).contains("walker-"));
 }
+
+/// A rank that fails on its own (here rank 0, whose checkpoint directory is replaced by a
+/// file mid-run) says so with its rank and host and ends the whole job through `MPI_Abort`:
+/// no rank is left waiting in a collective.
+#[test]
+fn a_failing_rank_ends_the_job_with_one_message() {
+    if !mpi_built() {
+        return;
+    }
+    let (_, config) = learners().remove(0);
+    let config = config.replace("total_steps = 1536", "total_steps = 10000000");
+    let w = Walker::new(&[]).file("c.toml", &config);
+    let child = mpirun(&w, 2, &["train", "-c", "c.toml", "--threads", "1"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start mpirun");
+    let run_dir = w.path("runs/one");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !run_dir.join("checkpoints").exists() || checkpoints(&run_dir).is_empty() {
+        assert!(Instant::now() < deadline, "no checkpoint within 60 s");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::fs::rename(run_dir.join("checkpoints"), run_dir.join("kept")).unwrap();
+    std::fs::write(run_dir.join("checkpoints"), "not a directory").unwrap();
+    let broken = Instant::now();
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        broken.elapsed() < Duration::from_secs(10),
+        "the job outlived its failing rank"
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert_eq!(err.matches("error: ").count(), 1, "{err}");
+    assert!(err.contains("error: rank 0 on "), "{err}");
+    assert!(err.contains("cannot write checkpoint"), "{err}");
+}

@@ -27,6 +27,10 @@ fn rate(per_sec: f64) -> String {
 
 pub(super) struct ProgressReporter {
     bar: ProgressBar,
+    /// When the bar cannot draw (stderr is a pipe, as under `mpirun`), a plain status line at
+    /// most this often; `None` stays quiet.
+    lines: Option<std::time::Duration>,
+    last_line: Option<std::time::Instant>,
 }
 
 impl ProgressReporter {
@@ -47,7 +51,19 @@ impl ProgressReporter {
         );
         bar.set_position(start_steps);
         bar.reset_eta();
-        ProgressReporter { bar }
+        ProgressReporter {
+            bar,
+            lines: None,
+            last_line: None,
+        }
+    }
+
+    /// The same reporter, printing a status line every `every` when the bar is hidden.
+    pub(super) fn with_lines(self, every: std::time::Duration) -> ProgressReporter {
+        ProgressReporter {
+            lines: Some(every),
+            ..self
+        }
     }
 
     pub(super) fn finish(&self) {
@@ -66,6 +82,18 @@ impl Reporter for ProgressReporter {
         if row.return_mean.is_finite() {
             self.bar
                 .set_message(format!("return {:8.1}{diverged}", row.return_mean));
+        }
+        let due = |every| self.last_line.is_none_or(|t| t.elapsed() >= every);
+        if self.lines.is_some_and(|e| self.bar.is_hidden() && due(e)) {
+            self.last_line = Some(std::time::Instant::now());
+            eprintln!(
+                "update {}: {}/{} steps, {}, return {:.1}{diverged}",
+                row.update,
+                row.env_steps,
+                self.bar.length().unwrap_or(0),
+                rate(row.steps_per_s),
+                row.return_mean
+            );
         }
     }
 

@@ -225,6 +225,10 @@ fn train(
         plan.run_dir.display()
     );
     let mut bar = ProgressReporter::new(plan, start);
+    if team.size() > 1 {
+        // mpirun hands rank 0's stderr on through a pipe, where no bar draws.
+        bar = bar.with_lines(std::time::Duration::from_secs(10));
+    }
     let result = crate::train::run(plan, model, resume, &mut bar, &stop, team);
     bar.finish();
     let summary = result?;
