@@ -184,11 +184,18 @@ impl std::fmt::Display for MpiReport {
         hosts.dedup();
         writeln!(
             f,
-            "MPI: {} ranks on {} ({} threads each)",
+            "MPI: {} rank{} on {} ({} threads each)",
             self.ranks,
+            if self.ranks == 1 { "" } else { "s" },
             hosts.join(", "),
             self.threads_per_rank
         )?;
+        if self.ranks == 1 {
+            writeln!(
+                f,
+                "note: one process (start it with `mpirun -np K`): its exchanges are copies in memory"
+            )?;
+        }
         writeln!(f, "all-gather, median of many:")?;
         for e in &self.exchanges {
             writeln!(

@@ -47,11 +47,13 @@ pub(crate) struct Unanimous(pub(crate) String);
 impl Team {
     /// One process, no MPI.
     pub(crate) fn solo() -> Team {
+        let link = Link::Solo;
+        let (rank, size, host) = link.place();
         Team {
-            rank: 0,
-            size: 1,
-            host: String::new(),
-            link: Link::Solo,
+            rank,
+            size,
+            host,
+            link,
         }
     }
 
