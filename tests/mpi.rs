@@ -205,6 +205,31 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
+/// A 2-rank PPO job that would run for hours, started in `w` with stderr piped, and once
+/// `ready(run_dir)` holds; the run directory is `runs/one`.
+fn long_job(w: &Walker, ready: impl Fn(&Path) -> bool) -> std::process::Child {
+    let (_, config) = learners().remove(0);
+    let config = config.replace("total_steps = 1536", "total_steps = 10000000");
+    std::fs::write(w.path("c.toml"), config).unwrap();
+    let child = mpirun(w, 2, &["train", "-c", "c.toml", "--threads", "1"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start mpirun");
+    let run_dir = w.path("runs/one");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !ready(&run_dir) {
+        assert!(Instant::now() < deadline, "the job never got going");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child
+}
+
+/// Whether the run has written at least `n` checkpoints.
+fn has_checkpoints(run_dir: &Path, n: usize) -> bool {
+    run_dir.join("checkpoints").exists() && checkpoints(run_dir).len() >= n
+}
+
 /// The pid of rank `rank` among `parent`'s children (mpirun starts local ranks itself).
 fn rank_pid(parent: u32, rank: usize) -> Option<u32> {
     for e in std::fs::read_dir("/proc").ok()? {
@@ -235,20 +260,8 @@ fn a_killed_rank_ends_the_job_and_leaves_a_checkpoint() {
     if !mpi_built() {
         return;
     }
-    let (_, config) = learners().remove(0);
-    let config = config.replace("total_steps = 1536", "total_steps = 10000000");
-    let w = Walker::new(&[]).file("c.toml", &config);
-    let mut child = mpirun(&w, 2, &["train", "-c", "c.toml", "--threads", "1"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start mpirun");
-    let run_dir = w.path("runs/one");
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while !run_dir.join("checkpoints").exists() || checkpoints(&run_dir).len() < 2 {
-        assert!(Instant::now() < deadline, "no checkpoint within 60 s");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let w = Walker::new(&[]);
+    let mut child = long_job(&w, |run| has_checkpoints(run, 2));
     let victim = rank_pid(child.id(), 1).expect("rank 1's process");
     let killed = Instant::now();
     Command::new("kill")
@@ -373,20 +386,10 @@ fn ctrl_c_on_mpirun_checkpoints_the_job() {
     if !mpi_built() {
         return;
     }
-    let (_, config) = learners().remove(0);
-    let config = config.replace("total_steps = 1536", "total_steps = 10000000");
-    let w = Walker::new(&[]).file("c.toml", &config);
-    let child = mpirun(&w, 2, &["train", "-c", "c.toml", "--threads", "1"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start mpirun");
-    let metrics = w.path("runs/one/metrics.csv");
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) < 3 {
-        assert!(Instant::now() < deadline, "training never started");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let w = Walker::new(&[]);
+    let child = long_job(&w, |run| {
+        std::fs::read_to_string(run.join("metrics.csv")).map_or(0, |t| t.lines().count()) >= 3
+    });
     Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()
@@ -457,20 +460,9 @@ fn a_failing_rank_ends_the_job_with_one_message() {
     if !mpi_built() {
         return;
     }
-    let (_, config) = learners().remove(0);
-    let config = config.replace("total_steps = 1536", "total_steps = 10000000");
-    let w = Walker::new(&[]).file("c.toml", &config);
-    let child = mpirun(&w, 2, &["train", "-c", "c.toml", "--threads", "1"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start mpirun");
+    let w = Walker::new(&[]);
+    let child = long_job(&w, |run| has_checkpoints(run, 1));
     let run_dir = w.path("runs/one");
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while !run_dir.join("checkpoints").exists() || checkpoints(&run_dir).is_empty() {
-        assert!(Instant::now() < deadline, "no checkpoint within 60 s");
-        std::thread::sleep(Duration::from_millis(50));
-    }
     std::fs::rename(run_dir.join("checkpoints"), run_dir.join("kept")).unwrap();
     std::fs::write(run_dir.join("checkpoints"), "not a directory").unwrap();
     let broken = Instant::now();

@@ -115,16 +115,10 @@ fn fits(team: &Team, p: Prepared) -> anyhow::Result<Prepared> {
 /// Threads for this rank: the plan's, but when several ranks share a host and the config
 /// left threads to walker, each takes its share of the host's cores.
 fn team_threads(team: &Team, planned: usize, share: usize) -> usize {
-    let local = std::env::var("OMPI_COMM_WORLD_LOCAL_SIZE")
-        .ok()
-        .and_then(|v| v.parse::<usize>().ok())
-        .unwrap_or(1)
-        .max(1);
-    if team.size() == 1 || local == 1 {
+    if team.size() == 1 {
         return planned;
     }
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    planned.min((cores / local).max(1)).min(share).max(1)
+    planned.min(team.cores_here()).min(share).max(1)
 }
 
 /// How a rank's part of a job ends. Alone, the error is the command's. In a job, an error all

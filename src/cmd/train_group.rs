@@ -141,14 +141,7 @@ fn plan_group(a: &Args, spec: &str, cores: Option<usize>) -> anyhow::Result<Grou
 /// writes the group's summary.
 pub(super) fn run(a: &Args, spec: &str, team: &Team) -> anyhow::Result<()> {
     // With several ranks on a host, each trains with its share of the host's cores.
-    let cores = (team.size() > 1 && a.threads.is_none()).then(|| {
-        let local = std::env::var("OMPI_COMM_WORLD_LOCAL_SIZE")
-            .ok()
-            .and_then(|v| v.parse::<usize>().ok())
-            .unwrap_or(1)
-            .max(1);
-        (super::threads_or_cores(None) / local).max(1)
-    });
+    let cores = (team.size() > 1 && a.threads.is_none()).then(|| team.cores_here());
     let plan = plan_group(a, spec, cores);
     let Group {
         todo,

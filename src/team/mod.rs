@@ -87,6 +87,19 @@ impl Team {
     pub(crate) fn is_root(&self) -> bool {
         self.rank == 0
     }
+    /// The cores this rank may use: the host's, shared among the job's ranks on it (Open MPI
+    /// says how many in `OMPI_COMM_WORLD_LOCAL_SIZE`). At least one.
+    pub(crate) fn cores_here(&self) -> usize {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let local = std::env::var("OMPI_COMM_WORLD_LOCAL_SIZE")
+            .ok()
+            .and_then(|v| v.parse::<usize>().ok())
+            .filter(|_| self.size > 1)
+            .unwrap_or(1)
+            .max(1);
+        (cores / local).max(1)
+    }
+
     /// The host this rank runs on.
     pub(crate) fn host(&self) -> &str {
         &self.host
