@@ -6,8 +6,9 @@
 //! - a short PPO training run (the built-in config) over the K ranks, whose metrics split each
 //!   update into simulation, communication and learning.
 //!
-//! From the parameter-vector all-gather it also prices the alternative walker does not take:
-//! reducing a gradient at every minibatch step (PPO: epochs × minibatches per update).
+//! From a timed MPI all-reduce of the parameter vector it also prices the alternative walker
+//! does not take: reducing a gradient at every minibatch step (PPO: epochs × minibatches per
+//! update).
 
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
@@ -42,7 +43,7 @@ pub(crate) struct MpiReport {
     /// Env steps per second of the whole run (wall clock).
     pub(crate) steps_per_s: f64,
     /// What all-reducing the gradient at each of PPO's minibatch steps would cost per update,
-    /// priced from the parameter-vector all-gather.
+    /// priced from the measured all-reduce.
     pub(crate) gradient_reduce_seconds: f64,
     pub(crate) minibatch_steps: usize,
 }
@@ -57,9 +58,25 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// on after a first timed round.
 fn time_exchange(team: &Team, bytes: usize, budget: f64) -> f64 {
     let msg = vec![0x5au8; bytes];
+    time_reps(team, budget, || {
+        team.all_gather(&msg);
+    })
+}
+
+/// Median seconds of an MPI all-reduce (sum) of `n` f64s.
+fn time_all_reduce(team: &Team, n: usize, budget: f64) -> f64 {
+    let v = vec![1.0; n];
+    time_reps(team, budget, || {
+        team.all_reduce_sum(&v);
+    })
+}
+
+/// Median seconds of `exchange` over about `budget` seconds, every rank repeating it as often
+/// as rank 0 decides after a first timed round.
+fn time_reps(team: &Team, budget: f64, mut exchange: impl FnMut()) -> f64 {
     let t = Instant::now();
     for _ in 0..3 {
-        team.all_gather(&msg);
+        exchange();
     }
     let per = t.elapsed().as_secs_f64() / 3.0;
     let mine = ((budget / per.max(1e-7)) as u64).clamp(20, 20_000);
@@ -67,7 +84,7 @@ fn time_exchange(team: &Team, bytes: usize, budget: f64) -> f64 {
     let times: Vec<f64> = (0..reps)
         .map(|_| {
             let t = Instant::now();
-            team.all_gather(&msg);
+            exchange();
             t.elapsed().as_secs_f64()
         })
         .collect();
@@ -131,8 +148,13 @@ pub(crate) fn run(team: &Team, seconds: f64, threads: Option<usize>) -> anyhow::
             bytes: n_params * 8,
             seconds: time_exchange(team, n_params * 8, slice),
         },
+        Exchange {
+            what: "all-reduce (sum) of a gradient",
+            bytes: n_params * 8,
+            seconds: time_all_reduce(team, n_params, slice),
+        },
     ];
-    let gradient_reduce_seconds = exchanges[2].seconds * minibatch_steps as f64;
+    let gradient_reduce_seconds = exchanges[3].seconds * minibatch_steps as f64;
 
     // A short training run over the ranks, about 60% of the budget at 2048 steps per update
     // and (a guess, corrected by nothing) 4000 steps/s per rank.
@@ -196,7 +218,7 @@ impl std::fmt::Display for MpiReport {
                 "note: one process (start it with `mpirun -np K`): its exchanges are copies in memory"
             )?;
         }
-        writeln!(f, "all-gather, median of many:")?;
+        writeln!(f, "exchanges (all-gathers unless named), median of many:")?;
         for e in &self.exchanges {
             writeln!(
                 f,
@@ -232,11 +254,9 @@ impl std::fmt::Display for MpiReport {
         write!(
             f,
             "all-reducing the gradient at each of PPO's {} minibatch steps instead would cost \
-             about {:.2} ms per update ({} parameter-vector exchanges), against {:.2} ms for \
-             the rollout walker sends",
+             about {:.2} ms per update, against {:.2} ms for the rollout walker sends",
             self.minibatch_steps,
             self.gradient_reduce_seconds * 1e3,
-            self.minibatch_steps,
             self.comm_seconds * 1e3
         )
     }

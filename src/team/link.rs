@@ -102,6 +102,23 @@ impl Link {
         }
     }
 
+    /// MPI's own all-reduce (sum) of `mine`. Its order of additions is the implementation's
+    /// and may change with K, so training never uses it; `walker bench --mpi` times it, to
+    /// price the gradient reductions walker does not do.
+    pub(super) fn all_reduce_sum(&self, mine: &[f64]) -> Vec<f64> {
+        match self {
+            Link::Solo => mine.to_vec(),
+            #[cfg(feature = "mpi")]
+            Link::Mpi { world, .. } => {
+                use mpi::collective::SystemOperation;
+                use mpi::traits::CommunicatorCollectives;
+                let mut out = vec![0.0; mine.len()];
+                world.all_reduce_into(mine, &mut out[..], SystemOperation::sum());
+                out
+            }
+        }
+    }
+
     /// Returns once every rank has called it, sleeping between polls rather than spinning, so
     /// that a rank that finished its share early leaves the cores to those still working.
     pub(super) fn wait_for_all(&self) {

@@ -120,6 +120,12 @@ impl Team {
         self.link.all_gather(mine)
     }
 
+    /// MPI's all-reduce (sum), for timing only: its order of additions is the
+    /// implementation's, so no result of training may depend on it.
+    pub(crate) fn all_reduce_sum(&self, mine: &[f64]) -> Vec<f64> {
+        self.link.all_reduce_sum(mine)
+    }
+
     /// Waits, without spinning, until every rank gets here (ranks with unequal work).
     pub(crate) fn wait_for_all(&self) {
         self.link.wait_for_all()
