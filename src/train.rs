@@ -19,7 +19,7 @@ use crate::error::Interrupted;
 use crate::metrics::{MetricsRow, MetricsWriter};
 use crate::mujoco::Model;
 use crate::state::TrainState;
-use crate::team::{checksum, Team, Unanimous};
+use crate::team::{Team, Unanimous};
 
 /// Hears about each finished update (the CLI's progress bar; tests collect rows).
 pub(crate) trait Reporter {
@@ -144,7 +144,7 @@ pub(crate) fn run(
             // The one exchange of every update: the ranks stop together and still agree.
             let stopping = team.after_update(
                 stop.load(Ordering::Relaxed),
-                checksum(&st.agent.params),
+                &st.agent.params,
                 st.counters.update,
             )?;
             if stopping {

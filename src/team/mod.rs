@@ -210,18 +210,19 @@ impl Team {
 
     /// The exchange after every update: whether any rank was asked to stop (Ctrl-C reaches
     /// ranks at different moments; all stop at the same update), and the parameters'
-    /// checksum, which must be rank 0's on every rank.
+    /// checksum, which must be rank 0's on every rank. One process has no one to agree with:
+    /// it neither hashes `params` nor copies anything, since this runs every update.
     pub(crate) fn after_update(
         &self,
         stop: bool,
-        checksum: u64,
+        params: &[f64],
         update: u64,
     ) -> Result<bool, Unanimous> {
         if self.size == 1 {
             return Ok(stop);
         }
         let mut w = Writer::default();
-        w.u64(u64::from(stop)).u64(checksum);
+        w.u64(u64::from(stop)).u64(checksum(params));
         let all: Vec<(bool, u64)> = self
             .all_gather(&w.bytes)
             .iter()
@@ -252,6 +253,6 @@ pub(crate) fn fnv1a(bytes: impl IntoIterator<Item = u8>) -> u64 {
 }
 
 /// The checksum of a parameter vector, over its bits.
-pub(crate) fn checksum(params: &[f64]) -> u64 {
+fn checksum(params: &[f64]) -> u64 {
     fnv1a(params.iter().flat_map(|x| x.to_bits().to_le_bytes()))
 }
