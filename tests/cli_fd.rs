@@ -80,15 +80,7 @@ fn fd_resume_continues_exactly() {
         let (split, _, _) = Walker::new(&["train", "--config", "c.toml", "--steps", half])
             .file("c.toml", cfg)
             .status(0);
-        let (split, _, _) = split
-            .again(&[
-                "train",
-                "--resume",
-                "runs/tiny/checkpoints/final.safetensors",
-                "--steps",
-                total,
-            ])
-            .status(0);
+        let split = split.resume_final(total);
         assert_same_run(&once, &split);
     }
 }

@@ -277,15 +277,7 @@ fn nac_resume_continues_exactly() {
         if cfg.contains("episodic") {
             assert!(ckpt.iter().any(|(n, _)| n == "nac.enac.open_psi"));
         }
-        let (split, _, _) = split
-            .again(&[
-                "train",
-                "--resume",
-                "runs/tiny/checkpoints/final.safetensors",
-                "--steps",
-                full,
-            ])
-            .status(0);
+        let split = split.resume_final(full);
         assert_same_run(&once, &split);
     }
 }

@@ -106,15 +106,7 @@ fn resume_continues_exactly() {
     let (split, _, _) = Walker::new(&["train", "--config", "c.toml", "--steps", "256"])
         .file("c.toml", &cfg)
         .status(0);
-    let (split, _, _) = split
-        .again(&[
-            "train",
-            "--resume",
-            "runs/tiny/checkpoints/final.safetensors",
-            "--steps",
-            "512",
-        ])
-        .status(0);
+    let split = split.resume_final("512");
     assert_same_run(&once, &split);
 }
 
@@ -258,15 +250,7 @@ fn shared_network_trains_resumes_and_evaluates() {
     let (split, _, _) = Walker::new(&["train", "--config", "c.toml", "--steps", "256"])
         .file("c.toml", &cfg)
         .status(0);
-    let (split, _, _) = split
-        .again(&[
-            "train",
-            "--resume",
-            "runs/tiny/checkpoints/final.safetensors",
-            "--steps",
-            "512",
-        ])
-        .status(0);
+    let split = split.resume_final("512");
     assert_same_run(&once, &split);
     let (once, stdout, _) = once
         .again(&[

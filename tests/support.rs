@@ -90,6 +90,15 @@ impl Walker {
         child.wait_with_output().expect("wait for walker")
     }
 
+    /// Continues the run `tiny` from its final checkpoint to `steps` env steps in all, in the
+    /// same temp dir, and asserts that it succeeded.
+    pub(crate) fn resume_final(self, steps: &str) -> Walker {
+        let ckpt = "runs/tiny/checkpoints/final.safetensors";
+        self.again(&["train", "--resume", ckpt, "--steps", steps])
+            .status(0)
+            .0
+    }
+
     /// Runs, asserts the exit code, returns (stdout, stderr).
     pub(crate) fn status(self, code: i32) -> (Walker, String, String) {
         let out = self.output();
