@@ -216,6 +216,7 @@ pub(crate) fn run(
                     cfg.policy.normalize_obs,
                     &mut pool,
                     team,
+                    st.counters.env_steps,
                 )?,
             };
             let (update, len) = (&it.update, it.steps as usize);

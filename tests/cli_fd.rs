@@ -50,6 +50,42 @@ horizon = 100
 remove_survival_bonus = false
 "#;
 
+/// The gait with a warm-up: episodes cut at 40 steps until the run has taken 1000 steps, then
+/// at 100 (an iteration is 10 episodes: 400 steps, then 1000).
+fn tiny_gait_warmup() -> String {
+    TINY_GAIT.replace(
+        "horizon = 100\n",
+        "horizon = 100\nwarmup_horizon = 40\nwarmup_steps = 1000\n",
+    )
+}
+
+/// One column of metrics.csv, as numbers.
+fn column(metrics: &str, name: &str) -> Vec<f64> {
+    let mut lines = metrics.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let i = header.iter().position(|h| *h == name).unwrap();
+    lines
+        .map(|l| l.split(',').nth(i).unwrap().parse().unwrap())
+        .collect()
+}
+
+/// The warm-up cuts the episodes of every iteration that starts before `warmup_steps` at
+/// `warmup_horizon`, and the rest at `horizon` (the starting gait outlasts both).
+#[test]
+fn fd_warmup_horizon_cuts_the_early_iterations() {
+    let (w, _, _) = Walker::new(&["train", "--config", "c.toml"])
+        .file("c.toml", &tiny_gait_warmup())
+        .status(0);
+    let metrics = std::fs::read_to_string(w.path("runs/tiny/metrics.csv")).unwrap();
+    let (steps, lengths) = (
+        column(&metrics, "env_steps"),
+        column(&metrics, "length_mean"),
+    );
+    assert_eq!(steps[..4], [400.0, 800.0, 1200.0, 2200.0], "{metrics}");
+    assert_eq!(lengths[..4], [40.0, 40.0, 40.0, 100.0], "{metrics}");
+    assert_eq!(*steps.last().unwrap(), 3200.0, "{metrics}");
+}
+
 #[test]
 fn fd_one_and_two_threads_train_identical_bits() {
     for cfg in [TINY_ARS, TINY_GAIT] {
@@ -65,18 +101,20 @@ fn fd_one_and_two_threads_train_identical_bits() {
     }
 }
 
-/// Half the steps, resume, the rest equals the whole run in one go.
+/// Half the steps, resume, the rest equals the whole run in one go; the warm-up's switch of
+/// horizon falls after the resume.
 #[test]
 fn fd_resume_continues_exactly() {
-    for cfg in [TINY_ARS, TINY_GAIT] {
+    let warmup = tiny_gait_warmup();
+    let cases = [
+        (TINY_ARS, "1200", "600"),
+        (TINY_GAIT, "3000", "1500"),
+        (warmup.as_str(), "3000", "800"),
+    ];
+    for (cfg, total, half) in cases {
         let (once, _, _) = Walker::new(&["train", "--config", "c.toml"])
             .file("c.toml", cfg)
             .status(0);
-        let (total, half) = if cfg == TINY_ARS {
-            ("1200", "600")
-        } else {
-            ("3000", "1500")
-        };
         let (split, _, _) = Walker::new(&["train", "--config", "c.toml", "--steps", half])
             .file("c.toml", cfg)
             .status(0);
@@ -123,6 +161,14 @@ fn fd_config_errors_name_the_key() {
             "fd.top_directions",
         ),
         (TINY_ARS.replace("horizon = 60", "horizon = 0"), "fd.horizon"),
+        (
+            TINY_ARS.replace("horizon = 60", "horizon = 60\nwarmup_horizon = 30"),
+            "fd.warmup_steps",
+        ),
+        (
+            TINY_ARS.replace("horizon = 60", "horizon = 60\nwarmup_steps = 300"),
+            "fd.warmup_horizon",
+        ),
     ];
     for (cfg, key) in cases {
         let (_, _, err) = Walker::new(&["train", "--config", "c.toml"])

@@ -63,9 +63,9 @@ pub(crate) trait RolloutLearner {
 
 /// A learner that scores whole test policies (finite-difference policy search).
 pub(crate) trait EpisodeLearner {
-    /// The next iteration's test policies: parameter vectors laid out as [`Agent::params`],
-    /// and how to run them.
-    fn propose(&mut self, agent: &Agent) -> TestPolicies;
+    /// The next iteration's test policies, when the run has taken `env_steps` env steps:
+    /// parameter vectors laid out as [`Agent::params`], and how to run them.
+    fn propose(&mut self, agent: &Agent, env_steps: u64) -> TestPolicies;
     /// Moves the agent from its test policies' episodes, in [`crate::env::EpisodePlan`]'s
     /// order (episode `e` belongs to test policy `e / per_policy`).
     fn learn(&mut self, agent: &mut Agent, scores: &[EpisodeScore]) -> Update;
@@ -276,10 +276,16 @@ mod tests {
         pool: &mut EnvPool<'_>,
     ) -> super::Iteration {
         match l.collect() {
-            Collect::Episodes(e) => {
-                super::fd::iterate(e, agent, norm, normalize, pool, &crate::team::Team::solo())
-                    .unwrap()
-            }
+            Collect::Episodes(e) => super::fd::iterate(
+                e,
+                agent,
+                norm,
+                normalize,
+                pool,
+                &crate::team::Team::solo(),
+                0,
+            )
+            .unwrap(),
             Collect::Rollouts(_) => panic!("fd collects episodes"),
         }
     }

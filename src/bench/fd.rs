@@ -60,7 +60,7 @@ pub(super) fn run(
         let (mut iterations, mut episodes, mut steps) = (0u64, 0u64, 0u64);
         let start = Instant::now();
         while iterations == 0 || start.elapsed() < budget {
-            let it = iterate(search, &mut agent, &mut norm, true, &mut pool, &solo)?;
+            let it = iterate(search, &mut agent, &mut norm, true, &mut pool, &solo, steps)?;
             iterations += 1;
             episodes += it.episodes.len() as u64;
             steps += it.steps;

@@ -40,6 +40,13 @@ pub(crate) struct FdConfig {
     pub episodes_per_policy: usize,
     /// Steps after which a test episode is cut (the env's step limit applies too). Default 1000.
     pub horizon: usize,
+    /// A shorter horizon to start with (a curriculum): while the run has taken fewer than
+    /// `warmup_steps` env steps, test episodes are cut at `warmup_horizon` instead. 0 (the
+    /// default) for no warm-up; set both or neither.
+    pub warmup_horizon: usize,
+    /// Env steps before the switch to `horizon`: an iteration that starts at fewer uses
+    /// `warmup_horizon`. Default 0.
+    pub warmup_steps: u64,
     /// Score test episodes without the survival bonus: `[env] healthy_reward` is subtracted
     /// from every step's reward (the ARS code's `shift` for Walker2d). The returns reported
     /// in metrics.csv keep it. Default true.
@@ -56,6 +63,8 @@ impl Default for FdConfig {
             noise: 0.025,
             episodes_per_policy: 1,
             horizon: 1000,
+            warmup_horizon: 0,
+            warmup_steps: 0,
             remove_survival_bonus: true,
         }
     }
@@ -74,13 +83,27 @@ impl FdConfig {
     pub(crate) fn episodes(&self) -> usize {
         self.policies() * self.episodes_per_policy
     }
+
+    /// Where the test episodes of an iteration that starts after `env_steps` are cut.
+    pub(crate) fn horizon_at(&self, env_steps: u64) -> usize {
+        if env_steps < self.warmup_steps {
+            self.warmup_horizon
+        } else {
+            self.horizon
+        }
+    }
+
+    /// The longest horizon of the run.
+    fn longest_horizon(&self) -> usize {
+        self.horizon.max(self.warmup_horizon)
+    }
 }
 
 impl LearnerConfig for FdConfig {
     /// The most steps an env can take in one iteration: its share of the episodes, each cut
-    /// at `horizon`.
+    /// at the longer of the two horizons.
     fn steps_per_env(&self) -> usize {
-        self.horizon
+        self.longest_horizon()
     }
 
     /// Iterations vary in length (episodes end when the walker falls): the run stops at the
@@ -109,6 +132,24 @@ impl LearnerConfig for FdConfig {
             1_000,
         )?;
         count("fd.horizon", self.horizon as u64, 10_000_000)?;
+        match (self.warmup_horizon, self.warmup_steps) {
+            (0, 0) => {}
+            (0, _) | (_, 0) => {
+                return Err(Invalid::new(
+                    if self.warmup_horizon == 0 {
+                        "fd.warmup_horizon"
+                    } else {
+                        "fd.warmup_steps"
+                    },
+                    format!(
+                        "a warm-up needs both keys, got warmup_horizon = {} and warmup_steps = {}",
+                        self.warmup_horizon, self.warmup_steps
+                    ),
+                )
+                .hint("set both (for example 500 and 5_000_000), or leave both out for none"))
+            }
+            (h, _) => count("fd.warmup_horizon", h as u64, 10_000_000)?,
+        }
         positive("fd.step_size", self.step_size)?;
         positive("fd.noise", self.noise)?;
         if self.method == FdMethod::Ars
@@ -126,7 +167,11 @@ impl LearnerConfig for FdConfig {
                 self.directions
             )));
         }
-        if self.episodes().checked_mul(self.horizon).is_none() {
+        if self
+            .episodes()
+            .checked_mul(self.longest_horizon())
+            .is_none()
+        {
             return Err(Invalid::new(
                 "fd.directions",
                 "directions × episodes_per_policy × horizon is more env steps than this machine can count",

@@ -111,7 +111,7 @@ impl Learner for Fd {
 }
 
 impl EpisodeLearner for Fd {
-    fn propose(&mut self, agent: &Agent) -> TestPolicies {
+    fn propose(&mut self, agent: &Agent, env_steps: u64) -> TestPolicies {
         let range = agent.mean_range();
         let (n, p, nu) = (self.cfg.directions, range.len(), self.cfg.noise);
         let with = |offset: &dyn Fn(usize) -> f64| {
@@ -151,7 +151,7 @@ impl EpisodeLearner for Fd {
             plan: EpisodePlan {
                 policies: self.cfg.policies(),
                 per_policy: self.cfg.episodes_per_policy,
-                horizon: self.cfg.horizon,
+                horizon: self.cfg.horizon_at(env_steps),
                 obs_moments: false,
             },
         }
@@ -202,8 +202,8 @@ fn std_of(x: &[f64]) -> f64 {
     (x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / x.len() as f64).sqrt()
 }
 
-/// One iteration of `learner`: propose test policies, run them on `pool` with the frozen
-/// normaliser `norm`, merge their observations into `norm` in episode order when
+/// One iteration of `learner` in a run that has taken `env_steps` env steps: propose test
+/// policies, run them on `pool` with the frozen normaliser `norm`, merge their observations into `norm` in episode order when
 /// `normalize` (ARS V2), and learn from the scores.
 pub(crate) fn iterate(
     learner: &mut dyn EpisodeLearner,
@@ -212,9 +212,10 @@ pub(crate) fn iterate(
     normalize: bool,
     pool: &mut EnvPool<'_>,
     team: &Team,
+    env_steps: u64,
 ) -> Result<Iteration, EnvError> {
     let t0 = Instant::now();
-    let mut tests = learner.propose(agent);
+    let mut tests = learner.propose(agent, env_steps);
     tests.plan.obs_moments = normalize && !norm.frozen;
     let episodes = tests.plan.episodes();
     let controller = TestController::new(agent, norm, tests.params);
