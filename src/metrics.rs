@@ -308,8 +308,9 @@ pub(crate) fn read_columns(run_dir: &Path, names: &[&str]) -> anyhow::Result<Vec
         .map(|name| {
             header.iter().position(|h| h == name).ok_or_else(|| {
                 anyhow::anyhow!(
-                    "{}: no `{name}` column; not a walker metrics file",
-                    path.display()
+                    "{}: no `{name}` column (its columns: {})",
+                    path.display(),
+                    header.join(", ")
                 )
             })
         })

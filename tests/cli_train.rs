@@ -177,6 +177,20 @@ fn plot_draws_several_runs_and_rejects_a_non_run() {
     assert!(out.contains("both.svg"));
     let svg = std::fs::read_to_string(w.path("both.svg")).unwrap();
     assert!(svg.contains("tiny-2") && svg.contains("<svg"));
+    // Any column, by name; a missing one is named, with the columns there are.
+    let (w, _, _) = w
+        .again(&["plot", "runs/tiny", "--y", "approx_kl", "-o", "kl.svg"])
+        .status(0);
+    let kl = std::fs::read_to_string(w.path("kl.svg")).unwrap();
+    assert!(
+        kl.contains("approx_kl") && !kl.contains("mean return"),
+        "{kl}"
+    );
+    let (w, _, stderr) = w.again(&["plot", "runs/tiny", "--y", "speed"]).status(1);
+    assert!(
+        stderr.contains("no `speed` column") && stderr.contains("approx_kl"),
+        "{stderr}"
+    );
     let (_, _, stderr) = w.again(&["plot", "nowhere"]).status(1);
     assert!(stderr.contains("nowhere/metrics.csv"), "{stderr}");
 }

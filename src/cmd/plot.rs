@@ -42,6 +42,10 @@ pub struct Args {
     /// Against env steps or wall time.
     #[arg(long, value_enum, default_value_t = XAxis::Steps)]
     pub x: XAxis,
+    /// The metrics.csv column to draw: the training return by default, or any other, such as
+    /// `speed_mean` (policy search), `approx_kl` (PPO) or `comm_seconds` (MPI).
+    #[arg(long, default_value = "return_mean")]
+    pub y: String,
     /// Groups: the aggregate over seeds.
     #[arg(long, value_enum, default_value_t = Stat::Iqm)]
     pub stat: Stat,
@@ -93,22 +97,18 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
 fn runs_svg(a: &Args) -> anyhow::Result<String> {
     let mut named = Vec::new();
     for run in &a.runs {
-        named.push((
-            group::label(run),
-            read_xy(run, a.x.column(), "return_mean")?,
-        ));
+        named.push((group::label(run), read_xy(run, a.x.column(), &a.y)?));
     }
     let series: Vec<(&str, &[(f64, f64)])> = named
         .iter()
         .map(|(n, c)| (n.as_str(), c.as_slice()))
         .collect();
-    line_plot_svg(
-        &series,
-        a.x.label(),
-        "mean return (recent episodes)",
-        &a.title,
-    )
-    .map_err(anyhow::Error::msg)
+    let y = if a.y == "return_mean" {
+        "mean return (recent episodes)"
+    } else {
+        &a.y
+    };
+    line_plot_svg(&series, a.x.label(), y, &a.title).map_err(anyhow::Error::msg)
 }
 
 /// One line per group: the aggregate over its runs and its band.
@@ -138,7 +138,7 @@ fn groups_svg(a: &Args, members: Vec<Option<Vec<PathBuf>>>) -> anyhow::Result<St
         })?;
         let mut curves = Vec::new();
         for r in &runs {
-            curves.push(read_xy(r, a.x.column(), "return_mean")?);
+            curves.push(read_xy(r, a.x.column(), &a.y)?);
         }
         let points = aggregate(&curves, stat, boot);
         let n = runs.len();
@@ -166,7 +166,12 @@ fn groups_svg(a: &Args, members: Vec<Option<Vec<PathBuf>>>) -> anyhow::Result<St
                 .collect(),
         });
     }
-    let y = format!("{stat_name} of recent training return over seeds (95% band)");
+    let what = if a.y == "return_mean" {
+        "recent training return"
+    } else {
+        &a.y
+    };
+    let y = format!("{stat_name} of {what} over seeds (95% band)");
     band_plot_svg(
         &bands,
         &Axes {
