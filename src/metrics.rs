@@ -245,7 +245,9 @@ pub(crate) fn line_plot_svg(
         if !y0.is_finite() {
             (y0, y1) = (0.0, 1.0);
         }
-        let pad = ((y1 - y0) * 0.05).max(1.0);
+        let pad = ((y1 - y0) * 0.05).max(1e-3);
+        // Whole numbers for returns; two decimals for speeds, losses and fractions.
+        let decimals = if y1 - y0 > 10.0 { 0 } else { 2 };
         let mut chart = ChartBuilder::on(&root)
             .caption(caption, ("sans-serif", 20))
             .margin(15)
@@ -256,7 +258,7 @@ pub(crate) fn line_plot_svg(
         chart
             .configure_mesh()
             .x_label_formatter(&|x| steps_label(*x))
-            .y_label_formatter(&|y| format!("{y:.0}"))
+            .y_label_formatter(&|y| format!("{y:.decimals$}"))
             .x_desc(x_label)
             .y_desc(y_label)
             .draw()
