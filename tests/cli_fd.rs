@@ -59,16 +59,6 @@ fn tiny_gait_warmup() -> String {
     )
 }
 
-/// One column of metrics.csv, as numbers.
-fn column(metrics: &str, name: &str) -> Vec<f64> {
-    let mut lines = metrics.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let i = header.iter().position(|h| *h == name).unwrap();
-    lines
-        .map(|l| l.split(',').nth(i).unwrap().parse().unwrap())
-        .collect()
-}
-
 /// The warm-up cuts the episodes of every iteration that starts before `warmup_steps` at
 /// `warmup_horizon`, and the rest at `horizon` (the starting gait outlasts both).
 #[test]
@@ -78,8 +68,8 @@ fn fd_warmup_horizon_cuts_the_early_iterations() {
         .status(0);
     let metrics = std::fs::read_to_string(w.path("runs/tiny/metrics.csv")).unwrap();
     let (steps, lengths) = (
-        column(&metrics, "env_steps"),
-        column(&metrics, "length_mean"),
+        w.metrics_column("env_steps"),
+        w.metrics_column("length_mean"),
     );
     assert_eq!(steps[..4], [400.0, 800.0, 1200.0, 2200.0], "{metrics}");
     assert_eq!(lengths[..4], [40.0, 40.0, 40.0, 100.0], "{metrics}");

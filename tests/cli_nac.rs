@@ -71,17 +71,6 @@ kl_target = 0.002
 episodes = 120
 "#;
 
-/// Column `name` of metrics.csv as numbers.
-fn column(w: &Walker, name: &str) -> Vec<f64> {
-    let text = std::fs::read_to_string(w.path("runs/tiny/metrics.csv")).unwrap();
-    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
-    let i = header.iter().position(|h| *h == name).expect("column");
-    text.lines()
-        .skip(1)
-        .map(|l| l.split(',').nth(i).unwrap().parse().unwrap())
-        .collect()
-}
-
 /// Trains `cfg` and returns the walker.
 fn train(cfg: &str, extra: &[&str]) -> Walker {
     let mut args = vec!["train", "--config", "c.toml"];
@@ -105,13 +94,13 @@ fn nac_cg_trains_steps_to_its_kl_target_and_evaluates() {
     assert!(cfg.contains("[nac]") && cfg.contains("[nac.cg]") && !cfg.contains("[ppo]"));
     // α = sqrt(2δ/wᵀ(F+ρI)w) with δ = 0.002: the exact mean KL of each step is δ up to the
     // quadratic model's error (measured 1-4% here; 15% allowed).
-    let kl = column(&w, "kl");
+    let kl = w.metrics_column("kl");
     assert_eq!(kl.len(), 4);
     for k in &kl {
         assert!((k - 0.002).abs() < 0.15 * 0.002, "KL {k} vs target 0.002");
     }
-    assert!(column(&w, "step_size").iter().all(|&a| a > 0.0));
-    assert!(column(&w, "value_loss").iter().all(|v| v.is_finite()));
+    assert!(w.metrics_column("step_size").iter().all(|&a| a > 0.0));
+    assert!(w.metrics_column("value_loss").iter().all(|v| v.is_finite()));
     let (_, out, _) = w
         .again(&["eval", "runs/tiny/checkpoints/final.safetensors", "-n", "2"])
         .status(0);
@@ -129,10 +118,11 @@ fn nac_cg_options_train() {
         )
         + "[nac.basis]\nkind = \"quadratic\"\n";
     let w = train(&cfg, &[]);
-    let kl = column(&w, "kl");
+    let kl = w.metrics_column("kl");
     // Backtracking keeps every step within 1.5 δ (or at the last halving).
     assert!(kl.iter().all(|&k| k > 0.0 && k <= 1.5 * 0.05), "{kl:?}");
-    assert!(column(&w, "explained_variance")
+    assert!(w
+        .metrics_column("explained_variance")
         .iter()
         .all(|v| v.is_finite()));
 }
@@ -140,7 +130,7 @@ fn nac_cg_options_train() {
 #[test]
 fn nac_lstd_trains_the_linear_policy() {
     let w = train(TINY_LSTD, &[]);
-    let kl = column(&w, "kl");
+    let kl = w.metrics_column("kl");
     assert_eq!(kl.len(), 4);
     for k in &kl {
         assert!((k - 0.002).abs() < 0.15 * 0.002, "KL {k} vs target 0.002");
@@ -189,8 +179,8 @@ fn nac_failed_solves_are_visible() {
     let (w, _, err) = Walker::new(&["train", "--config", "c.toml"])
         .file("c.toml", SINGULAR_EPISODIC)
         .status(0);
-    let failures = column(&w, "solve_failures");
-    assert!(column(&w, "step_size").iter().all(|&a| a == 0.0));
+    let failures = w.metrics_column("solve_failures");
+    assert!(w.metrics_column("step_size").iter().all(|&a| a == 0.0));
     let warnings: Vec<&str> = err.lines().filter(|l| l.starts_with("warning:")).collect();
     // One warning per update whose count went up, naming that update.
     let failed: Vec<String> = (0..failures.len())
@@ -221,7 +211,7 @@ fn nac_lstd_angle_updates_wait_for_agreement_or_the_cap() {
          max_steps_between_updates = 512\n[nac.basis]",
     );
     let w = train(&cfg, &[]);
-    let lr = column(&w, "step_size");
+    let lr = w.metrics_column("step_size");
     // 1° is strict: the cap (every second rollout of 256 steps) decides.
     assert_eq!(lr.len(), 4);
     assert!(
@@ -233,8 +223,8 @@ fn nac_lstd_angle_updates_wait_for_agreement_or_the_cap() {
 #[test]
 fn nac_episodic_collects_episodes_then_steps() {
     let w = train(TINY_EPISODIC, &[]);
-    let lr = column(&w, "step_size");
-    let kl = column(&w, "kl");
+    let lr = w.metrics_column("step_size");
+    let kl = w.metrics_column("kl");
     assert_eq!(lr.len(), 8);
     // Until 120 episodes are in, the actor waits; then it steps by its KL rule.
     assert_eq!(lr[0], 0.0);

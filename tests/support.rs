@@ -99,6 +99,17 @@ impl Walker {
             .0
     }
 
+    /// Column `name` of the run `tiny`'s metrics.csv, as numbers.
+    pub(crate) fn metrics_column(&self, name: &str) -> Vec<f64> {
+        let text = std::fs::read_to_string(self.path("runs/tiny/metrics.csv")).unwrap();
+        let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+        let i = header.iter().position(|h| *h == name).expect("column");
+        text.lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(i).unwrap().parse().unwrap())
+            .collect()
+    }
+
     /// Runs, asserts the exit code, returns (stdout, stderr).
     pub(crate) fn status(self, code: i32) -> (Walker, String, String) {
         let out = self.output();

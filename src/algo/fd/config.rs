@@ -132,23 +132,23 @@ impl LearnerConfig for FdConfig {
             1_000,
         )?;
         count("fd.horizon", self.horizon as u64, 10_000_000)?;
-        match (self.warmup_horizon, self.warmup_steps) {
-            (0, 0) => {}
-            (0, _) | (_, 0) => {
-                return Err(Invalid::new(
-                    if self.warmup_horizon == 0 {
-                        "fd.warmup_horizon"
-                    } else {
-                        "fd.warmup_steps"
-                    },
-                    format!(
-                        "a warm-up needs both keys, got warmup_horizon = {} and warmup_steps = {}",
-                        self.warmup_horizon, self.warmup_steps
-                    ),
-                )
-                .hint("set both (for example 500 and 5_000_000), or leave both out for none"))
-            }
-            (h, _) => count("fd.warmup_horizon", h as u64, 10_000_000)?,
+        if (self.warmup_horizon == 0) != (self.warmup_steps == 0) {
+            let missing = if self.warmup_horizon == 0 {
+                "fd.warmup_horizon"
+            } else {
+                "fd.warmup_steps"
+            };
+            return Err(Invalid::new(
+                missing,
+                format!(
+                    "a warm-up needs both keys, got warmup_horizon = {} and warmup_steps = {}",
+                    self.warmup_horizon, self.warmup_steps
+                ),
+            )
+            .hint("set both (for example 500 and 5_000_000), or leave both out for none"));
+        }
+        if self.warmup_horizon > 0 {
+            count("fd.warmup_horizon", self.warmup_horizon as u64, 10_000_000)?;
         }
         positive("fd.step_size", self.step_size)?;
         positive("fd.noise", self.noise)?;

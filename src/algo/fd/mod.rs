@@ -203,8 +203,8 @@ fn std_of(x: &[f64]) -> f64 {
 }
 
 /// One iteration of `learner` in a run that has taken `env_steps` env steps: propose test
-/// policies, run them on `pool` with the frozen normaliser `norm`, merge their observations into `norm` in episode order when
-/// `normalize` (ARS V2), and learn from the scores.
+/// policies, run them on `pool` with the frozen normaliser `norm`, merge their observations
+/// into `norm` in episode order when `normalize` (ARS V2), and learn from the scores.
 pub(crate) fn iterate(
     learner: &mut dyn EpisodeLearner,
     agent: &mut Agent,
