@@ -17,6 +17,16 @@ pub struct UsageError(pub String);
 pub struct Quiet(pub u8);
 
 /// The exit code for an error returned by [`crate::run`].
+/// Prints `error: {message}` to stderr as one write, so that a line from one of several
+/// processes sharing a pipe (`mpirun` gathers every rank's stderr and adds its own) is never
+/// torn apart by another's; `eprintln!` writes its pieces one by one on unbuffered stderr.
+pub fn print_error(message: impl std::fmt::Display) {
+    use std::io::Write;
+    let line = format!("error: {message}\n");
+    // Nothing better to do if stderr itself is gone.
+    let _ = std::io::stderr().lock().write_all(line.as_bytes());
+}
+
 pub fn exit_code(e: &anyhow::Error) -> u8 {
     if let Some(Quiet(code)) = e.downcast_ref::<Quiet>() {
         *code

@@ -6,7 +6,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             if e.downcast_ref::<walker::error::Quiet>().is_none() {
-                eprintln!("error: {e:#}");
+                walker::error::print_error(format_args!("{e:#}"));
             }
             ExitCode::from(walker::error::exit_code(&e))
         }

@@ -53,7 +53,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         let report = match report {
             Ok(r) => r,
             Err(e) if team.size() > 1 => {
-                eprintln!("error: {}: {e:#}", team.who());
+                crate::error::print_error(format_args!("{}: {e:#}", team.who()));
                 team.abort(crate::error::exit_code(&e))
             }
             Err(e) => return Err(e),

@@ -137,11 +137,11 @@ fn settle(team: &Team, result: anyhow::Result<()>) -> anyhow::Result<()> {
         // Said now, before MPI is finalised: when the launcher is ending the job (Ctrl-C on
         // mpirun), finalising may never return before its SIGKILL.
         if team.is_root() {
-            eprintln!("error: {e:#}");
+            crate::error::print_error(format_args!("{e:#}"));
         }
         return Err(Quiet(crate::error::exit_code(&e)).into());
     }
-    eprintln!("error: {}: {e:#}", team.who());
+    crate::error::print_error(format_args!("{}: {e:#}", team.who()));
     team.abort(crate::error::exit_code(&e))
 }
 

@@ -286,7 +286,7 @@ fn settle_ranks(
         ))
         .into()),
         Some(c) => {
-            eprintln!("error: some seeds failed (above)");
+            crate::error::print_error("some seeds failed (above)");
             Err(Quiet(c).into())
         }
         None => {
