@@ -16,7 +16,6 @@ pub struct UsageError(pub String);
 #[error("stopped with exit code {0} (reported by another rank)")]
 pub struct Quiet(pub u8);
 
-/// The exit code for an error returned by [`crate::run`].
 /// Prints `error: {message}` to stderr as one write, so that a line from one of several
 /// processes sharing a pipe (`mpirun` gathers every rank's stderr and adds its own) is never
 /// torn apart by another's; `eprintln!` writes its pieces one by one on unbuffered stderr.
@@ -27,6 +26,7 @@ pub fn print_error(message: impl std::fmt::Display) {
     let _ = std::io::stderr().lock().write_all(line.as_bytes());
 }
 
+/// The exit code for an error returned by [`crate::run`].
 pub fn exit_code(e: &anyhow::Error) -> u8 {
     if let Some(Quiet(code)) = e.downcast_ref::<Quiet>() {
         *code
