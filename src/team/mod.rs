@@ -173,39 +173,48 @@ impl Team {
             .collect();
         if let Some(r) = (1..self.size).find(|&r| verdicts[r].4 != verdicts[0].4) {
             // Different versions may lay out their messages otherwise: stop before the loop.
-            return Err(if self.is_root() {
+            let said = self.is_root().then(|| {
                 anyhow::Error::from(crate::error::UsageError(format!(
                     "rank {r} on {} runs walker {}, rank 0 runs {}: start every rank with the \
                      same walker build",
                     verdicts[r].3, verdicts[r].4, verdicts[0].4
                 )))
-            } else {
-                Quiet(2).into()
             });
+            return Err(self.refuse(said, 2));
         }
         let failed: Vec<usize> = (0..self.size).filter(|&r| !verdicts[r].0).collect();
         if let Some(&first) = failed.first() {
-            let code = verdicts[first].2;
-            return match mine {
-                Err(e) if self.rank == first && failed.len() == self.size => Err(e),
-                Err(e) if self.rank == first => Err(e.context(self.who())),
-                _ => Err(Quiet(code).into()),
+            let said = match mine {
+                Err(e) if self.rank == first && failed.len() == self.size => Some(e),
+                Err(e) if self.rank == first => Some(e.context(self.who())),
+                _ => None,
             };
+            return Err(self.refuse(said, verdicts[first].2));
         }
         let root = verdicts[0].1;
         if let Some(r) = (1..self.size).find(|&r| verdicts[r].1 != root) {
-            if self.is_root() {
-                return Err(crate::error::UsageError(format!(
+            let said = self.is_root().then(|| {
+                anyhow::Error::from(crate::error::UsageError(format!(
                     "rank {r} on {} was given another config, model or checkpoint than rank 0 \
                      on {}: every rank must read the same files (put them on a shared \
                      directory, or copy them to the same path on every host)",
                     verdicts[r].3, self.host
-                ))
-                .into());
-            }
-            return Err(Quiet(2).into());
+                )))
+            });
+            return Err(self.refuse(said, 2));
         }
         mine
+    }
+
+    /// How every rank leaves a refused start: the one rank that has `said` something prints
+    /// it, and only then may any rank exit (with `code`). Otherwise a silent rank could exit
+    /// first, and mpirun, ending the job, could kill the reporting rank before its line.
+    fn refuse(&self, said: Option<anyhow::Error>, code: u8) -> anyhow::Error {
+        if let Some(e) = said {
+            crate::error::print_error(format_args!("{e:#}"));
+        }
+        self.wait_for_all();
+        Quiet(code).into()
     }
 
     /// The exchange after every update: whether any rank was asked to stop (Ctrl-C reaches
