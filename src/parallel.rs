@@ -359,30 +359,40 @@ mod learners {
     }
 
     /// Two PPO updates of the default shape (2048 samples, minibatches of 64), the second with
-    /// a KL target that stops it after its first epoch.
+    /// a KL target that stops it after its first epoch; each minibatch's gradient in one part,
+    /// and in four (`[run] shards = 4`).
     #[test]
     fn ppo_update_gives_the_same_bits_on_one_thread_or_two() {
+        use crate::team::tree::Split;
         let r = rollout(256, 8, 1);
         let mut rng = Rng::new(2, Stream::Init, 0);
         let (adv, ret): (Vec<f64>, Vec<f64>) =
             (0..r.len()).map(|_| (rng.normal(), rng.normal())).unzip();
-        let run = |threads: usize| {
+        let run = |threads: usize, shards: usize| {
             let mut agent = Agent::new(&PolicyConfig::default(), Precision::F64, 17, 6, 0);
             let mut ppo = Ppo::new(&PpoConfig::default(), agent.params.len(), 1, threads);
-            let first = ppo.update(&mut agent, &r, &adv, &ret, 3e-4, 64);
+            let split = Split::here(shards);
+            let first = ppo.update(&mut agent, &r, &adv, &ret, 3e-4, 64, split);
             ppo.cfg.target_kl = 1e-9;
-            let second = ppo.update(&mut agent, &r, &adv, &ret, 2e-4, 64);
+            let second = ppo.update(&mut agent, &r, &adv, &ret, 2e-4, 64, split);
             assert_eq!(second.epochs, 1.0, "the KL target stops the second update");
             (format!("{first:?} {second:?}"), agent.params, ppo.adam)
         };
-        let (s1, p1, a1) = run(1);
-        let (s2, p2, a2) = run(2);
-        assert_eq!(s1, s2);
-        assert_eq!(bits(&p1), bits(&p2));
-        assert_eq!(
-            (bits(&a1.m), bits(&a1.v), a1.t),
-            (bits(&a2.m), bits(&a2.v), a2.t)
-        );
+        let mut last = None;
+        for shards in [1, 4] {
+            let (s1, p1, a1) = run(1, shards);
+            let (s2, p2, a2) = run(2, shards);
+            assert_eq!(s1, s2);
+            assert_eq!(bits(&p1), bits(&p2));
+            assert_eq!(
+                (bits(&a1.m), bits(&a1.v), a1.t),
+                (bits(&a2.m), bits(&a2.v), a2.t)
+            );
+            // The parts round otherwise than the whole: the shards change the bits.
+            if let Some(p) = last.replace(p1.clone()) {
+                assert_ne!(bits(&p), bits(&p1), "4 shards round like 1");
+            }
+        }
     }
 
     /// Two NAC-CG updates of configs/nac.toml on a 2048-sample batch: the value fit beside the
@@ -403,8 +413,18 @@ mod learners {
                 ..plan.setup()
             };
             let mut nac = Nac::new(cfg, &setup);
-            let (first, _) = nac.learn(&mut agent, &r, &r.rewards);
-            let (second, _) = nac.learn(&mut agent, &r, &r.rewards);
+            let (first, _) = nac.learn(
+                &mut agent,
+                &r,
+                &r.rewards,
+                crate::team::tree::Split::here(1),
+            );
+            let (second, _) = nac.learn(
+                &mut agent,
+                &r,
+                &r.rewards,
+                crate::team::tree::Split::here(1),
+            );
             assert!(
                 first.step_size > 0.0 && second.value_loss.is_finite(),
                 "{first:?}"

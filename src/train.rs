@@ -19,6 +19,7 @@ use crate::error::Interrupted;
 use crate::metrics::{MetricsRow, MetricsWriter};
 use crate::mujoco::Model;
 use crate::state::TrainState;
+use crate::team::tree::Split;
 use crate::team::{Team, Unanimous};
 
 /// Hears about each finished update (the CLI's progress bar; tests collect rows).
@@ -179,8 +180,9 @@ pub(crate) fn run(
                     team.gather_rollout(share, &mut rollout);
                     let comm_seconds = t_comm.elapsed().as_secs_f64();
                     let t1 = Instant::now();
+                    let split = Split::over(team, cfg.run.shards);
                     if cfg.policy.normalize_obs {
-                        st.obs_norm.update(&rollout.raw_obs);
+                        st.obs_norm.update_in_parts(&rollout.raw_obs, split);
                     }
 
                     // update (GAE inside: each learner estimates advantages its own way)
@@ -191,21 +193,27 @@ pub(crate) fn run(
                         dones.extend(
                             (0..len).map(|k| rollout.terminated[k] || rollout.truncated[k]),
                         );
-                        st.reward_scaler
-                            .process(&rollout.rewards, &dones, &mut scaled);
+                        st.reward_scaler.process_in_parts(
+                            &rollout.rewards,
+                            &dones,
+                            &mut scaled,
+                            split,
+                        );
                     } else {
                         scaled.copy_from_slice(&rollout.rewards);
                     }
                     let progress = st.counters.update as f64 / plan.updates as f64;
-                    let update = learner.update(&mut st.agent, &rollout, &scaled, progress);
+                    let update = learner.update(&mut st.agent, &rollout, &scaled, progress, team);
+                    // The exchanges of shared sums count as communication, not learning.
+                    let sums = team.take_sum_seconds();
                     Iteration {
                         update,
                         episodes: std::mem::take(&mut rollout.episodes),
                         steps: len as u64,
                         diverged: rollout.diverged as u64,
                         sim_seconds,
-                        comm_seconds,
-                        learn_seconds: t1.elapsed().as_secs_f64(),
+                        comm_seconds: comm_seconds + sums,
+                        learn_seconds: t1.elapsed().as_secs_f64() - sums,
                     }
                 }
                 // collect whole test episodes, update

@@ -86,6 +86,13 @@ fn config_cases() -> Vec<Case> {
             "return_window = 1000000000",
             &["run.return_window"],
         ),
+        ("[run]", "shards = 0", &["run.shards", "[1, 4096]"]),
+        ("[run]", "shards = 100000", &["run.shards", "[1, 4096]"]),
+        (
+            "[run]",
+            "shards = 100",
+            &["run.shards", "minibatch of 64 samples"],
+        ),
         ("[run]", "seed = -1", &["seed"]),
         ("[run]", "seed = 1e3", &["seed"]),
         ("[run]", "threads = -1", &["threads"]),

@@ -81,7 +81,8 @@ fn checkpoints(run: &Path) -> Vec<std::path::PathBuf> {
 const RUN: &str = "[env]\nmax_episode_steps = 120\n[run]\nname = \"one\"\nseed = 7\nenvs = 4\n\
                    checkpoint_every = 2\nreturn_window = 5\n";
 
-/// One tiny config per learner, each with 4 envs so that K = 4 gives every rank one.
+/// One tiny config per learner, each with 4 envs so that K = 4 gives every rank one; and the
+/// rollout learners again with `[run] shards = 4`, where the ranks share each update's sums.
 fn learners() -> Vec<(&'static str, String)> {
     vec![
         (
@@ -103,6 +104,36 @@ fn learners() -> Vec<(&'static str, String)> {
             "lstd-q",
             format!(
                 "algo = \"nac\"\n{RUN}total_steps = 2048\n[policy]\nkind = \"linear\"\n\
+                 [nac]\nvariant = \"lstd\"\nsteps_per_env = 128\nkl_target = 0.002\n\
+                 [nac.basis]\nrff_features = 32\n"
+            ),
+        ),
+        (
+            "ppo, 4 shards",
+            format!(
+                "algo = \"ppo\"\n{RUN}shards = 4\ntotal_steps = 1536\n[policy]\nhidden = [16]\n\
+                 value_hidden = [16]\n[ppo]\nsteps_per_env = 64\nepochs = 2\nminibatches = 4\n"
+            ),
+        ),
+        (
+            "ppo shared trunk, 4 shards",
+            format!(
+                "algo = \"ppo\"\n{RUN}shards = 4\ntotal_steps = 1536\n[policy]\nhidden = [16]\n\
+                 shared = true\n[ppo]\nsteps_per_env = 64\nepochs = 2\nminibatches = 4\n"
+            ),
+        ),
+        (
+            "nac-cg, 4 shards",
+            format!(
+                "algo = \"nac\"\n{RUN}shards = 4\ntotal_steps = 2048\n[policy]\nhidden = [16]\n\
+                 value_hidden = [16]\n[nac]\nvariant = \"cg\"\nsteps_per_env = 128\n\
+                 kl_target = 0.002\n[nac.cg]\nvalue_minibatches = 4\n"
+            ),
+        ),
+        (
+            "lstd-q, 4 shards",
+            format!(
+                "algo = \"nac\"\n{RUN}shards = 4\ntotal_steps = 2048\n[policy]\nkind = \"linear\"\n\
                  [nac]\nvariant = \"lstd\"\nsteps_per_env = 128\nkl_target = 0.002\n\
                  [nac.basis]\nrff_features = 32\n"
             ),

@@ -62,6 +62,25 @@ impl Minibatch {
         }
     }
 
+    /// Samples `part` of this minibatch into `out` (every column this one holds), for a
+    /// gradient taken in parts (`[run] shards`).
+    pub(crate) fn part_into(&self, part: std::ops::Range<usize>, out: &mut Minibatch) {
+        let n = self.len.max(1);
+        out.len = part.len();
+        for (from, to) in [
+            (&self.obs, &mut out.obs),
+            (&self.actions, &mut out.actions),
+            (&self.logp, &mut out.logp),
+            (&self.adv, &mut out.adv),
+            (&self.ret, &mut out.ret),
+            (&self.values, &mut out.values),
+        ] {
+            let width = from.len() / n;
+            to.clear();
+            to.extend_from_slice(&from[part.start * width..part.end * width]);
+        }
+    }
+
     /// Empties every column, then fills the observations.
     fn gather_obs(&mut self, r: &Rollout, idx: &[usize]) {
         for v in [

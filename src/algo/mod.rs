@@ -58,7 +58,16 @@ pub(crate) enum Collect<'a> {
 pub(crate) trait RolloutLearner {
     /// One update from a rollout. `rewards` `[T·N]` are the (possibly scaled) rewards to learn
     /// from; `progress` is the fraction of the run's updates already done.
-    fn update(&mut self, agent: &mut Agent, r: &Rollout, rewards: &[f64], progress: f64) -> Update;
+    /// `team`: the ranks that share the run (one process alone without MPI); a learner may
+    /// share the parts of its sums with them (`[run] shards`, `team::tree`).
+    fn update(
+        &mut self,
+        agent: &mut Agent,
+        r: &Rollout,
+        rewards: &[f64],
+        progress: f64,
+        team: &crate::team::Team,
+    ) -> Update;
 }
 
 /// A learner that scores whole test policies (finite-difference policy search).
@@ -139,6 +148,8 @@ pub(crate) struct LearnerContext<'a> {
     pub(crate) envs: usize,
     /// Env steps per update, `envs × steps_per_env` (checked not to overflow).
     pub(crate) batch: usize,
+    /// `[run] shards`: the parts every sum of an update is split into.
+    pub(crate) shards: usize,
     pub(crate) policy: &'a agent::PolicyConfig,
     pub(crate) obs_dim: usize,
     pub(crate) act_dim: usize,
@@ -153,6 +164,8 @@ pub(crate) struct Setup {
     pub(crate) envs: usize,
     /// Env steps per update.
     pub(crate) batch: usize,
+    /// `[run] shards`: the parts every sum of an update is split into (`team::tree`).
+    pub(crate) shards: usize,
     pub(crate) max_episode_steps: usize,
     /// The env's reward per healthy step (a policy search may score without it).
     pub(crate) healthy_reward: f64,
@@ -204,9 +217,10 @@ mod tests {
     /// is the original's, bit for bit.
     fn round_trip(text: &str) {
         let (plan, mut agent, rollouts) = setup(text);
+        let solo = crate::team::Team::solo();
         let n_params = agent.params.len();
         let mut a = plan.learner(n_params);
-        rollouts_of(&mut *a).update(&mut agent, &rollouts[0], &rollouts[0].rewards, 0.0);
+        rollouts_of(&mut *a).update(&mut agent, &rollouts[0], &rollouts[0].rewards, 0.0, &solo);
         let mut saved = TensorBag::new();
         a.walk(&mut Walk::saving(&mut saved), &agent).unwrap();
         let mut b = plan.learner(n_params);
@@ -216,8 +230,8 @@ mod tests {
         assert_eq!(saved, again, "the bag saved after loading differs");
         let (mut agent_a, mut agent_b) = (agent.clone(), agent);
         let r = &rollouts[1];
-        let ua = rollouts_of(&mut *a).update(&mut agent_a, r, &r.rewards, 0.5);
-        let ub = rollouts_of(&mut *b).update(&mut agent_b, r, &r.rewards, 0.5);
+        let ua = rollouts_of(&mut *a).update(&mut agent_a, r, &r.rewards, 0.5, &solo);
+        let ub = rollouts_of(&mut *b).update(&mut agent_b, r, &r.rewards, 0.5, &solo);
         let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&ua.metrics), bits(&ub.metrics));
         assert_eq!(bits(&agent_a.params), bits(&agent_b.params));

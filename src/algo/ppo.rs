@@ -23,6 +23,8 @@ use super::PpoConfig;
 use crate::nn::{self, adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
 use crate::parallel::{with_lane, Lane, Worker};
 use crate::rng::{Rng, Stream};
+use crate::team::tree::{parts, Split};
+use crate::team::Team;
 
 use crate::checkpoint::{CheckpointError, Walk};
 
@@ -30,7 +32,7 @@ use super::advantage::{explained_variance, normalize_advantages};
 use super::agent::Agent;
 use super::gae::gae;
 use super::minibatch::Minibatch;
-use super::ppo_loss::{clipped_surrogate, Surrogate};
+use super::ppo_loss::{clipped_surrogate_part, Surrogate};
 use super::ppo_shared::SharedSteps;
 use super::rollout::Rollout;
 use super::value::{ValueLoss, ValueOut, ValueSide};
@@ -48,6 +50,8 @@ pub(crate) struct Ppo {
     threads: usize,
     /// Samples per minibatch.
     minibatch: usize,
+    /// `[run] shards`: the parts each minibatch's gradient is added up from.
+    shards: usize,
     /// The sample order of the current epoch, shared with the value network's lane.
     order: Arc<Vec<usize>>,
     adv: Vec<f64>,
@@ -99,6 +103,10 @@ impl PolicyLoss {
     /// For the means `mean` `[A, B]` of the minibatch `mb` (its advantages already normalised
     /// if wanted): writes `dL/dmean` into [`d_mean`](Self::d_mean) and ADDS `dL/dlog_std` into
     /// `d_log_std` `[A]`.
+    ///
+    /// `mb` may be a part of a minibatch of `total` samples: the surrogate's means and
+    /// gradients are then the part's share, and only the `first` part carries the entropy term.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn gradient(
         &mut self,
         mean: MatRef<'_, f64>,
@@ -106,6 +114,8 @@ impl PolicyLoss {
         mb: &Minibatch,
         c: &PpoConfig,
         d_log_std: &mut [f64],
+        total: usize,
+        first: bool,
     ) -> Surrogate {
         let (ad, n) = (mean.nrows(), mb.len());
         for v in [&mut self.new_logp, &mut self.d_logp] {
@@ -113,12 +123,21 @@ impl PolicyLoss {
         }
         let acts = MatRef::from_column_major_slice(&mb.actions, ad, n);
         gaussian::log_prob_into(mean, log_std, acts, &mut self.new_logp);
-        let sur = clipped_surrogate(&self.new_logp, &mb.logp, &mb.adv, c.clip, &mut self.d_logp);
+        let sur = clipped_surrogate_part(
+            &self.new_logp,
+            &mb.logp,
+            &mb.adv,
+            c.clip,
+            &mut self.d_logp,
+            total,
+        );
         self.d_mean.clear();
         self.d_mean.resize(ad * n, 0.0);
         let d_mean = MatMut::from_column_major_slice_mut(&mut self.d_mean, ad, n);
         gaussian::log_prob_grad(mean, log_std, acts, &self.d_logp, d_mean, d_log_std);
-        gaussian::entropy_grad(log_std, -c.ent_coef, d_log_std);
+        if first {
+            gaussian::entropy_grad(log_std, -c.ent_coef, d_log_std);
+        }
         sur
     }
 }
@@ -140,6 +159,9 @@ struct SeparateSteps<'a, 'l> {
     adv: &'a [f64],
     c: &'a PpoConfig,
     mb: Minibatch,
+    /// `[run] shards`: each side adds its parts here.
+    shards: usize,
+    part: Minibatch,
 }
 
 impl Steps for SeparateSteps<'_, '_> {
@@ -154,7 +176,8 @@ impl Steps for SeparateSteps<'_, '_> {
         if self.c.norm_adv {
             normalize_advantages(&mut mb.adv);
         }
-        let p = self.policy.gradient(mb, self.c);
+        let split = Split::here(self.shards);
+        let p = self.policy.gradient(mb, self.c, split, &mut self.part);
         // The value network steps as soon as it has both squared norms.
         let sum_sq = p.sum_sq;
         self.value.tell(PolicyNorm { t, sum_sq });
@@ -167,6 +190,69 @@ impl Steps for SeparateSteps<'_, '_> {
             entropy: gaussian::entropy(self.policy.log_std()),
             approx_kl: p.approx_kl,
             clip_frac: p.clip_frac,
+            grad_norm: norm,
+        }
+    }
+}
+
+/// The separate networks' step when the ranks share each minibatch's parts: this rank takes
+/// the gradients of its parts of both networks, the ranks trade them in one exchange, and
+/// every rank steps both networks with the same sums, on this thread.
+struct RankSteps<'a, 't> {
+    policy: PolicySide<'a>,
+    value: ValueLane<'a>,
+    split: Split<'t>,
+    r: &'a Rollout,
+    adv: &'a [f64],
+    c: &'a PpoConfig,
+    mb: Minibatch,
+    value_mb: Minibatch,
+    part: Minibatch,
+}
+
+impl Steps for RankSteps<'_, '_> {
+    fn epoch(&mut self, _order: &Arc<Vec<usize>>) {}
+
+    fn step(&mut self, idx: &[usize], t: u64) -> Figures {
+        let (mb, vmb) = (&mut self.mb, &mut self.value_mb);
+        mb.gather_policy(self.r, idx, self.adv);
+        if self.c.norm_adv {
+            normalize_advantages(&mut mb.adv);
+        }
+        vmb.gather_value(self.r, idx, self.value.ret);
+        let n = idx.len();
+        let (pp, vp) = (self.policy.grads.len(), self.value.side.grads().len());
+        let ranges = parts(n, self.split.shards());
+        let (policy, value, part, c) = (&mut self.policy, &mut self.value, &mut self.part, self.c);
+        let total = self.split.sum(pp + vp + 4, |g| {
+            mb.part_into(ranges[g].clone(), part);
+            let s = policy.part(part, c, n, g == 0);
+            vmb.part_into(ranges[g].clone(), part);
+            let v = value.side.part(part, value.loss, n);
+            let mut leaf = Vec::with_capacity(pp + vp + 4);
+            leaf.extend_from_slice(&policy.grads);
+            leaf.extend_from_slice(value.side.grads());
+            leaf.extend([s.loss, s.approx_kl, s.clip_frac, v]);
+            leaf
+        });
+        self.policy.grads.copy_from_slice(&total[..pp]);
+        self.value.side.set_gradient(&total[pp..pp + vp]);
+        let f = &total[pp + vp..];
+        let (p_sq, v_sq) = (
+            adam::sum_of_squares(&self.policy.grads),
+            adam::sum_of_squares(self.value.side.grads()),
+        );
+        // As on two lanes: the global norm adds the policy's squares, then the value's.
+        let norm = (p_sq + v_sq).sqrt();
+        self.policy.apply(t, norm);
+        let (adam, max_norm) = (self.value.adam, self.value.max_norm);
+        self.value.side.apply(norm, max_norm, &adam, t, adam.lr);
+        Figures {
+            policy_loss: f[0],
+            value_loss: f[3],
+            entropy: gaussian::entropy(self.policy.log_std()),
+            approx_kl: f[1],
+            clip_frac: f[2],
             grad_norm: norm,
         }
     }
@@ -215,6 +301,9 @@ struct ValueLane<'a> {
     ret: &'a [f64],
     minibatch: usize,
     mb: Minibatch,
+    /// `[run] shards`, and the scratch of one part.
+    shards: usize,
+    part: Minibatch,
     /// The squared norm of the last gradient.
     sum_sq: f64,
     /// The epoch's order until its last minibatch is gathered, and where the next one starts.
@@ -239,7 +328,10 @@ impl Worker for ValueLane<'_> {
         if end + self.minibatch > order.len() {
             self.order = None;
         }
-        let out = self.side.gradient(&self.mb, self.loss);
+        let split = Split::here(self.shards);
+        let out = self
+            .side
+            .gradient_in_parts(&self.mb, self.loss, split, &mut self.part);
         self.sum_sq = out.sum_sq;
         Some(out)
     }
@@ -259,6 +351,7 @@ impl Ppo {
             shuffle: Rng::new(seed, Stream::Shuffle, 0),
             threads: threads.max(1),
             minibatch: 1,
+            shards: 1,
             order: Arc::default(),
             adv: Vec::new(),
             ret: Vec::new(),
@@ -270,6 +363,14 @@ impl Ppo {
         Ppo { minibatch, ..self }
     }
 
+    /// The same learner adding each minibatch's gradient from `shards` parts.
+    pub(crate) fn with_shards(self, shards: usize) -> Ppo {
+        Ppo {
+            shards: shards.max(1),
+            ..self
+        }
+    }
+
     /// GAE on `rewards`, then [`Ppo::update`] at the annealed learning rate.
     pub(crate) fn learn(
         &mut self,
@@ -278,6 +379,7 @@ impl Ppo {
         rewards: &[f64],
         progress: f64,
         minibatch: usize,
+        team: &Team,
     ) -> PpoStats {
         let (mut adv, mut ret) = (std::mem::take(&mut self.adv), std::mem::take(&mut self.ret));
         adv.resize(r.len(), 0.0);
@@ -299,7 +401,8 @@ impl Ppo {
         } else {
             1.0
         };
-        let stats = self.update(agent, r, &adv, &ret, self.cfg.lr * frac, minibatch);
+        let split = Split::over(team, self.shards);
+        let stats = self.update(agent, r, &adv, &ret, self.cfg.lr * frac, minibatch, split);
         (self.adv, self.ret) = (adv, ret);
         stats
     }
@@ -311,7 +414,9 @@ impl Ppo {
     }
 
     /// One update: `epochs` passes of shuffled minibatches over the rollout, at learning rate `lr`.
-    /// `adv` and `ret` are the rollout's GAE advantages and λ-returns `[T·N]`.
+    /// `adv` and `ret` are the rollout's GAE advantages and λ-returns `[T·N]`. Each minibatch's
+    /// gradient is added up from `split`'s parts, shared with the other ranks when it says so.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn update(
         &mut self,
         agent: &mut Agent,
@@ -320,6 +425,7 @@ impl Ppo {
         ret: &[f64],
         lr: f64,
         minibatch: usize,
+        split: Split<'_>,
     ) -> PpoStats {
         let c = self.cfg.clone();
         let adam = AdamConfig {
@@ -331,11 +437,28 @@ impl Ppo {
         order.clear();
         order.extend(0..r.len());
         let (shuffle, order) = (&mut self.shuffle, &mut self.order);
+        let shards = split.shards();
         let (sums, epochs) = if agent.trunk.is_some() {
-            let mut steps = SharedSteps::new(agent, &mut self.adam, adam, &c, r, adv, ret);
+            let mut steps = SharedSteps::new(agent, &mut self.adam, adam, &c, r, adv, ret, split);
+            run_epochs(&c, shuffle, order, minibatch, &mut t, &mut steps)
+        } else if split.shared() {
+            // The ranks trade both networks' parts in one exchange per minibatch, from this
+            // thread (the only one that talks to the other ranks).
+            let (policy, value) = sides(agent, &mut self.adam, adam, &c, r, ret, minibatch, 1);
+            let mut steps = RankSteps {
+                policy,
+                value,
+                split,
+                r,
+                adv,
+                c: &c,
+                mb: Minibatch::default(),
+                value_mb: Minibatch::default(),
+                part: Minibatch::default(),
+            };
             run_epochs(&c, shuffle, order, minibatch, &mut t, &mut steps)
         } else {
-            let (policy, value) = sides(agent, &mut self.adam, adam, &c, r, ret, minibatch);
+            let (policy, value) = sides(agent, &mut self.adam, adam, &c, r, ret, minibatch, shards);
             with_lane(self.threads >= 2, value, |value| {
                 let mut steps = SeparateSteps {
                     policy,
@@ -344,6 +467,8 @@ impl Ppo {
                     adv,
                     c: &c,
                     mb: Minibatch::default(),
+                    shards,
+                    part: Minibatch::default(),
                 };
                 run_epochs(&c, shuffle, order, minibatch, &mut t, &mut steps)
             })
@@ -360,7 +485,9 @@ impl Ppo {
 }
 
 /// The agent's parameters and Adam's moments split between the policy network (first) and the
-/// value network, for the two sides of an update.
+/// value network, for the two sides of an update; the value side adds its gradient from
+/// `shards` parts.
+#[allow(clippy::too_many_arguments)]
 fn sides<'a>(
     agent: &'a mut Agent,
     state: &'a mut AdamState,
@@ -369,6 +496,7 @@ fn sides<'a>(
     r: &'a Rollout,
     ret: &'a [f64],
     minibatch: usize,
+    shards: usize,
 ) -> (PolicySide<'a>, ValueLane<'a>) {
     let split = agent.value.param_range().start;
     assert_eq!(
@@ -401,6 +529,8 @@ fn sides<'a>(
         ret,
         minibatch,
         mb: Minibatch::default(),
+        shards,
+        part: Minibatch::default(),
         sum_sq: 0.0,
         order: None,
         next: 0,
@@ -410,8 +540,49 @@ fn sides<'a>(
 
 impl PolicySide<'_> {
     /// Gradient of `surrogate − ent_coef·entropy` over the minibatch `mb` (its advantages
-    /// already normalised if wanted).
-    fn gradient(&mut self, mb: &Minibatch, c: &PpoConfig) -> PolicyOut {
+    /// already normalised if wanted), added up from `split`'s parts (`scratch` holds each part
+    /// in turn).
+    fn gradient(
+        &mut self,
+        mb: &Minibatch,
+        c: &PpoConfig,
+        split: Split<'_>,
+        scratch: &mut Minibatch,
+    ) -> PolicyOut {
+        let n = mb.len();
+        let s = if split.shards() == 1 && !split.shared() {
+            self.part(mb, c, n, true)
+        } else {
+            let p = self.grads.len();
+            let ranges = parts(n, split.shards());
+            let total = split.sum(p + 3, |g| {
+                mb.part_into(ranges[g].clone(), scratch);
+                let s = self.part(scratch, c, n, g == 0);
+                let mut leaf = Vec::with_capacity(p + 3);
+                leaf.extend_from_slice(&self.grads);
+                leaf.extend([s.loss, s.approx_kl, s.clip_frac]);
+                leaf
+            });
+            self.grads.copy_from_slice(&total[..p]);
+            Surrogate {
+                loss: total[p],
+                approx_kl: total[p + 1],
+                clip_frac: total[p + 2],
+                ..Surrogate::default()
+            }
+        };
+        PolicyOut {
+            sum_sq: adam::sum_of_squares(&self.grads),
+            loss: s.loss,
+            approx_kl: s.approx_kl,
+            clip_frac: s.clip_frac,
+        }
+    }
+
+    /// The gradient of the part `mb` of a minibatch of `total` samples into the side's buffer
+    /// (overwritten); the `first` part carries the entropy term. Returns the part's share of
+    /// the surrogate's figures.
+    fn part(&mut self, mb: &Minibatch, c: &PpoConfig, total: usize, first: bool) -> Surrogate {
         let (od, n) = (self.mlp.n_in(), mb.len());
         self.grads.fill(0.0);
         let obs = MatRef::from_column_major_slice(&mb.obs, od, n);
@@ -419,16 +590,13 @@ impl PolicySide<'_> {
         let mean = self.mlp.forward(self.params, obs, &mut self.ws);
         // The log-std gradient goes straight into its (zeroed) segment of the gradient.
         let d_log_std = &mut self.grads[self.log_std.clone()];
-        let sur = self.loss.gradient(mean, log_std, mb, c, d_log_std);
+        let sur = self
+            .loss
+            .gradient(mean, log_std, mb, c, d_log_std, total, first);
         let d_mean = MatRef::from_column_major_slice(&self.loss.d_mean, self.mlp.n_out(), n);
         self.mlp
             .backward(self.params, &mut self.ws, d_mean, &mut self.grads);
-        PolicyOut {
-            sum_sq: adam::sum_of_squares(&self.grads),
-            loss: sur.loss,
-            approx_kl: sur.approx_kl,
-            clip_frac: sur.clip_frac,
-        }
+        sur
     }
 
     fn log_std(&self) -> &[f64] {
@@ -515,8 +683,15 @@ learner_columns! {
 }
 
 impl RolloutLearner for Ppo {
-    fn update(&mut self, agent: &mut Agent, r: &Rollout, rewards: &[f64], progress: f64) -> Update {
-        Update::of(&self.learn(agent, r, rewards, progress, self.minibatch))
+    fn update(
+        &mut self,
+        agent: &mut Agent,
+        r: &Rollout,
+        rewards: &[f64],
+        progress: f64,
+        team: &Team,
+    ) -> Update {
+        Update::of(&self.learn(agent, r, rewards, progress, self.minibatch, team))
     }
 }
 
@@ -572,7 +747,7 @@ mod timing {
                 let mut times: Vec<f64> = (0..30)
                     .map(|_| {
                         let start = std::time::Instant::now();
-                        ppo.update(&mut agent, &r, &adv, &ret, 3e-4, 64);
+                        ppo.update(&mut agent, &r, &adv, &ret, 3e-4, 64, Split::here(1));
                         start.elapsed().as_secs_f64()
                     })
                     .collect();
@@ -583,6 +758,97 @@ mod timing {
                     times[0] * 1e3
                 );
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod parts_tests {
+    use super::*;
+    use crate::config::PolicyConfig;
+    use crate::nn::Precision;
+
+    fn close(a: &[f64], b: &[f64], what: &str) {
+        assert_eq!(a.len(), b.len());
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (x - y).abs() <= 1e-12 * (1.0 + x.abs()),
+                "{what}[{i}]: {x} vs {y}"
+            );
+        }
+    }
+
+    /// A minibatch's gradient added up from 2, 3 or 5 parts (`[run] shards`) is the whole
+    /// minibatch's, to rounding: each part's means divide by the whole minibatch's size, and
+    /// the entropy bonus is counted once.
+    #[test]
+    fn a_gradient_in_parts_is_the_whole_minibatch_gradient() {
+        let (t, n, od, ad) = (8, 2, 17, 6);
+        let mut rng = Rng::new(3, Stream::Init, 1);
+        let len = t * n;
+        let mut normals = |k: usize| (0..k).map(|_| rng.normal()).collect::<Vec<f64>>();
+        let (obs, actions, noise) = (normals(len * od), normals(len * ad), normals(len));
+        let (adv, ret, values) = (normals(len), normals(len), normals(len));
+        let cfg = PolicyConfig {
+            hidden: vec![8],
+            value_hidden: Some(vec![8]),
+            ..PolicyConfig::default()
+        };
+        let agent = Agent::new(&cfg, Precision::F64, od, ad, 0);
+        // The acting policy's log-probabilities, moved by noise so that some ratios clip.
+        let mut ws = MlpWorkspace::new();
+        let mean = agent.policy.forward(
+            &agent.params,
+            MatRef::from_column_major_slice(&obs, od, len),
+            &mut ws,
+        );
+        let logp = (0..len)
+            .map(|j| {
+                let m: Vec<f64> = (0..ad).map(|i| mean[(i, j)]).collect();
+                gaussian::log_prob_one(&m, agent.log_std(), &actions[j * ad..(j + 1) * ad])
+                    + 0.3 * noise[j]
+            })
+            .collect();
+        let r = Rollout {
+            steps: t,
+            envs: n,
+            obs,
+            actions,
+            logp,
+            values,
+            ..Rollout::default()
+        };
+        let c = PpoConfig {
+            ent_coef: 0.01,
+            ..PpoConfig::default()
+        };
+        // 13 samples: the parts are uneven.
+        let idx: Vec<usize> = (0..13).map(|j| (j * 5) % len).collect();
+        let gradient = |shards: usize| {
+            let mut agent = agent.clone();
+            let mut state = AdamState::new(agent.params.len());
+            let adam = AdamConfig::new(1e-3);
+            let (mut policy, mut value) =
+                sides(&mut agent, &mut state, adam, &c, &r, &ret, 13, shards);
+            let (mut mb, mut vmb, mut part) = Default::default();
+            Minibatch::gather_policy(&mut mb, &r, &idx, &adv);
+            normalize_advantages(&mut mb.adv);
+            Minibatch::gather_value(&mut vmb, &r, &idx, &ret);
+            let split = Split::here(shards);
+            let p = policy.gradient(&mb, &c, split, &mut part);
+            let v = value
+                .side
+                .gradient_in_parts(&vmb, value.loss, split, &mut part);
+            let figures = vec![p.loss, p.approx_kl, p.clip_frac, v.loss, p.sum_sq, v.sum_sq];
+            (policy.grads.clone(), value.side.grads().to_vec(), figures)
+        };
+        let (p1, v1, f1) = gradient(1);
+        assert!(f1[2] > 0.0 && f1[2] < 1.0, "some samples clip: {f1:?}");
+        for shards in [2, 3, 5] {
+            let (p, v, f) = gradient(shards);
+            close(&p1, &p, "policy gradient");
+            close(&v1, &v, "value gradient");
+            close(&f1, &f, "figures");
         }
     }
 }

@@ -105,13 +105,28 @@ impl LearnerConfig for PpoConfig {
                 "run.envs {} × ppo.steps_per_env {}",
                 cx.envs, self.steps_per_env
             ),
-        )
+        )?;
+        let minibatch = cx.batch / self.minibatches;
+        if cx.shards > minibatch {
+            return Err(Invalid::new(
+                "run.shards",
+                format!(
+                    "{} shards of a minibatch of {minibatch} samples would leave some empty",
+                    cx.shards
+                ),
+            )
+            .hint(format!(
+                "use at most {minibatch} shards, or fewer ppo.minibatches"
+            )));
+        }
+        Ok(())
     }
     fn build(&self, setup: &Setup, n_params: usize) -> Box<dyn Learner> {
         let minibatch = setup.batch / self.minibatches;
         Box::new(
             super::ppo::Ppo::new(self, n_params, setup.seed, setup.threads)
-                .with_minibatch(minibatch),
+                .with_minibatch(minibatch)
+                .with_shards(setup.shards),
         )
     }
 }

@@ -27,6 +27,7 @@ pub(crate) struct Surrogate {
 ///   the minimum, and 0 where the clipped term is strictly smaller (its value is then constant in
 ///   `new_logp`). Note that a sample outside the clip range still gets a gradient when clipping
 ///   would be optimistic, e.g. `r > 1+ε` with `A < 0`.
+#[cfg(test)]
 pub(crate) fn clipped_surrogate(
     new_logp: &[f64],
     old_logp: &[f64],
@@ -34,12 +35,32 @@ pub(crate) fn clipped_surrogate(
     clip_eps: f64,
     grad_new_logp: &mut [f64],
 ) -> Surrogate {
+    clipped_surrogate_part(
+        new_logp,
+        old_logp,
+        adv,
+        clip_eps,
+        grad_new_logp,
+        new_logp.len(),
+    )
+}
+
+/// [`clipped_surrogate`] over a part of a minibatch of `total` samples: every mean, and every
+/// gradient, is divided by `total`, so the parts' results add up to the whole minibatch's.
+pub(crate) fn clipped_surrogate_part(
+    new_logp: &[f64],
+    old_logp: &[f64],
+    adv: &[f64],
+    clip_eps: f64,
+    grad_new_logp: &mut [f64],
+    total: usize,
+) -> Surrogate {
     let b = new_logp.len();
     assert!(b > 0, "clipped_surrogate: empty minibatch");
     assert_eq!(old_logp.len(), b, "clipped_surrogate: old_logp length");
     assert_eq!(adv.len(), b, "clipped_surrogate: adv length");
     assert_eq!(grad_new_logp.len(), b, "clipped_surrogate: grad length");
-    let inv_b = 1.0 / b as f64;
+    let inv_b = 1.0 / total as f64;
     let (mut loss, mut k3, mut k1, mut n_clipped) = (0.0, 0.0, 0.0, 0usize);
     for i in 0..b {
         let log_r = new_logp[i] - old_logp[i];
@@ -69,12 +90,18 @@ pub(crate) fn clipped_surrogate(
 
 /// Unclipped value loss `0.5·mean((v − ret)²)` over `[B]` predictions `v` and targets `ret`;
 /// `grad_v` (`[B]`) receives `(v_i − ret_i)/B`.
+#[cfg(test)]
 pub(crate) fn value_loss(v: &[f64], ret: &[f64], grad_v: &mut [f64]) -> f64 {
+    value_loss_part(v, ret, grad_v, v.len())
+}
+
+/// [`value_loss`] over a part of a minibatch of `total` samples (means divide by `total`).
+pub(crate) fn value_loss_part(v: &[f64], ret: &[f64], grad_v: &mut [f64], total: usize) -> f64 {
     let b = v.len();
     assert!(b > 0, "value_loss: empty minibatch");
     assert_eq!(ret.len(), b, "value_loss: ret length");
     assert_eq!(grad_v.len(), b, "value_loss: grad length");
-    let inv_b = 1.0 / b as f64;
+    let inv_b = 1.0 / total as f64;
     let mut sum = 0.0;
     for i in 0..b {
         let e = v[i] - ret[i];
@@ -91,6 +118,7 @@ pub(crate) fn value_loss(v: &[f64], ret: &[f64], grad_v: &mut [f64]) -> f64 {
 /// policy's 0.2). `grad_v` (`[B]`) receives `(v_i − ret_i)/B` where the unclipped square is the
 /// maximum (ties included: the two coincide inside the clip range) and 0 where the clipped square
 /// is strictly larger (the clipped prediction is then constant in `v`).
+#[cfg(test)]
 pub(crate) fn clipped_value_loss(
     v: &[f64],
     v_old: &[f64],
@@ -98,12 +126,25 @@ pub(crate) fn clipped_value_loss(
     clip_eps: f64,
     grad_v: &mut [f64],
 ) -> f64 {
+    clipped_value_loss_part(v, v_old, ret, clip_eps, grad_v, v.len())
+}
+
+/// [`clipped_value_loss`] over a part of a minibatch of `total` samples (means divide by
+/// `total`).
+pub(crate) fn clipped_value_loss_part(
+    v: &[f64],
+    v_old: &[f64],
+    ret: &[f64],
+    clip_eps: f64,
+    grad_v: &mut [f64],
+    total: usize,
+) -> f64 {
     let b = v.len();
     assert!(b > 0, "clipped_value_loss: empty minibatch");
     assert_eq!(v_old.len(), b, "clipped_value_loss: v_old length");
     assert_eq!(ret.len(), b, "clipped_value_loss: ret length");
     assert_eq!(grad_v.len(), b, "clipped_value_loss: grad length");
-    let inv_b = 1.0 / b as f64;
+    let inv_b = 1.0 / total as f64;
     let mut sum = 0.0;
     for i in 0..b {
         let e = v[i] - ret[i];

@@ -24,6 +24,7 @@ use super::rollout::Rollout;
 use super::value::ValueLoss;
 use super::PpoConfig;
 use crate::nn::{adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
+use crate::team::tree::{parts, Split};
 
 /// What one combined gradient reports.
 #[derive(Clone, Copy, Debug, Default)]
@@ -91,6 +92,49 @@ impl<'a> SharedSide<'a> {
     /// The gradient of the combined loss over the minibatch `mb` (all its columns, advantages
     /// already normalised if wanted), into the side's gradient buffer.
     pub(crate) fn gradient(&mut self, mb: &Minibatch, c: &PpoConfig) -> SharedOut {
+        let out = self.part(mb, c, mb.len(), true);
+        SharedOut {
+            sum_sq: adam::sum_of_squares(&self.grads),
+            ..out
+        }
+    }
+
+    /// [`gradient`](Self::gradient) as the tree sum of `split`'s parts of `mb` (`scratch` holds
+    /// each part in turn), shared with the other ranks when `split` says so.
+    pub(crate) fn gradient_in_parts(
+        &mut self,
+        mb: &Minibatch,
+        c: &PpoConfig,
+        split: Split<'_>,
+        scratch: &mut Minibatch,
+    ) -> SharedOut {
+        if split.shards() == 1 && !split.shared() {
+            return self.gradient(mb, c);
+        }
+        let (n, p) = (mb.len(), self.grads.len());
+        let ranges = parts(n, split.shards());
+        let total = split.sum(p + 4, |g| {
+            mb.part_into(ranges[g].clone(), scratch);
+            let o = self.part(scratch, c, n, g == 0);
+            let mut leaf = Vec::with_capacity(p + 4);
+            leaf.extend_from_slice(&self.grads);
+            leaf.extend([o.policy_loss, o.value_loss, o.approx_kl, o.clip_frac]);
+            leaf
+        });
+        self.grads.copy_from_slice(&total[..p]);
+        SharedOut {
+            sum_sq: adam::sum_of_squares(&self.grads),
+            policy_loss: total[p],
+            value_loss: total[p + 1],
+            approx_kl: total[p + 2],
+            clip_frac: total[p + 3],
+        }
+    }
+
+    /// The combined loss's gradient over the part `mb` of a minibatch of `total` samples into
+    /// the side's buffer (overwritten); the `first` part carries the entropy term. Its figures
+    /// are the part's shares (`sum_sq` is left 0).
+    fn part(&mut self, mb: &Minibatch, c: &PpoConfig, total: usize, first: bool) -> SharedOut {
         let (od, n) = (self.trunk.n_in(), mb.len());
         let (nf, ad) = (self.trunk.n_out(), self.policy.n_out());
         self.grads.fill(0.0);
@@ -100,7 +144,9 @@ impl<'a> SharedSide<'a> {
         let log_std = &self.params[self.log_std.clone()];
         let mean = self.policy.forward(self.params, feat, &mut self.ws_policy);
         let d_log_std = &mut self.grads[self.log_std.clone()];
-        let sur = self.loss.gradient(mean, log_std, mb, c, d_log_std);
+        let sur = self
+            .loss
+            .gradient(mean, log_std, mb, c, d_log_std, total, first);
         self.d_feat.resize(nf * n, 0.0);
         let d_mean = MatRef::from_column_major_slice(&self.loss.d_mean, ad, n);
         self.policy.backward_with_input(
@@ -115,7 +161,7 @@ impl<'a> SharedSide<'a> {
         self.pred.clear();
         self.pred.extend((0..n).map(|j| pred[(0, j)]));
         self.d_pred.resize(n, 0.0);
-        let value_loss = ValueLoss::of_ppo(c).eval(&self.pred, mb, &mut self.d_pred);
+        let value_loss = ValueLoss::of_ppo(c).eval_part(&self.pred, mb, &mut self.d_pred, total);
         self.d_feat_value.resize(nf * n, 0.0);
         self.value.backward_with_input(
             self.params,
@@ -135,7 +181,7 @@ impl<'a> SharedSide<'a> {
             &mut self.grads,
         );
         SharedOut {
-            sum_sq: adam::sum_of_squares(&self.grads),
+            sum_sq: 0.0,
             policy_loss: sur.loss,
             value_loss,
             approx_kl: sur.approx_kl,
@@ -156,7 +202,7 @@ impl<'a> SharedSide<'a> {
 }
 
 /// The shared network's minibatch step for [`super::ppo::run_epochs`].
-pub(super) struct SharedSteps<'a> {
+pub(super) struct SharedSteps<'a, 't> {
     side: SharedSide<'a>,
     adam: AdamConfig,
     c: &'a PpoConfig,
@@ -164,9 +210,12 @@ pub(super) struct SharedSteps<'a> {
     adv: &'a [f64],
     ret: &'a [f64],
     mb: Minibatch,
+    split: Split<'t>,
+    part: Minibatch,
 }
 
-impl<'a> SharedSteps<'a> {
+impl<'a, 't> SharedSteps<'a, 't> {
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn new(
         agent: &'a mut Agent,
         state: &'a mut AdamState,
@@ -175,6 +224,7 @@ impl<'a> SharedSteps<'a> {
         r: &'a Rollout,
         adv: &'a [f64],
         ret: &'a [f64],
+        split: Split<'t>,
     ) -> Self {
         SharedSteps {
             side: SharedSide::new(agent, &mut state.m, &mut state.v),
@@ -184,11 +234,13 @@ impl<'a> SharedSteps<'a> {
             adv,
             ret,
             mb: Minibatch::default(),
+            split,
+            part: Minibatch::default(),
         }
     }
 }
 
-impl Steps for SharedSteps<'_> {
+impl Steps for SharedSteps<'_, '_> {
     fn epoch(&mut self, _order: &std::sync::Arc<Vec<usize>>) {}
 
     fn step(&mut self, idx: &[usize], t: u64) -> Figures {
@@ -197,7 +249,9 @@ impl Steps for SharedSteps<'_> {
         if self.c.norm_adv {
             normalize_advantages(&mut mb.adv);
         }
-        let out = self.side.gradient(mb, self.c);
+        let out = self
+            .side
+            .gradient_in_parts(mb, self.c, self.split, &mut self.part);
         let norm = out.sum_sq.sqrt();
         self.side.apply(&self.adam, t, norm, self.c.max_grad_norm);
         Figures {
@@ -355,6 +409,42 @@ mod tests {
             side.gradient(&mb, &PpoConfig { vf_coef: 0.0, ..c });
             assert!(trunk.clone().any(|i| side.grads[i] != grads[i]));
             assert!(grads[trunk].iter().all(|g| g.is_finite()));
+        }
+    }
+
+    /// The combined gradient added up from 2 or 3 parts of the 7-sample minibatch (`[run]
+    /// shards`) is the whole minibatch's, to rounding, entropy bonus counted once.
+    #[test]
+    fn a_gradient_in_parts_is_the_whole_minibatch_gradient() {
+        let c = PpoConfig {
+            ent_coef: 0.01,
+            ..PpoConfig::default()
+        };
+        let (agent, mb) = setup(5);
+        let n_params = agent.params.len();
+        let gradient = |shards: usize| {
+            let mut agent = agent.clone();
+            let (mut m, mut v) = (vec![0.0; n_params], vec![0.0; n_params]);
+            let mut side = SharedSide::new(&mut agent, &mut m, &mut v);
+            let o = side.gradient_in_parts(&mb, &c, Split::here(shards), &mut Minibatch::default());
+            let figures = [
+                o.sum_sq,
+                o.policy_loss,
+                o.value_loss,
+                o.approx_kl,
+                o.clip_frac,
+            ];
+            (side.grads.clone(), figures)
+        };
+        let (whole, f1) = gradient(1);
+        for shards in [2, 3] {
+            let (g, f) = gradient(shards);
+            for (i, (x, y)) in whole.iter().chain(&f1).zip(g.iter().chain(&f)).enumerate() {
+                assert!(
+                    (x - y).abs() <= 1e-12 * (1.0 + x.abs()),
+                    "{shards} parts, [{i}]: {x} vs {y}"
+                );
+            }
         }
     }
 }

@@ -14,8 +14,9 @@ use crate::nn::{adam, AdamConfig, Mlp, MlpWorkspace};
 use crate::rng::Rng;
 
 use super::minibatch::Minibatch;
-use super::ppo_loss::{clipped_value_loss, value_loss};
+use super::ppo_loss::{clipped_value_loss_part, value_loss_part};
 use super::rollout::Rollout;
+use crate::team::tree::Split;
 
 /// Which loss the value side minimises, times what.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -35,13 +36,20 @@ impl ValueLoss {
         }
     }
 
-    /// The loss (before `coef`) of the predictions `pred` `[B]` for the minibatch `mb` (its
-    /// targets and, for the clipped loss, collection-time values); writes the gradient of
-    /// `coef · loss` with respect to each prediction into `d_pred` `[B]`.
-    pub(crate) fn eval(&self, pred: &[f64], mb: &Minibatch, d_pred: &mut [f64]) -> f64 {
+    /// The loss (before `coef`) of the predictions `pred` `[B]` for the part `mb` of a
+    /// minibatch of `total` samples (its targets and, for the clipped loss, collection-time
+    /// values), as its share of the whole minibatch's mean; writes the gradient of that share
+    /// times `coef` with respect to each prediction into `d_pred` `[B]`.
+    pub(crate) fn eval_part(
+        &self,
+        pred: &[f64],
+        mb: &Minibatch,
+        d_pred: &mut [f64],
+        total: usize,
+    ) -> f64 {
         let value = match self.clip {
-            Some(eps) => clipped_value_loss(pred, &mb.values, &mb.ret, eps, d_pred),
-            None => value_loss(pred, &mb.ret, d_pred),
+            Some(eps) => clipped_value_loss_part(pred, &mb.values, &mb.ret, eps, d_pred, total),
+            None => value_loss_part(pred, &mb.ret, d_pred, total),
         };
         d_pred.iter_mut().for_each(|d| *d *= self.coef);
         value
@@ -87,6 +95,55 @@ impl<'a> ValueSide<'a> {
     /// Gradient of `loss.coef · loss` over the minibatch `mb` (its observations, targets and,
     /// for the clipped loss, collection-time values).
     pub(crate) fn gradient(&mut self, mb: &Minibatch, loss: ValueLoss) -> ValueOut {
+        let value = self.part(mb, loss, mb.len());
+        ValueOut {
+            sum_sq: adam::sum_of_squares(&self.grads),
+            loss: value,
+        }
+    }
+
+    /// [`gradient`](Self::gradient) as the tree sum of `split`'s parts of `mb` (`scratch`
+    /// holds each part in turn).
+    pub(crate) fn gradient_in_parts(
+        &mut self,
+        mb: &Minibatch,
+        loss: ValueLoss,
+        split: Split<'_>,
+        scratch: &mut Minibatch,
+    ) -> ValueOut {
+        if split.shards() == 1 && !split.shared() {
+            return self.gradient(mb, loss);
+        }
+        let (n, p) = (mb.len(), self.grads.len());
+        let parts = crate::team::tree::parts(n, split.shards());
+        let total = split.sum(p + 1, |g| {
+            mb.part_into(parts[g].clone(), scratch);
+            let value = self.part(scratch, loss, n);
+            let mut leaf = Vec::with_capacity(p + 1);
+            leaf.extend_from_slice(&self.grads);
+            leaf.push(value);
+            leaf
+        });
+        self.set_gradient(&total[..p]);
+        ValueOut {
+            sum_sq: adam::sum_of_squares(&self.grads),
+            loss: total[p],
+        }
+    }
+
+    /// The last gradient (the part's, or the whole minibatch's once set).
+    pub(crate) fn grads(&self) -> &[f64] {
+        &self.grads
+    }
+
+    /// Makes `grads` the gradient that [`apply`](Self::apply) steps with.
+    pub(crate) fn set_gradient(&mut self, grads: &[f64]) {
+        self.grads.copy_from_slice(grads);
+    }
+
+    /// The gradient of the part `mb` of a minibatch of `total` samples into the side's buffer
+    /// (overwritten); returns the part's share of the loss.
+    pub(crate) fn part(&mut self, mb: &Minibatch, loss: ValueLoss, total: usize) -> f64 {
         let (od, n) = (self.mlp.n_in(), mb.len());
         for v in [&mut self.pred, &mut self.d_out] {
             v.resize(n, 0.0);
@@ -97,14 +154,11 @@ impl<'a> ValueSide<'a> {
         for j in 0..n {
             self.pred[j] = pred[(0, j)];
         }
-        let value = loss.eval(&self.pred, mb, &mut self.d_out);
+        let value = loss.eval_part(&self.pred, mb, &mut self.d_out, total);
         let d_out = MatRef::from_column_major_slice(&self.d_out, 1, n);
         self.mlp
             .backward(self.params, &mut self.ws, d_out, &mut self.grads);
-        ValueOut {
-            sum_sq: adam::sum_of_squares(&self.grads),
-            loss: value,
-        }
+        value
     }
 
     /// Scales the last gradient to at most `max_norm` given its (global) `norm`, then takes Adam
@@ -129,7 +183,8 @@ pub(crate) struct FitOptions {
 }
 
 /// The value network on its own: `epochs` passes of minibatches shuffled by `shuffle`, one Adam
-/// step each (numbered from `*t + 1`; `*t` is advanced). Returns the mean minibatch loss.
+/// step each (numbered from `*t + 1`; `*t` is advanced), each gradient added from `split`'s
+/// parts. Returns the mean minibatch loss.
 pub(crate) fn fit(
     value: &mut ValueSide<'_>,
     r: &Rollout,
@@ -137,16 +192,17 @@ pub(crate) fn fit(
     o: &FitOptions,
     shuffle: &mut Rng,
     t: &mut u64,
+    split: Split<'_>,
 ) -> f64 {
     let mut order: Vec<usize> = (0..r.len()).collect();
-    let mut mb = Minibatch::default();
+    let (mut mb, mut part) = (Minibatch::default(), Minibatch::default());
     let (mut sum, mut count) = (0.0, 0.0);
     for _ in 0..o.epochs {
         shuffle.shuffle(&mut order);
         for idx in order.chunks_exact(o.minibatch) {
             *t += 1;
             mb.gather_value(r, idx, ret);
-            let out = value.gradient(&mb, o.loss);
+            let out = value.gradient_in_parts(&mb, o.loss, split, &mut part);
             value.apply(out.sum_sq.sqrt(), o.max_grad_norm, &o.adam, *t, o.lr);
             sum += out.loss;
             count += 1.0;

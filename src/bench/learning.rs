@@ -107,7 +107,13 @@ pub(super) fn run(
         while times.len() < 3 || (start.elapsed() < budget / 5 && times.len() < 50) {
             let t = Instant::now();
             if let Collect::Rollouts(l) = learner.collect() {
-                l.update(&mut agent, &rollout, &rewards, 0.0);
+                l.update(
+                    &mut agent,
+                    &rollout,
+                    &rewards,
+                    0.0,
+                    &crate::team::Team::solo(),
+                );
             }
             times.push(t.elapsed().as_secs_f64());
         }

@@ -3,12 +3,13 @@
 //! Two measurements, in one sitting:
 //! - the exchanges themselves: all-gathers of the sizes walker sends (the per-update check,
 //!   one PPO update's rollout, one parameter vector), each timed over many repetitions;
-//! - a short PPO training run (the built-in config) over the K ranks, whose metrics split each
-//!   update into simulation, communication and learning.
+//! - short PPO training runs (the built-in config) over the K ranks, whose metrics split each
+//!   update into simulation, communication and learning: one with `[run] shards = 1` (every
+//!   rank runs the whole update on the gathered rollout) and, with several ranks, one with
+//!   `shards = K` (the ranks share each minibatch's gradient, one exchange per minibatch step).
 //!
-//! From a timed MPI all-reduce of the parameter vector it also prices the alternative walker
-//! does not take: reducing a gradient at every minibatch step (PPO: epochs × minibatches per
-//! update).
+//! It also times MPI's own all-reduce of the parameter vector, the textbook way to reduce a
+//! gradient, beside walker's tree exchange (an all-gather of each rank's part sums).
 
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
@@ -29,21 +30,28 @@ pub(crate) struct Exchange {
     pub(crate) seconds: f64,
 }
 
+/// A short training run over the ranks, with one value of `[run] shards`.
+#[derive(Clone, Debug, Serialize)]
+pub(crate) struct Training {
+    pub(crate) shards: usize,
+    pub(crate) updates: usize,
+    /// Median seconds per update of each part, over the run's updates but the first.
+    pub(crate) sim_seconds: f64,
+    pub(crate) comm_seconds: f64,
+    pub(crate) learn_seconds: f64,
+    /// Env steps per second of the whole run (wall clock).
+    pub(crate) steps_per_s: f64,
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub(crate) struct MpiReport {
     pub(crate) ranks: usize,
     pub(crate) hosts: Vec<String>,
     pub(crate) threads_per_rank: usize,
     pub(crate) exchanges: Vec<Exchange>,
-    pub(crate) updates: usize,
-    /// Median seconds per update of each part, over the training run's updates.
-    pub(crate) sim_seconds: f64,
-    pub(crate) comm_seconds: f64,
-    pub(crate) learn_seconds: f64,
-    /// Env steps per second of the whole run (wall clock).
-    pub(crate) steps_per_s: f64,
-    /// What all-reducing the gradient at each of PPO's minibatch steps would cost per update,
-    /// priced from the measured all-reduce.
+    pub(crate) training: Vec<Training>,
+    /// What an MPI all-reduce of the gradient at each of PPO's minibatch steps costs per
+    /// update, priced from the measured all-reduce.
     pub(crate) gradient_reduce_seconds: f64,
     pub(crate) minibatch_steps: usize,
 }
@@ -153,50 +161,81 @@ pub(crate) fn run(team: &Team, seconds: f64, threads: Option<usize>) -> anyhow::
             bytes: n_params * 8,
             seconds: time_all_reduce(team, n_params, slice),
         },
+        Exchange {
+            what: "tree sum of a gradient, one part per rank",
+            bytes: n_params * 8,
+            seconds: time_tree_sum(team, n_params, slice),
+        },
     ];
     let gradient_reduce_seconds = exchanges[3].seconds * minibatch_steps as f64;
 
-    // A short training run over the ranks, about 60% of the budget at 2048 steps per update
+    // Short training runs over the ranks, about 60% of the budget at 2048 steps per update
     // and (a guess, corrected by nothing) 4000 steps/s per rank.
     let batch = envs * steps;
-    let guess = 4000.0 * team.size() as f64;
-    let updates = ((seconds * 0.6 * guess / batch as f64) as usize).clamp(3, 500);
-    let o = Overrides {
-        total_steps: Some((updates * batch) as u64),
-        ..probe
+    let shards: Vec<usize> = if team.size() > 1 {
+        vec![1, team.size()]
+    } else {
+        vec![1]
     };
-    let mut cfg = cfg.with(&o);
-    cfg.run.checkpoint_every = 0;
-    let (mut plan, model) = prepare(cfg, &source, RunHome::Fresh)?;
-    plan.threads = plan.threads.min(team.share(envs).len).max(1);
-    let summary = crate::train::run(
-        &plan,
-        &model,
-        None,
-        &mut crate::train::Silent,
-        &AtomicBool::new(false),
-        team,
-    );
-    if team.is_root() {
-        let _ = std::fs::remove_dir_all(&out);
+    let guess = 4000.0 * team.size() as f64;
+    let updates =
+        ((seconds * 0.6 * guess / batch as f64 / shards.len() as f64) as usize).clamp(3, 500);
+    let mut training = Vec::new();
+    let mut threads_per_rank = 1;
+    for &s in &shards {
+        let o = Overrides {
+            total_steps: Some((updates * batch) as u64),
+            ..probe.clone()
+        };
+        let mut cfg = cfg.clone().with(&o);
+        cfg.run.checkpoint_every = 0;
+        cfg.run.shards = s;
+        let (mut plan, model) = prepare(cfg, &source, RunHome::Fresh)?;
+        plan.threads = plan.threads.min(team.share(envs).len).max(1);
+        threads_per_rank = plan.threads;
+        let summary = crate::train::run(
+            &plan,
+            &model,
+            None,
+            &mut crate::train::Silent,
+            &AtomicBool::new(false),
+            team,
+        );
+        if team.is_root() {
+            let _ = std::fs::remove_dir_all(&out);
+        }
+        team.wait_for_all();
+        let rows = summary?.rows;
+        let last = rows.last().expect("at least one update");
+        // The first update warms caches and connections; leave it out.
+        let steady = &rows[1.min(rows.len() - 1)..];
+        let part =
+            |f: fn(&crate::metrics::MetricsRow) -> f64| median(steady.iter().map(f).collect());
+        training.push(Training {
+            shards: s,
+            updates: rows.len(),
+            sim_seconds: part(|r| r.sim_seconds),
+            comm_seconds: part(|r| r.comm_seconds),
+            learn_seconds: part(|r| r.learn_seconds),
+            steps_per_s: last.env_steps as f64 / last.wall_seconds,
+        });
     }
-    let rows = summary?.rows;
-    let last = rows.last().expect("at least one update");
-    // The first update warms caches and connections; leave it out.
-    let steady = &rows[1.min(rows.len() - 1)..];
-    let part = |f: fn(&crate::metrics::MetricsRow) -> f64| median(steady.iter().map(f).collect());
     Ok(MpiReport {
         ranks: team.size(),
         hosts,
-        threads_per_rank: plan.threads,
+        threads_per_rank,
         exchanges,
-        updates: rows.len(),
-        sim_seconds: part(|r| r.sim_seconds),
-        comm_seconds: part(|r| r.comm_seconds),
-        learn_seconds: part(|r| r.learn_seconds),
-        steps_per_s: last.env_steps as f64 / last.wall_seconds,
+        training,
         gradient_reduce_seconds,
         minibatch_steps,
+    })
+}
+
+/// Median seconds of a [`Team::tree_sum`] of `n` f64s over as many parts as ranks.
+fn time_tree_sum(team: &Team, n: usize, budget: f64) -> f64 {
+    let v = vec![1.0; n];
+    time_reps(team, budget, || {
+        team.tree_sum(team.size(), n, |_| v.clone());
     })
 }
 
@@ -228,36 +267,43 @@ impl std::fmt::Display for MpiReport {
                 e.seconds * 1e6
             )?;
         }
-        writeln!(
-            f,
-            "PPO training, {} updates of the built-in config, median per update:",
-            self.updates
-        )?;
-        let total = self.sim_seconds + self.comm_seconds + self.learn_seconds;
-        for (what, s) in [
-            ("simulation (and acting)", self.sim_seconds),
-            ("communication", self.comm_seconds),
-            ("learning", self.learn_seconds),
-        ] {
+        for t in &self.training {
             writeln!(
                 f,
-                "  {what:<24} {:>8.2} ms  {:>5.1}%",
-                s * 1e3,
-                100.0 * s / total
+                "PPO training, {} updates of the built-in config with shards = {}{}, median per update:",
+                t.updates,
+                t.shards,
+                if t.shards == 1 {
+                    " (every rank runs the whole update)"
+                } else {
+                    " (the ranks share each minibatch's gradient)"
+                }
+            )?;
+            let total = t.sim_seconds + t.comm_seconds + t.learn_seconds;
+            for (what, s) in [
+                ("simulation (and acting)", t.sim_seconds),
+                ("communication", t.comm_seconds),
+                ("learning", t.learn_seconds),
+            ] {
+                writeln!(
+                    f,
+                    "  {what:<24} {:>8.2} ms  {:>5.1}%",
+                    s * 1e3,
+                    100.0 * s / total
+                )?;
+            }
+            writeln!(
+                f,
+                "  training rate            {:>8.0} env steps/s",
+                t.steps_per_s
             )?;
         }
-        writeln!(
-            f,
-            "  training rate            {:>8.0} env steps/s",
-            self.steps_per_s
-        )?;
         write!(
             f,
-            "all-reducing the gradient at each of PPO's {} minibatch steps instead would cost \
-             about {:.2} ms per update, against {:.2} ms for the rollout walker sends",
+            "an MPI all-reduce of the gradient at each of PPO's {} minibatch steps would cost \
+             about {:.2} ms per update",
             self.minibatch_steps,
-            self.gradient_reduce_seconds * 1e3,
-            self.comm_seconds * 1e3
+            self.gradient_reduce_seconds * 1e3
         )
     }
 }

@@ -63,7 +63,12 @@ pub(crate) fn bench_update(
             .map(|_| {
                 let (mut l, mut a) = (learner.clone(), agent.clone());
                 let t = Instant::now();
-                l.learn(&mut a, &rollout, &rollout.rewards);
+                l.learn(
+                    &mut a,
+                    &rollout,
+                    &rollout.rewards,
+                    crate::team::tree::Split::here(1),
+                );
                 t.elapsed().as_secs_f64()
             })
             .collect();

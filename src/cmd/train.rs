@@ -223,6 +223,30 @@ fn train(
         // mpirun hands rank 0's stderr on through a pipe, where no bar draws.
         bar = bar.with_lines(std::time::Duration::from_secs(10));
     }
+    if team.size() > 1 && plan.config.algo.algo() != crate::config::Algo::Fd {
+        let shards = plan.config.run.shards;
+        eprintln!(
+            "{}",
+            if shards == 1 {
+                "every rank runs the whole update on the gathered rollout ([run] shards = 1); \
+                 `shards = K` shares its sums among the ranks (docs/mpi.md)"
+                    .to_string()
+            } else {
+                format!(
+                    "the ranks share the update's sums, cut into {shards} parts ([run] shards){}",
+                    if shards < team.size() {
+                        format!(
+                            "; {} of the {} ranks own no part and wait for the others",
+                            team.size() - shards,
+                            team.size()
+                        )
+                    } else {
+                        String::new()
+                    }
+                )
+            }
+        );
+    }
     let result = crate::train::run(plan, model, resume, &mut bar, &stop, team);
     bar.finish();
     let summary = result?;

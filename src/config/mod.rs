@@ -210,6 +210,10 @@ pub(crate) struct RunConfig {
     pub checkpoint_every: u64,
     /// Episodes over which the "recent return" of the progress bar and metrics is averaged. Default 20.
     pub return_window: usize,
+    /// Parts every sum of an update is split into and added along a fixed tree; MPI ranks
+    /// share the parts. Results depend on it (as on the minibatch size), never on the ranks
+    /// or threads. Default 1: one part.
+    pub shards: usize,
 }
 
 impl Default for RunConfig {
@@ -223,6 +227,7 @@ impl Default for RunConfig {
             threads: 0,
             checkpoint_every: 50,
             return_window: 20,
+            shards: 1,
         }
     }
 }
@@ -409,6 +414,7 @@ impl Config {
         count("run.envs", r.envs as u64, MAX_ENVS).map_err(fail)?;
         count("run.total_steps", r.total_steps, 1_000_000_000_000).map_err(fail)?;
         count("run.return_window", r.return_window as u64, 1_000_000).map_err(fail)?;
+        count("run.shards", r.shards as u64, MAX_SHARDS).map_err(fail)?;
         self.policy.check().map_err(fail)?;
         let learner = self.algo.learner();
         let (obs_dim, act_dim) = (model.nq() - 1 + model.nv(), model.nu());
@@ -426,6 +432,7 @@ impl Config {
         let cx = LearnerContext {
             envs: r.envs,
             batch,
+            shards: r.shards,
             policy: &self.policy,
             obs_dim,
             act_dim,
@@ -489,6 +496,7 @@ impl Plan {
             threads: self.threads,
             envs: self.config.run.envs,
             batch: self.batch,
+            shards: self.config.run.shards,
             max_episode_steps: self.env.max_episode_steps,
             healthy_reward: self.env.healthy_reward,
         }
@@ -578,6 +586,8 @@ fn invisible(c: char) -> bool {
 
 /// The most envs a run may step.
 const MAX_ENVS: u64 = 65_536;
+/// The most parts an update's sums may be split into.
+const MAX_SHARDS: u64 = 4096;
 
 /// The checkpoint metadata key holding the MJCF text the run trained on.
 pub(crate) const MODEL_META: &str = "model_xml";

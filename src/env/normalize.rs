@@ -7,6 +7,8 @@
 //! `Vec<f64>`/`f64` for checkpointing; [`RunningMeanStd::to_vec`] / [`RunningMeanStd::from_slice`]
 //! flatten it.
 
+use crate::team::tree::{parts, Split};
+
 /// Per-dimension running mean and (population) variance of a stream of `dim`-vectors.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunningMeanStd {
@@ -56,6 +58,35 @@ impl RunningMeanStd {
         }
         var.iter_mut().for_each(|s| *s /= rows as f64);
         self.update_from_moments(&mean, &var, rows as f64);
+    }
+
+    /// [`update`](Self::update) from `split`'s parts of the batch's rows, merged one after
+    /// another in part order (each part's moments two-pass, as `update`'s); the ranks share
+    /// the parts when `split` says so. One part is `update` itself.
+    pub(crate) fn update_in_parts(&mut self, batch: &[f64], split: Split<'_>) {
+        if split.shards() == 1 && !split.shared() {
+            return self.update(batch);
+        }
+        let dim = self.dim();
+        assert!(dim > 0, "RunningMeanStd::update: dim is 0");
+        assert_eq!(batch.len() % dim, 0, "RunningMeanStd::update: ragged batch");
+        let ranges = parts(batch.len() / dim, split.shards());
+        let moments = split.leaves(|g| {
+            let mut part = RunningMeanStd {
+                mean: vec![0.0; dim],
+                var: vec![0.0; dim],
+                count: 0.0,
+            };
+            let rows = &ranges[g];
+            part.update(&batch[rows.start * dim..rows.end * dim]);
+            part.to_vec()
+        });
+        for m in moments {
+            let part = RunningMeanStd::from_slice(&m).expect("a part's moments");
+            if part.count > 0.0 {
+                self.update_from_moments(&part.mean, &part.var, part.count);
+            }
+        }
     }
 
     /// Chan et al.'s parallel merge with a batch of `count` rows of mean `mean` and population
@@ -132,6 +163,14 @@ impl ObsNormalizer {
         }
     }
 
+    /// [`update`](Self::update) from `split`'s parts of the rows
+    /// ([`RunningMeanStd::update_in_parts`]).
+    pub(crate) fn update_in_parts(&mut self, raw_batch: &[f64], split: Split<'_>) {
+        if !self.frozen {
+            self.rms.update_in_parts(raw_batch, split);
+        }
+    }
+
     /// Normalises `x` into `out`; both are `[rows, dim]` row-major (one or many observations).
     pub fn normalize(&self, x: &[f64], out: &mut [f64]) {
         let dim = self.rms.dim();
@@ -193,6 +232,18 @@ impl RewardScaler {
     /// with the updated variance. (Gym scales step t with statistics up to step t; here a whole
     /// rollout shares one variance, which makes the result independent of thread timing.)
     pub fn process(&mut self, raw_rewards: &[f64], dones: &[bool], scaled_out: &mut [f64]) {
+        self.process_in_parts(raw_rewards, dones, scaled_out, Split::here(1));
+    }
+
+    /// [`process`](Self::process), the recorded returns merged into the statistics from
+    /// `split`'s parts ([`RunningMeanStd::update_in_parts`]).
+    pub(crate) fn process_in_parts(
+        &mut self,
+        raw_rewards: &[f64],
+        dones: &[bool],
+        scaled_out: &mut [f64],
+        split: Split<'_>,
+    ) {
         let n = self.returns.len();
         assert!(n > 0, "RewardScaler::process: no envs");
         assert_eq!(
@@ -221,7 +272,7 @@ impl RewardScaler {
             }
         }
         if !self.frozen {
-            self.rms.update(&recorded);
+            self.rms.update_in_parts(&recorded, split);
         }
         for (o, &r) in scaled_out.iter_mut().zip(raw_rewards) {
             *o = self.scale(r);
@@ -252,6 +303,37 @@ mod tests {
     /// Merging batches of 7 and 13 rows (dim 3) equals one update with their concatenation, both
     /// from the gym prior and, from a zero prior, the direct statistics of the concatenation;
     /// tolerance 1e-12. Also round-trips the flat state exactly.
+    /// The statistics merged from 1, 2 or 5 parts of a batch are the batch's, to rounding; one
+    /// part is `update`'s bits.
+    #[test]
+    fn parts_merge_to_the_statistics_of_the_batch() {
+        let mut rng = Rng::new(4, Stream::Init, 2);
+        let (rows, dim) = (23, 3);
+        let data: Vec<f64> = (0..rows * dim)
+            .map(|k| 3.0 * rng.normal() + k as f64 * 0.1)
+            .collect();
+        let mut whole = RunningMeanStd::new(dim);
+        whole.update(&data);
+        let mut one = RunningMeanStd::new(dim);
+        one.update_in_parts(&data, Split::here(1));
+        assert_eq!(one, whole);
+        for shards in [2, 5] {
+            let mut got = RunningMeanStd::new(dim);
+            got.update_in_parts(&data, Split::here(shards));
+            assert!((got.count - whole.count).abs() < 1e-12);
+            for k in 0..dim {
+                assert!(
+                    (got.mean[k] - whole.mean[k]).abs() < 1e-12,
+                    "{shards}: mean {k}"
+                );
+                assert!(
+                    (got.var[k] - whole.var[k]).abs() < 1e-11,
+                    "{shards}: var {k}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn merge_equals_statistics_of_concatenation() {
         let mut rng = Rng::new(9, Stream::Env, 0);

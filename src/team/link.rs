@@ -72,27 +72,14 @@ impl Link {
             Link::Solo => vec![mine.to_vec()],
             #[cfg(feature = "mpi")]
             Link::Mpi { world, .. } => {
-                use mpi::datatype::PartitionMut;
                 use mpi::traits::{Communicator, CommunicatorCollectives};
                 let k = world.size() as usize;
                 let len = mpi::Count::try_from(mine.len())
                     .expect("a message between ranks is over 2 GiB");
                 let mut counts = vec![0 as mpi::Count; k];
                 world.all_gather_into(&len, &mut counts[..]);
-                let displs: Vec<mpi::Count> = counts
-                    .iter()
-                    .scan(0, |at, &c| {
-                        let d = *at;
-                        *at += c;
-                        Some(d)
-                    })
-                    .collect();
-                let total: usize = counts.iter().map(|&c| c as usize).sum();
-                let mut buf = vec![0u8; total];
-                {
-                    let mut part = PartitionMut::new(&mut buf[..], &counts[..], &displs[..]);
-                    world.all_gather_varcount_into(mine, &mut part);
-                }
+                let buf = gather_varcount(world, mine, &counts);
+                let displs = displacements(&counts);
                 counts
                     .iter()
                     .zip(&displs)
@@ -102,9 +89,28 @@ impl Link {
         }
     }
 
+    /// Every rank's `mine`, concatenated in rank order, when every rank knows how many
+    /// numbers each sends (`counts`, in rank order): one collective.
+    pub(super) fn all_gather_f64s(&self, mine: &[f64], counts: &[usize]) -> Vec<f64> {
+        match self {
+            Link::Solo => {
+                debug_assert_eq!(counts, [mine.len()]);
+                mine.to_vec()
+            }
+            #[cfg(feature = "mpi")]
+            Link::Mpi { world, .. } => {
+                let counts: Vec<mpi::Count> = counts
+                    .iter()
+                    .map(|&c| mpi::Count::try_from(c).expect("a message between ranks is too long"))
+                    .collect();
+                gather_varcount(world, mine, &counts)
+            }
+        }
+    }
+
     /// MPI's own all-reduce (sum) of `mine`. Its order of additions is the implementation's
-    /// and may change with K, so training never uses it; `walker bench --mpi` times it, to
-    /// price the gradient reductions walker does not do.
+    /// and may change with K, so training never uses it; `walker bench --mpi` times it beside
+    /// walker's own tree sum (`tree`).
     pub(super) fn all_reduce_sum(&self, mine: &[f64]) -> Vec<f64> {
         match self {
             Link::Solo => mine.to_vec(),
@@ -156,4 +162,39 @@ fn host_name() -> String {
     std::fs::read_to_string("/proc/sys/kernel/hostname")
         .map(|s| s.trim().to_string())
         .unwrap_or_else(|_| "this host".into())
+}
+
+/// Where each rank's part starts in the concatenation of parts of `counts` items.
+#[cfg(feature = "mpi")]
+fn displacements(counts: &[mpi::Count]) -> Vec<mpi::Count> {
+    counts
+        .iter()
+        .scan(0, |at, &c| {
+            let d = *at;
+            *at += c;
+            Some(d)
+        })
+        .collect()
+}
+
+/// Every rank's `mine` (rank r sends `counts[r]` items), concatenated in rank order.
+#[cfg(feature = "mpi")]
+fn gather_varcount<T>(
+    world: &mpi::topology::SimpleCommunicator,
+    mine: &[T],
+    counts: &[mpi::Count],
+) -> Vec<T>
+where
+    T: mpi::datatype::Equivalence + Default + Clone,
+{
+    use mpi::datatype::PartitionMut;
+    use mpi::traits::CommunicatorCollectives;
+    let displs = displacements(counts);
+    let total: usize = counts.iter().map(|&c| c as usize).sum();
+    let mut buf = vec![T::default(); total];
+    {
+        let mut part = PartitionMut::new(&mut buf[..], counts, &displs[..]);
+        world.all_gather_varcount_into(mine, &mut part);
+    }
+    buf
 }

@@ -6,15 +6,21 @@
 //! `(seed, i)` wherever it lives, and the policy's forward pass gives each env the same bits in
 //! any batch (see `nn::kernel`). After collecting, the ranks all-gather what they collected —
 //! a rollout's rows, or a policy search's episode scores — and lay it out exactly as one
-//! process would have collected it. Every rank then runs the same update on the same data, so
-//! the parameters stay identical on every rank and equal to one process's. A checksum of the
-//! parameters, exchanged after every update, proves it.
+//! process would have collected it.
 //!
-//! Why gather data rather than all-reduce gradients: walker's updates take hundreds of small
-//! minibatch steps (PPO: 320 per update). Reducing each step's gradient would cost 320
-//! latency-bound exchanges of every parameter per update; the rollout they are computed from
-//! is one exchange of about a megabyte. `docs/mpi.md` gives the measured costs and where the
-//! trade turns.
+//! Then the update. Every sum in it is cut into `[run] shards` fixed parts and added along a
+//! fixed tree ([`tree`]). With one part (the default) every rank computes the whole update on
+//! the same data; with more, the ranks share the parts and trade them, one exchange per sum
+//! (PPO: per minibatch step). Either way every rank ends with the same parameters, equal to
+//! one process's with the same `shards`. A checksum of the parameters, exchanged after every
+//! update, proves it.
+//!
+//! Why both: walker's updates take hundreds of small minibatch steps (PPO: 320 per update).
+//! Trading each step's gradient costs 320 latency-bound exchanges of every parameter per
+//! update, where the rollout they are computed from is one exchange of about a megabyte; on
+//! one machine or a few the whole update on every rank is cheaper, for larger networks and
+//! minibatches sharing it pays. `docs/mpi.md` gives the measured costs and where the trade
+//! turns.
 //!
 //! Every exchange is a collective that every rank reaches in the same order, because every
 //! decision that leads to one (stop, save, the next update) is made from replicated numbers.
@@ -23,6 +29,7 @@
 
 mod gather;
 mod link;
+pub(crate) mod tree;
 pub(crate) mod wire;
 
 use crate::env::Share;
@@ -36,6 +43,9 @@ pub(crate) struct Team {
     size: usize,
     host: String,
     link: Link,
+    /// Seconds spent in the exchanges of shared sums ([`tree`]) since the last
+    /// [`take_sum_seconds`](Self::take_sum_seconds).
+    sum_seconds: std::cell::Cell<f64>,
 }
 
 /// A replicated error: every rank hit it at the same point from the same numbers (a diverged
@@ -54,6 +64,7 @@ impl Team {
             size,
             host,
             link,
+            sum_seconds: Default::default(),
         }
     }
 
@@ -74,6 +85,7 @@ impl Team {
             size,
             host,
             link,
+            sum_seconds: Default::default(),
         })
     }
 
@@ -121,9 +133,15 @@ impl Team {
     }
 
     /// MPI's all-reduce (sum), for timing only: its order of additions is the
-    /// implementation's, so no result of training may depend on it.
+    /// implementation's, so no result of training may depend on it ([`tree`] sums instead).
     pub(crate) fn all_reduce_sum(&self, mine: &[f64]) -> Vec<f64> {
         self.link.all_reduce_sum(mine)
+    }
+
+    /// The seconds spent trading the parts of shared sums since the last call (waiting for
+    /// the slowest rank included), for the metrics' communication column.
+    pub(crate) fn take_sum_seconds(&self) -> f64 {
+        self.sum_seconds.take()
     }
 
     /// Waits, without spinning, until every rank gets here (ranks with unequal work).

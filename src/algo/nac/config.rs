@@ -358,6 +358,20 @@ impl NacConfig {
                     cx.envs, self.steps_per_env
                 ),
             )?;
+            let minibatch = cx.batch / c.value_minibatches;
+            if cx.shards > minibatch {
+                return Err(Invalid::new(
+                    "run.shards",
+                    format!(
+                        "{} shards of a value minibatch of {minibatch} samples would leave some \
+                         empty",
+                        cx.shards
+                    ),
+                )
+                .hint(format!(
+                    "use at most {minibatch} shards, or fewer nac.cg.value_minibatches"
+                )));
+            }
         }
         Ok(())
     }

@@ -42,12 +42,15 @@ use crate::algo::rollout::Rollout;
 use crate::algo::value::{fit, FitOptions, ValueLoss, ValueSide};
 use crate::algo::{Collect, Learner, RolloutLearner, Update};
 use crate::metrics::{learner_columns, Columns};
+use crate::team::tree::Split;
 
 /// NAC's state between updates.
 #[derive(Clone, Debug)]
 pub(crate) struct Nac {
     pub cfg: NacConfig,
     threads: usize,
+    /// `[run] shards`: the parts the policy's sums are added from.
+    shards: usize,
     envs: usize,
     /// Episode step limit, for the time features `τ = t / horizon`.
     horizon: usize,
@@ -99,8 +102,16 @@ learner_columns! {
 }
 
 impl RolloutLearner for Nac {
-    fn update(&mut self, agent: &mut Agent, r: &Rollout, rewards: &[f64], _: f64) -> Update {
-        let (stats, failure) = self.learn(agent, r, rewards);
+    fn update(
+        &mut self,
+        agent: &mut Agent,
+        r: &Rollout,
+        rewards: &[f64],
+        _: f64,
+        team: &crate::team::Team,
+    ) -> Update {
+        let split = Split::over(team, self.shards);
+        let (stats, failure) = self.learn(agent, r, rewards, split);
         Update {
             metrics: stats.values(),
             warning: failure.map(|e| {
@@ -150,6 +161,7 @@ impl Nac {
         Nac {
             cfg: cfg.clone(),
             threads: setup.threads.max(1),
+            shards: setup.shards,
             envs: setup.envs,
             horizon: setup.max_episode_steps,
             minibatch: (batch / cfg.cg.value_minibatches).max(1),
@@ -169,11 +181,14 @@ impl Nac {
 
     /// One update from a rollout; `rewards` `[T·N]` are the rewards to learn from. A solve
     /// that failed is returned beside the stats: the actor stayed where it was.
+    /// One update on the rollout `r`; the policy's sums (gradient, Fisher-vector products,
+    /// KL) are added from `split`'s parts.
     pub(crate) fn learn(
         &mut self,
         agent: &mut Agent,
         r: &Rollout,
         rewards: &[f64],
+        split: Split<'_>,
     ) -> (NacStats, Option<NacError>) {
         let value_len = agent.value.param_range().len();
         if self.value_adam.m.len() != value_len {
@@ -185,9 +200,9 @@ impl Nac {
             ..NacStats::default()
         };
         let outcome = match self.cfg.variant {
-            NacVariant::Cg => self.learn_cg(agent, r, rewards, &mut stats),
-            NacVariant::Lstd => self.learn_lstd(agent, r, rewards, &mut stats),
-            NacVariant::Episodic => self.learn_episodic(agent, r, rewards, &mut stats),
+            NacVariant::Cg => self.learn_cg(agent, r, rewards, &mut stats, split),
+            NacVariant::Lstd => self.learn_lstd(agent, r, rewards, &mut stats, split),
+            NacVariant::Episodic => self.learn_episodic(agent, r, rewards, &mut stats, split),
         };
         crate::nn::clear_upper_simd_state();
         let failure = outcome.err();
@@ -214,7 +229,7 @@ impl Nac {
     /// backtracking on the exact mean KL over `kl_batch`, and the log-std floor.
     fn actor_step(
         &self,
-        kl_batch: &mut PolicyBatch,
+        kl_batch: &mut PolicyBatch<'_>,
         pp: &mut [f64],
         w: &[f64],
         wfw: f64,
@@ -276,6 +291,7 @@ impl Nac {
         r: &Rollout,
         rewards: &[f64],
         stats: &mut NacStats,
+        split: Split<'_>,
     ) -> Result<(), NacError> {
         let len = r.len();
         let c = self.cfg.cg.clone();
@@ -283,7 +299,7 @@ impl Nac {
         // critic
         let lstd_values = match c.critic {
             CriticKind::Mlp => None,
-            CriticKind::Lstd => Some(self.lstd_values(agent, r, rewards)?),
+            CriticKind::Lstd => Some(self.lstd_values(agent, r, rewards, split)?),
         };
         let (values, next_values) = match &lstd_values {
             Some((v, nv)) => (&v[..], &nv[..]),
@@ -320,10 +336,10 @@ impl Nac {
             None
         };
 
-        let split = agent.value.param_range().start;
+        let value_start = agent.value.param_range().start;
         let policy_mlp = agent.policy.clone();
         let value_mlp = agent.value.standalone();
-        let (pp, vp) = agent.params.split_at_mut(split);
+        let (pp, vp) = agent.params.split_at_mut(value_start);
         let fit_value = c.critic == CriticKind::Mlp;
         let opts = FitOptions {
             loss: ValueLoss {
@@ -341,28 +357,51 @@ impl Nac {
         let mut value_adam = std::mem::replace(&mut self.value_adam, AdamState::new(0));
         let mut value_rng = self.value_rng.clone();
         let two = self.parallel();
-        let (step, value_loss) = parallel::join(
-            two && fit_value,
-            // With the value fit on the second thread, the policy's halves share this one.
-            || {
-                self.cg_policy_step(
-                    &policy_mlp,
-                    pp,
-                    r,
-                    &a,
-                    &all,
-                    sub.as_deref(),
-                    two && !fit_value,
-                )
-            },
-            || {
-                fit_value.then(|| {
-                    let AdamState { m, v, t } = &mut value_adam;
-                    let mut side = ValueSide::new(value_mlp, vp, m, v);
-                    fit(&mut side, r, &ret, &opts, &mut value_rng, t)
-                })
-            },
-        );
+        let shards = split.shards();
+        let (step, value_loss) = if split.shared() {
+            // The ranks trade the value fit's gradients too, and only this thread talks to
+            // them: the policy step first, then the fit.
+            let step =
+                self.cg_policy_step(&policy_mlp, pp, r, &a, &all, sub.as_deref(), two, split);
+            let value_loss = fit_value.then(|| {
+                let AdamState { m, v, t } = &mut value_adam;
+                let mut side = ValueSide::new(value_mlp, vp, m, v);
+                fit(&mut side, r, &ret, &opts, &mut value_rng, t, split)
+            });
+            (step, value_loss)
+        } else {
+            parallel::join(
+                two && fit_value,
+                // With the value fit on the second thread, the policy's halves share this one.
+                || {
+                    self.cg_policy_step(
+                        &policy_mlp,
+                        pp,
+                        r,
+                        &a,
+                        &all,
+                        sub.as_deref(),
+                        two && !fit_value,
+                        split,
+                    )
+                },
+                || {
+                    fit_value.then(|| {
+                        let AdamState { m, v, t } = &mut value_adam;
+                        let mut side = ValueSide::new(value_mlp, vp, m, v);
+                        fit(
+                            &mut side,
+                            r,
+                            &ret,
+                            &opts,
+                            &mut value_rng,
+                            t,
+                            Split::here(shards),
+                        )
+                    })
+                },
+            )
+        };
         self.value_adam = value_adam;
         self.value_rng = value_rng;
         stats.value_loss = value_loss.unwrap_or(f64::NAN);
@@ -388,12 +427,14 @@ impl Nac {
         all: &[usize],
         sub: Option<&[usize]>,
         parallel: bool,
+        split: Split<'_>,
     ) -> Result<(Step, f64, usize, f64, f64), NacError> {
         let c = &self.cfg.cg;
         let nm = mlp.param_range().end;
         let ad = mlp.n_out();
         let log_std = pp[nm..nm + ad].to_vec();
-        let mut full = PolicyBatch::new(mlp, pp, &log_std, &r.obs, &r.actions, all, parallel);
+        let (obs, actions) = (&r.obs, &r.actions);
+        let mut full = PolicyBatch::new(mlp, pp, &log_std, obs, actions, all, parallel, split);
         let inv_n = 1.0 / all.len() as f64;
         let g: Vec<f64> = full
             .weighted_score_sum(adv)
@@ -404,7 +445,7 @@ impl Nac {
         let kind = self.fisher();
         let (w, iters, wfw) = {
             let mut sub_batch =
-                sub.map(|s| PolicyBatch::new(mlp, pp, &log_std, &r.obs, &r.actions, s, parallel));
+                sub.map(|s| PolicyBatch::new(mlp, pp, &log_std, obs, actions, s, parallel, split));
             let fb = match &mut sub_batch {
                 Some(b) => b,
                 None => &mut full,
@@ -434,13 +475,14 @@ impl Nac {
         agent: &Agent,
         r: &Rollout,
         rewards: &[f64],
+        split: Split<'_>,
     ) -> Result<(Vec<f64>, Vec<f64>), NacError> {
         let (gamma, lambda, ridge) = (self.cfg.gamma, self.cfg.cg.gae_lambda, self.cfg.lstdq.ridge);
         let (horizon, parallel) = (self.horizon, self.parallel());
         let basis = self.ensure_basis(r, agent.obs_dim())?;
         let m = basis.dim();
         let rows = env_rows(basis, r, rewards, horizon, parallel);
-        let acc = lstd_v(&rows, m, gamma, lambda, parallel)?;
+        let acc = lstd_v(&rows, m, gamma, lambda, parallel, split)?;
         let (v, _) = acc.solve(ridge)?;
         let (mut values, mut next) = (vec![0.0; r.len()], vec![0.0; r.len()]);
         for (e, rw) in rows.iter().enumerate() {
@@ -467,6 +509,7 @@ impl Nac {
         r: &Rollout,
         rewards: &[f64],
         stats: &mut NacStats,
+        split: Split<'_>,
     ) -> Result<(), NacError> {
         let (parallel, horizon) = (self.parallel(), self.horizon);
         let l = self.cfg.lstdq.clone();
@@ -486,6 +529,7 @@ impl Nac {
             &r.actions,
             &idx,
             parallel,
+            split,
         );
         let psi = pb.scores();
         let rows = env_rows(&basis, r, rewards, horizon, parallel);
@@ -510,6 +554,7 @@ impl Nac {
                 gamma,
                 l.trace_decay,
                 parallel,
+                split,
             )?;
             t0 = t1;
             let (_, w) = st.acc.solve(l.ridge)?;
@@ -546,6 +591,7 @@ impl Nac {
         r: &Rollout,
         rewards: &[f64],
         stats: &mut NacStats,
+        split: Split<'_>,
     ) -> Result<(), NacError> {
         let parallel = self.parallel();
         let gamma = self.cfg.gamma;
@@ -569,6 +615,7 @@ impl Nac {
             &r.actions,
             &idx,
             parallel,
+            split,
         );
         let psi = pb.scores();
         let state = self

@@ -1,12 +1,14 @@
 //! NAC-LSTD-Q(λ) across rollouts (`docs/nac.md` §3.3–3.5): the statistics `A`, `b`, one open
 //! trace per env, the angle test, and the steps since the actor last moved.
 //!
-//! Rows are accumulated per env in two fixed groups of envs (one accumulator each, run on two
-//! threads when allowed, [`join`]), then added to the running statistics group 0 first.
+//! Rows are accumulated per env in fixed groups of envs (two, or `[run] shards` when that is
+//! more; one accumulator each, run on two threads when allowed and shared among MPI ranks),
+//! then added to the running statistics in group order.
 
 use faer::MatRef;
 
 use crate::parallel::join;
+use crate::team::tree::{parts, Split};
 
 use super::basis::Basis;
 use super::lstdq::{AngleTest, LstdQ};
@@ -48,16 +50,22 @@ impl LstdqState {
         gamma: f64,
         trace_decay: f64,
         parallel: bool,
+        split: Split<'_>,
     ) -> Result<(), NacError> {
         let (m, n) = self.acc.dims();
         let d = m + n;
         let envs = rows.len();
-        let split = envs.div_ceil(2);
-        let (tr0, tr1) = self.traces.split_at_mut(split * d);
-        let group = |first: usize, traces: &mut [f64]| -> Result<LstdQ, NacError> {
+        // Never more groups than envs (but the two it always had).
+        let groups = parts(envs, split.shards().max(2).min(envs.max(2)));
+        let split = split.with_shards(groups.len());
+        let traces = &self.traces;
+        // A group's leaf: its statistics `A` (column-major), `b`, rows, then its envs' traces;
+        // or one NaN when its accumulation failed.
+        let group = |g: usize| -> Result<Vec<f64>, NacError> {
+            let es = groups[g].clone();
+            let mut tr = traces[es.start * d..es.end * d].to_vec();
             let mut acc = LstdQ::new(m, n);
-            for (i, trace) in traces.chunks_exact_mut(d).enumerate() {
-                let e = first + i;
+            for (e, trace) in es.zip(tr.chunks_exact_mut(d)) {
                 let r = &rows[e];
                 let len = t1 - t0;
                 let seg = super::lstdq::Segment {
@@ -70,12 +78,35 @@ impl LstdqState {
                 };
                 acc.accumulate_segment_with_trace(&seg, trace, gamma, trace_decay)?;
             }
-            Ok(acc)
+            let mut leaf = acc.a_flat();
+            leaf.extend_from_slice(acc.b());
+            leaf.push(acc.rows() as f64);
+            leaf.extend(tr);
+            Ok(leaf)
         };
-        let two = parallel && !tr1.is_empty();
-        let (a, b) = join(two, || group(0, tr0), || group(split, tr1));
-        self.acc.merge(&a?)?;
-        self.acc.merge(&b?)?;
+        let first_error = std::sync::Mutex::new(None);
+        let leaves = split.leaves_on(parallel, |g| {
+            group(g).unwrap_or_else(|e| {
+                first_error.lock().expect("no panics").get_or_insert(e);
+                vec![f64::NAN]
+            })
+        });
+        if let Some(e) = first_error.into_inner().expect("no panics") {
+            return Err(e);
+        }
+        for (g, leaf) in leaves.iter().enumerate() {
+            if leaf.len() == 1 {
+                return Err(NacError::Singular {
+                    what: "the LSTD-Q statistics of another rank",
+                });
+            }
+            let (a, rest) = leaf.split_at(d * d);
+            let (b, rest) = rest.split_at(d);
+            let acc = LstdQ::from_flat(m, n, a, b, &vec![0.0; d], rest[0] as u64)?;
+            self.acc.merge(&acc)?;
+            let es = groups[g].clone();
+            self.traces[es.start * d..es.end * d].copy_from_slice(&rest[1..]);
+        }
         self.since_update += ((t1 - t0) * envs) as u64;
         Ok(())
     }
@@ -96,20 +127,21 @@ impl LstdqState {
 }
 
 /// Accumulates the state-value LSTD(λ) of §6 (`critic = "lstd"`: `LstdQ` with no ψ block) over
-/// a whole rollout, in two fixed env groups, fresh traces at the rollout start.
+/// a whole rollout, in the fixed env groups of [`LstdqState::accumulate`], fresh traces at the
+/// rollout start.
 pub(crate) fn lstd_v(
     rows: &[EnvRows],
     m: usize,
     gamma: f64,
     lambda: f64,
     parallel: bool,
+    split: Split<'_>,
 ) -> Result<LstdQ, NacError> {
-    let envs = rows.len();
-    let split = envs.div_ceil(2);
-    let group = |es: std::ops::Range<usize>| -> Result<LstdQ, NacError> {
+    let groups = parts(rows.len(), split.shards().max(2).min(rows.len().max(2)));
+    let split = split.with_shards(groups.len());
+    let group = |g: usize| -> Result<LstdQ, NacError> {
         let mut acc = LstdQ::new(m, 0);
-        for e in es {
-            let r = &rows[e];
+        for r in &rows[groups[g].clone()] {
             let t = r.rewards.len();
             let empty = MatRef::from_column_major_slice(&[], t, 0);
             let mut seg = r.segment(empty);
@@ -119,10 +151,37 @@ pub(crate) fn lstd_v(
         }
         Ok(acc)
     };
-    let two = parallel && split < envs;
-    let (a, b) = join(two, || group(0..split), || group(split..envs));
-    let mut acc = a?;
-    acc.merge(&b?)?;
+    let first_error = std::sync::Mutex::new(None);
+    let leaves = split.leaves_on(parallel, |g| match group(g) {
+        Ok(acc) => {
+            let mut leaf = acc.a_flat();
+            leaf.extend_from_slice(acc.b());
+            leaf.push(acc.rows() as f64);
+            leaf
+        }
+        Err(e) => {
+            first_error.lock().expect("no panics").get_or_insert(e);
+            vec![f64::NAN]
+        }
+    });
+    if let Some(e) = first_error.into_inner().expect("no panics") {
+        return Err(e);
+    }
+    let mut groups = leaves.iter().map(|leaf| {
+        if leaf.len() == 1 {
+            return Err(NacError::Singular {
+                what: "the LSTD(λ) statistics of another rank",
+            });
+        }
+        let (a, rest) = leaf.split_at(m * m);
+        let (b, rest) = rest.split_at(m);
+        LstdQ::from_flat(m, 0, a, b, &vec![0.0; m], rest[0] as u64)
+    });
+    // The first group's statistics are the start (adding them to zeros could turn a −0 to +0).
+    let mut acc = groups.next().expect("at least two groups")?;
+    for g in groups {
+        acc.merge(&g?)?;
+    }
     Ok(acc)
 }
 

@@ -16,10 +16,11 @@
 //!
 //! # Determinism
 //!
-//! The samples are split into two fixed halves, each cut into chunks of at most [`CHUNK`]
-//! columns. Every sum runs over the chunks of a half in order, and the halves' results are added
-//! last (half 0 + half 1), so running the halves on one thread or two ([`parallel::join`])
-//! changes only the time.
+//! The samples are split into fixed parts ([`tree::parts`]): two, or `[run] shards` when that
+//! is more. Each part is cut into chunks of at most [`CHUNK`] columns, every sum runs over the
+//! chunks of a part in order, and the parts' results are added last along the fixed tree of
+//! [`crate::team::tree`] (for two parts: part 0 + part 1). So running the parts on one thread
+//! or two ([`parallel::join`]), or sharing them among MPI ranks, changes only the time.
 
 use std::ops::Range;
 
@@ -27,6 +28,7 @@ use faer::{Mat, MatMut, MatRef};
 
 use crate::nn::{gaussian, Mlp, MlpWorkspace};
 use crate::parallel;
+use crate::team::tree::{self, Split};
 
 /// Columns per chunk of a half.
 pub(crate) const CHUNK: usize = 2048;
@@ -68,22 +70,27 @@ struct Ctx<'a> {
 }
 
 /// The policy on fixed batch samples, with the forward activations kept.
-pub(crate) struct PolicyBatch {
+pub(crate) struct PolicyBatch<'t> {
     mlp: Mlp,
     /// The mean network's parameters `[n_μ]`.
     theta: Vec<f64>,
     log_std: Vec<f64>,
     inv_var: Vec<f64>,
-    halves: [Vec<Chunk>; 2],
+    /// The parts of the samples, each in chunks.
+    parts: Vec<Vec<Chunk>>,
     n: usize,
     parallel: bool,
+    /// Who adds which part.
+    split: Split<'t>,
 }
 
-impl PolicyBatch {
+impl<'t> PolicyBatch<'t> {
     /// The policy with mean network `mlp` (laid out from 0: its parameters are
     /// `params[..n_μ]`) and log-std `log_std` (`[A]`), on the samples `idx` of `obs`
     /// (`[obs_dim, ·]`, column-major) and `actions` (`[A, ·]`, unclipped). `parallel`: run the
-    /// two halves on two threads.
+    /// parts on two threads. `split`: the run's shards (at least two parts are used) and who
+    /// adds which.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn new(
         mlp: &Mlp,
         params: &[f64],
@@ -92,7 +99,8 @@ impl PolicyBatch {
         actions: &[f64],
         idx: &[usize],
         parallel: bool,
-    ) -> PolicyBatch {
+        split: Split<'t>,
+    ) -> PolicyBatch<'t> {
         let (od, ad) = (mlp.n_in(), mlp.n_out());
         assert_eq!(
             mlp.param_range().start,
@@ -140,17 +148,20 @@ impl PolicyBatch {
                 })
                 .collect()
         };
-        let half = idx.len().div_ceil(2);
-        let (a, b) = idx.split_at(half);
-        let halves = [build(a, 0), build(b, half)];
+        let split = split.with_shards(split.shards().max(2));
+        let parts = tree::parts(idx.len(), split.shards())
+            .into_iter()
+            .map(|p| build(&idx[p.clone()], p.start))
+            .collect();
         PolicyBatch {
-            halves,
+            parts,
             mlp: mlp.clone(),
             theta,
             log_std: log_std.to_vec(),
             inv_var,
             n: idx.len(),
             parallel,
+            split,
         }
     }
 
@@ -165,8 +176,8 @@ impl PolicyBatch {
         self.theta.len() + self.log_std.len()
     }
 
-    /// Runs `f` over the chunks of each half in order, accumulating into one buffer per half
-    /// (zeroed first), and returns half 0's buffer plus half 1's.
+    /// Runs `f` over the chunks of each of this rank's parts in order, accumulating into one
+    /// buffer per part (zeroed first), and returns the parts' tree sum.
     fn reduce(
         &mut self,
         len: usize,
@@ -178,20 +189,26 @@ impl PolicyBatch {
             log_std: &self.log_std,
             inv_var: &self.inv_var,
         };
-        let run = |chunks: &mut Vec<Chunk>| -> Vec<f64> {
-            let mut acc = vec![0.0; len];
-            for c in chunks.iter_mut() {
-                f(&cx, c, &mut acc);
-            }
-            acc
+        let run = |parts: &mut [Vec<Chunk>]| -> Vec<Vec<f64>> {
+            parts
+                .iter_mut()
+                .map(|chunks| {
+                    let mut acc = vec![0.0; len];
+                    for c in chunks.iter_mut() {
+                        f(&cx, c, &mut acc);
+                    }
+                    acc
+                })
+                .collect()
         };
-        let [h0, h1] = &mut self.halves;
-        let two = self.parallel && !h1.is_empty();
-        let (mut a, b) = parallel::join(two, || run(h0), || run(h1));
-        for (x, y) in a.iter_mut().zip(&b) {
-            *x += y;
-        }
-        a
+        let mine = self.split.mine();
+        let (a, b) = self.parts[mine.clone()].split_at_mut(mine.len().div_ceil(2));
+        let two = self.parallel && b.iter().any(|p| !p.is_empty());
+        let (mut done, rest) = parallel::join(two, || run(a), || run(b));
+        done.extend(rest);
+        let mut done = done.into_iter();
+        self.split
+            .sum(len, |_| done.next().expect("one sum per part of this rank"))
     }
 
     /// `Σ_t a_t ψ_t` (a sum, not a mean) for per-sample weights `a` `[N]` in batch order;
@@ -301,12 +318,12 @@ impl PolicyBatch {
             log_std: &self.log_std,
             inv_var: &self.inv_var,
         };
-        let half = |chunks: &[Chunk]| -> Mat<f64> {
-            let rows: usize = chunks.iter().map(|c| c.cols.len()).sum();
+        let half = |parts: &[Vec<Chunk>]| -> Mat<f64> {
+            let rows: usize = parts.iter().flatten().map(|c| c.cols.len()).sum();
             let mut out = Mat::<f64>::zeros(rows, nm + ad);
             let (mut ws, mut g) = (MlpWorkspace::new(), vec![0.0; nm]);
             let mut r = 0;
-            for c in chunks {
+            for c in parts.iter().flatten() {
                 for j in 0..c.cols.len() {
                     let x = MatRef::from_column_major_slice(&c.obs[j * od..(j + 1) * od], od, 1);
                     cx.mlp.forward(cx.theta, x, &mut ws);
@@ -324,8 +341,8 @@ impl PolicyBatch {
             }
             out
         };
-        let [h0, h1] = &self.halves;
-        let two = self.parallel && !h1.is_empty();
+        let (h0, h1) = self.parts.split_at(self.parts.len().div_ceil(2));
+        let two = self.parallel && h1.iter().any(|p| !p.is_empty());
         let (a, b) = parallel::join(two, || half(h0), || half(h1));
         let mut out = Mat::<f64>::zeros(self.n, nm + ad);
         out.as_mut().subrows_mut(0, a.nrows()).copy_from(a.as_ref());
@@ -372,7 +389,11 @@ mod tests {
     }
 
     impl Tiny {
-        fn batch(&self, parallel: bool) -> PolicyBatch {
+        fn batch(&self, parallel: bool) -> PolicyBatch<'static> {
+            self.batch_in(parallel, 1)
+        }
+
+        fn batch_in(&self, parallel: bool, shards: usize) -> PolicyBatch<'static> {
             let idx: Vec<usize> = (0..self.n).collect();
             PolicyBatch::new(
                 &self.mlp,
@@ -382,6 +403,7 @@ mod tests {
                 &self.actions,
                 &idx,
                 parallel,
+                Split::here(shards),
             )
         }
 
@@ -640,5 +662,36 @@ mod tests {
             b.mean_kl(&theta[..nm], &theta[nm..]).to_bits()
         );
         assert_eq!(a.scores(), b.scores());
+    }
+
+    /// Five parts (`[run] shards = 5`) on one thread or two give the same bits, and the sums
+    /// of two parts (the default), to rounding.
+    #[test]
+    fn parts_give_the_sums_of_two_halves() {
+        let t = tiny(&[5, 8, 3], 2 * CHUNK + 31, 12);
+        let (mut two, mut five, mut five_par) =
+            (t.batch(false), t.batch_in(false, 5), t.batch_in(true, 5));
+        let mut rng = Rng::new(13, Stream::Init, 0);
+        let v: Vec<f64> = (0..two.dim()).map(|_| rng.normal()).collect();
+        let w: Vec<f64> = (0..t.n).map(|_| rng.normal()).collect();
+        let close = |a: &[f64], b: &[f64]| {
+            for (x, y) in a.iter().zip(b) {
+                assert!((x - y).abs() <= 1e-10 * (1.0 + x.abs()), "{x} vs {y}");
+            }
+        };
+        for kind in [Fisher::Analytic, Fisher::Sampled] {
+            let d = two.dim();
+            let (mut o2, mut o5, mut o5p) = (vec![0.0; d], vec![0.0; d], vec![0.0; d]);
+            two.fisher_product(kind, &v, &mut o2);
+            five.fisher_product(kind, &v, &mut o5);
+            five_par.fisher_product(kind, &v, &mut o5p);
+            assert_eq!(o5, o5p);
+            close(&o2, &o5);
+        }
+        let (g2, g5) = (two.weighted_score_sum(&w), five.weighted_score_sum(&w));
+        assert_eq!(g5, five_par.weighted_score_sum(&w));
+        close(&g2, &g5);
+        assert_ne!(g2, g5, "five parts round otherwise than two");
+        assert_eq!(two.scores(), five.scores());
     }
 }
