@@ -210,3 +210,70 @@ pub(crate) fn fit(
     }
     sum / f64::max(count, 1.0)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Stream;
+
+    /// NAC-CG's value fit with each minibatch's gradient in 1 or 5 parts (`[run] shards`):
+    /// the same fit, to rounding, after two epochs of Adam steps.
+    #[test]
+    fn a_fit_in_parts_is_the_fit_of_whole_minibatches() {
+        let (od, len) = (5, 60);
+        let mut rng = Rng::new(8, Stream::Init, 3);
+        let mut normals = |k: usize| (0..k).map(|_| rng.normal()).collect::<Vec<f64>>();
+        let r = Rollout {
+            steps: len,
+            envs: 1,
+            obs: normals(od * len),
+            values: normals(len),
+            ..Rollout::default()
+        };
+        let ret = normals(len);
+        let mlp = Mlp::new(
+            "value",
+            &[od, 8, 1],
+            crate::nn::Activation::Tanh,
+            &mut crate::nn::ParamLayout::new(),
+        );
+        let init = normals(mlp.param_range().len());
+        let o = FitOptions {
+            loss: ValueLoss {
+                clip: None,
+                coef: 1.0,
+            },
+            epochs: 2,
+            minibatch: 20,
+            adam: AdamConfig::new(1e-2),
+            lr: 1e-2,
+            max_grad_norm: 0.0,
+        };
+        let fitted = |shards: usize| {
+            let mut params = init.clone();
+            let (mut m, mut v) = (vec![0.0; params.len()], vec![0.0; params.len()]);
+            let mut side = ValueSide::new(mlp.clone(), &mut params, &mut m, &mut v);
+            let (mut shuffle, mut t) = (Rng::new(1, Stream::Shuffle, 0), 0);
+            let loss = fit(
+                &mut side,
+                &r,
+                &ret,
+                &o,
+                &mut shuffle,
+                &mut t,
+                Split::here(shards),
+            );
+            (params, loss)
+        };
+        let (whole, l1) = fitted(1);
+        let (parts, l5) = fitted(5);
+        assert!((l1 - l5).abs() < 1e-12 * l1.abs(), "{l1} vs {l5}");
+        for (i, (a, b)) in whole.iter().zip(&parts).enumerate() {
+            assert!((a - b).abs() < 1e-10, "param {i}: {a} vs {b}");
+        }
+        assert!(
+            whole.iter().zip(&init).any(|(a, b)| a != b),
+            "the fit moved"
+        );
+    }
+}
