@@ -13,6 +13,12 @@
 //! combined loss through its trunk, so it takes its steps on one thread. Either way the epochs,
 //! the minibatch order and the early stop are [`run_epochs`]'s, and a minibatch step is a
 //! [`Steps`].
+//!
+//! `[run] shards`: each minibatch's gradient is the tree sum of that many parts of it
+//! ([`crate::team::tree`]), each part's losses divided by the whole minibatch's size and the
+//! entropy bonus in part 0 only. One part is the plain gradient. When MPI ranks share the
+//! parts, [`RankSteps`] takes both networks' parts on this thread (the one that talks to the
+//! other ranks) and trades them in one exchange per step.
 
 use std::ops::Range;
 use std::sync::Arc;
