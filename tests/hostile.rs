@@ -242,6 +242,10 @@ fn config_cases() -> Vec<Case> {
             "[nac.cg]\nvalue_minibatches = 7",
             &["nac.cg.value_minibatches"],
         ),
+        (
+            "[run]\nshards = 300",
+            &["run.shards", "value minibatch of 256 samples"],
+        ),
         ("[nac.cg]\nvalue_epochs = 0", &["nac.cg.value_epochs"]),
         ("[nac.cg]\nvalue_epochs = 100000", &["nac.cg.value_epochs"]),
         ("[nac.cg]\nfvp_subsample = 0", &["nac.cg.fvp_subsample"]),
