@@ -102,6 +102,26 @@ pub(crate) fn divides(key: &str, parts: usize, batch: usize, of: &str) -> Result
     )))
 }
 
+/// `Err` unless `[run] shards` parts of a minibatch of `minibatch` samples (`what`, e.g.
+/// "a minibatch") leave none empty; `count_key` is the key whose lowering grows the minibatch.
+pub(crate) fn shards_fit(
+    shards: usize,
+    minibatch: usize,
+    what: &str,
+    count_key: &str,
+) -> Result<(), Invalid> {
+    if shards <= minibatch {
+        return Ok(());
+    }
+    Err(Invalid::new(
+        "run.shards",
+        format!("{shards} shards of {what} of {minibatch} samples would leave some empty"),
+    )
+    .hint(format!(
+        "use at most {minibatch} shards, or fewer {count_key}"
+    )))
+}
+
 /// The divisor of `n` nearest to `want` (the smaller on a tie), found in O(√n) steps, so a
 /// huge batch gets its suggestion at once.
 pub(crate) fn nearest_divisor(n: usize, want: usize) -> usize {

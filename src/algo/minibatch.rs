@@ -2,6 +2,7 @@
 //! rollout by one gather for the policy and the value network alike.
 
 use super::rollout::Rollout;
+use crate::team::tree::{parts, Split};
 
 /// Samples `idx` of a rollout, copied into contiguous buffers: sample `j` of the minibatch is
 /// rollout sample `idx[j]`. Matrices are column-major with one column per sample, as in
@@ -79,6 +80,23 @@ impl Minibatch {
             to.clear();
             to.extend_from_slice(&from[part.start * width..part.end * width]);
         }
+    }
+
+    /// The tree sum over `split`'s parts of this minibatch ([`crate::team::tree`]): each part
+    /// is copied into `scratch` and handed to `leaf` (with whether it is part 0), which returns
+    /// the part's `len` numbers.
+    pub(crate) fn sum_in_parts(
+        &self,
+        split: Split<'_>,
+        len: usize,
+        scratch: &mut Minibatch,
+        mut leaf: impl FnMut(&Minibatch, bool) -> Vec<f64>,
+    ) -> Vec<f64> {
+        let ranges = parts(self.len, split.shards());
+        split.sum(len, |g| {
+            self.part_into(ranges[g].clone(), scratch);
+            leaf(scratch, g == 0)
+        })
     }
 
     /// Empties every column, then fills the observations.

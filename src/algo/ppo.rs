@@ -29,7 +29,7 @@ use super::PpoConfig;
 use crate::nn::{self, adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
 use crate::parallel::{with_lane, Lane, Worker};
 use crate::rng::{Rng, Stream};
-use crate::team::tree::{parts, Split};
+use crate::team::tree::Split;
 use crate::team::Team;
 
 use crate::checkpoint::{CheckpointError, Walk};
@@ -212,7 +212,6 @@ struct RankSteps<'a, 't> {
     adv: &'a [f64],
     c: &'a PpoConfig,
     mb: Minibatch,
-    value_mb: Minibatch,
     part: Minibatch,
 }
 
@@ -220,26 +219,20 @@ impl Steps for RankSteps<'_, '_> {
     fn epoch(&mut self, _order: &Arc<Vec<usize>>) {}
 
     fn step(&mut self, idx: &[usize], t: u64) -> Figures {
-        let (mb, vmb) = (&mut self.mb, &mut self.value_mb);
-        mb.gather_policy(self.r, idx, self.adv);
+        // Both networks' columns in one minibatch, cut into parts once.
+        let mb = &mut self.mb;
+        mb.gather_all(self.r, idx, self.adv, self.value.ret);
         if self.c.norm_adv {
             normalize_advantages(&mut mb.adv);
         }
-        vmb.gather_value(self.r, idx, self.value.ret);
         let n = idx.len();
         let (pp, vp) = (self.policy.grads.len(), self.value.side.grads().len());
-        let ranges = parts(n, self.split.shards());
-        let (policy, value, part, c) = (&mut self.policy, &mut self.value, &mut self.part, self.c);
-        let total = self.split.sum(pp + vp + 4, |g| {
-            mb.part_into(ranges[g].clone(), part);
-            let s = policy.part(part, c, n, g == 0);
-            vmb.part_into(ranges[g].clone(), part);
+        let (policy, value, c) = (&mut self.policy, &mut self.value, self.c);
+        let total = mb.sum_in_parts(self.split, pp + vp + 4, &mut self.part, |part, first| {
+            let s = policy.part(part, c, n, first);
             let v = value.side.part(part, value.loss, n);
-            let mut leaf = Vec::with_capacity(pp + vp + 4);
-            leaf.extend_from_slice(&policy.grads);
-            leaf.extend_from_slice(value.side.grads());
-            leaf.extend([s.loss, s.approx_kl, s.clip_frac, v]);
-            leaf
+            let figures = [s.loss, s.approx_kl, s.clip_frac, v];
+            [&policy.grads[..], value.side.grads(), &figures].concat()
         });
         self.policy.grads.copy_from_slice(&total[..pp]);
         self.value.side.set_gradient(&total[pp..pp + vp]);
@@ -459,7 +452,6 @@ impl Ppo {
                 adv,
                 c: &c,
                 mb: Minibatch::default(),
-                value_mb: Minibatch::default(),
                 part: Minibatch::default(),
             };
             run_epochs(&c, shuffle, order, minibatch, &mut t, &mut steps)
@@ -560,14 +552,9 @@ impl PolicySide<'_> {
             self.part(mb, c, n, true)
         } else {
             let p = self.grads.len();
-            let ranges = parts(n, split.shards());
-            let total = split.sum(p + 3, |g| {
-                mb.part_into(ranges[g].clone(), scratch);
-                let s = self.part(scratch, c, n, g == 0);
-                let mut leaf = Vec::with_capacity(p + 3);
-                leaf.extend_from_slice(&self.grads);
-                leaf.extend([s.loss, s.approx_kl, s.clip_frac]);
-                leaf
+            let total = mb.sum_in_parts(split, p + 3, scratch, |part, first| {
+                let s = self.part(part, c, n, first);
+                [&self.grads[..], &[s.loss, s.approx_kl, s.clip_frac]].concat()
             });
             self.grads.copy_from_slice(&total[..p]);
             Surrogate {

@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::algo::{Learner, LearnerConfig, LearnerContext, Setup};
-use crate::check::{count, divides, non_negative, positive, unit, Invalid};
+use crate::check::{count, divides, non_negative, positive, shards_fit, unit, Invalid};
 use crate::nn::Precision;
 
 /// `[ppo]`: the learner's knobs, with CleanRL's MuJoCo defaults.
@@ -107,19 +107,7 @@ impl LearnerConfig for PpoConfig {
             ),
         )?;
         let minibatch = cx.batch / self.minibatches;
-        if cx.shards > minibatch {
-            return Err(Invalid::new(
-                "run.shards",
-                format!(
-                    "{} shards of a minibatch of {minibatch} samples would leave some empty",
-                    cx.shards
-                ),
-            )
-            .hint(format!(
-                "use at most {minibatch} shards, or fewer ppo.minibatches"
-            )));
-        }
-        Ok(())
+        shards_fit(cx.shards, minibatch, "a minibatch", "ppo.minibatches")
     }
     fn build(&self, setup: &Setup, n_params: usize) -> Box<dyn Learner> {
         let minibatch = setup.batch / self.minibatches;

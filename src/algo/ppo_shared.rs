@@ -24,7 +24,7 @@ use super::rollout::Rollout;
 use super::value::ValueLoss;
 use super::PpoConfig;
 use crate::nn::{adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
-use crate::team::tree::{parts, Split};
+use crate::team::tree::Split;
 
 /// What one combined gradient reports.
 #[derive(Clone, Copy, Debug, Default)]
@@ -112,14 +112,10 @@ impl<'a> SharedSide<'a> {
             return self.gradient(mb, c);
         }
         let (n, p) = (mb.len(), self.grads.len());
-        let ranges = parts(n, split.shards());
-        let total = split.sum(p + 4, |g| {
-            mb.part_into(ranges[g].clone(), scratch);
-            let o = self.part(scratch, c, n, g == 0);
-            let mut leaf = Vec::with_capacity(p + 4);
-            leaf.extend_from_slice(&self.grads);
-            leaf.extend([o.policy_loss, o.value_loss, o.approx_kl, o.clip_frac]);
-            leaf
+        let total = mb.sum_in_parts(split, p + 4, scratch, |part, first| {
+            let o = self.part(part, c, n, first);
+            let figures = [o.policy_loss, o.value_loss, o.approx_kl, o.clip_frac];
+            [&self.grads[..], &figures].concat()
         });
         self.grads.copy_from_slice(&total[..p]);
         SharedOut {

@@ -115,14 +115,9 @@ impl<'a> ValueSide<'a> {
             return self.gradient(mb, loss);
         }
         let (n, p) = (mb.len(), self.grads.len());
-        let parts = crate::team::tree::parts(n, split.shards());
-        let total = split.sum(p + 1, |g| {
-            mb.part_into(parts[g].clone(), scratch);
-            let value = self.part(scratch, loss, n);
-            let mut leaf = Vec::with_capacity(p + 1);
-            leaf.extend_from_slice(&self.grads);
-            leaf.push(value);
-            leaf
+        let total = mb.sum_in_parts(split, p + 1, scratch, |part, _| {
+            let value = self.part(part, loss, n);
+            [&self.grads[..], &[value]].concat()
         });
         self.set_gradient(&total[..p]);
         ValueOut {

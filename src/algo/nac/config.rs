@@ -13,7 +13,7 @@ use super::basis::{Bandwidth, BasisKind};
 use super::policy::Fisher;
 use crate::algo::agent::PolicyKind;
 use crate::algo::{Learner, LearnerConfig, LearnerContext, Setup};
-use crate::check::{count, divides, non_negative, positive, unit, Invalid};
+use crate::check::{count, divides, non_negative, positive, shards_fit, unit, Invalid};
 use crate::nn::Precision;
 
 /// Which estimator of the natural gradient `w = F⁻¹∇J`.
@@ -359,19 +359,12 @@ impl NacConfig {
                 ),
             )?;
             let minibatch = cx.batch / c.value_minibatches;
-            if cx.shards > minibatch {
-                return Err(Invalid::new(
-                    "run.shards",
-                    format!(
-                        "{} shards of a value minibatch of {minibatch} samples would leave some \
-                         empty",
-                        cx.shards
-                    ),
-                )
-                .hint(format!(
-                    "use at most {minibatch} shards, or fewer nac.cg.value_minibatches"
-                )));
-            }
+            shards_fit(
+                cx.shards,
+                minibatch,
+                "a value minibatch",
+                "nac.cg.value_minibatches",
+            )?;
         }
         Ok(())
     }

@@ -357,50 +357,35 @@ impl Nac {
         let mut value_adam = std::mem::replace(&mut self.value_adam, AdamState::new(0));
         let mut value_rng = self.value_rng.clone();
         let two = self.parallel();
-        let shards = split.shards();
-        let (step, value_loss) = if split.shared() {
-            // The ranks trade the value fit's gradients too, and only this thread talks to
-            // them: the policy step first, then the fit.
-            let step =
-                self.cg_policy_step(&policy_mlp, pp, r, &a, &all, sub.as_deref(), two, split);
-            let value_loss = fit_value.then(|| {
+        // The value fit runs on a second thread beside the policy step, unless the ranks share
+        // its gradients: only this thread talks to them.
+        let beside = two && fit_value && !split.shared();
+        let mut policy_step = || {
+            let parallel = two && !beside; // the policy's halves get the threads left
+            self.cg_policy_step(
+                &policy_mlp,
+                pp,
+                r,
+                &a,
+                &all,
+                sub.as_deref(),
+                parallel,
+                split,
+            )
+        };
+        let fit_with = |split: Split<'_>| {
+            fit_value.then(|| {
                 let AdamState { m, v, t } = &mut value_adam;
                 let mut side = ValueSide::new(value_mlp, vp, m, v);
                 fit(&mut side, r, &ret, &opts, &mut value_rng, t, split)
-            });
-            (step, value_loss)
+            })
+        };
+        let (step, value_loss) = if split.shared() {
+            let step = policy_step();
+            (step, fit_with(split))
         } else {
-            parallel::join(
-                two && fit_value,
-                // With the value fit on the second thread, the policy's halves share this one.
-                || {
-                    self.cg_policy_step(
-                        &policy_mlp,
-                        pp,
-                        r,
-                        &a,
-                        &all,
-                        sub.as_deref(),
-                        two && !fit_value,
-                        split,
-                    )
-                },
-                || {
-                    fit_value.then(|| {
-                        let AdamState { m, v, t } = &mut value_adam;
-                        let mut side = ValueSide::new(value_mlp, vp, m, v);
-                        fit(
-                            &mut side,
-                            r,
-                            &ret,
-                            &opts,
-                            &mut value_rng,
-                            t,
-                            Split::here(shards),
-                        )
-                    })
-                },
-            )
+            let shards = split.shards();
+            parallel::join(beside, policy_step, || fit_with(Split::here(shards)))
         };
         self.value_adam = value_adam;
         self.value_rng = value_rng;
