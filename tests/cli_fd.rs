@@ -59,6 +59,93 @@ fn tiny_gait_warmup() -> String {
     )
 }
 
+/// The warmed-up gait split into two climbs of 600 steps. A warm-up iteration is 400 steps
+/// (10 episodes of 40), so climb 1 steps at 0 and 400 and is judged at 800, climb 2 steps at
+/// 1200 and 1600 and is judged at 2000, and from 2400 the iterations are 1000 steps.
+fn tiny_gait_climbs() -> String {
+    tiny_gait_warmup()
+        .replace(
+            "warmup_steps = 1000",
+            "warmup_steps = 1200\nwarmup_climbs = 2",
+        )
+        .replace("checkpoint_every = 2", "checkpoint_every = 1")
+        .replace("total_steps = 3000", "total_steps = 3600")
+}
+
+/// A checkpoint's f64 tensor `name`.
+fn f64s_of(w: &Walker, ckpt: &str, name: &str) -> Vec<f64> {
+    let (_, bytes) = tensors(&w.path(ckpt))
+        .into_iter()
+        .find(|(n, _)| n == name)
+        .unwrap_or_else(|| panic!("{ckpt} has no {name}"));
+    bytes
+        .chunks(8)
+        .map(|b| f64::from_le_bytes(b.try_into().unwrap()))
+        .collect()
+}
+
+/// A checkpoint's gait, in the order of its parameter layout (amplitude, phase, offset,
+/// frequency, torso gain).
+fn gait_of(w: &Walker, ckpt: &str) -> Vec<f64> {
+    ["amplitude", "phase", "offset", "frequency", "torso_gain"]
+        .iter()
+        .flat_map(|part| f64s_of(w, ckpt, &format!("policy.gait.{part}")))
+        .collect()
+}
+
+/// Each climb is judged by an iteration of θ itself at the warm-up horizon (0 directions);
+/// the next climb starts from the starting gait, and after the last judgement the climb with
+/// the better score continues with the θ it ended with.
+#[test]
+fn fd_warmup_climbs_restart_and_the_best_continues() {
+    let (w, _, _) = Walker::new(&["train", "--config", "c.toml"])
+        .file("c.toml", &tiny_gait_climbs())
+        .status(0);
+    let metrics = std::fs::read_to_string(w.path("runs/tiny/metrics.csv")).unwrap();
+    let col = |name| w.metrics_column(name);
+    let (steps, dirs, climb, score, length) = (
+        col("env_steps"),
+        col("directions"),
+        col("climb"),
+        col("score_mean"),
+        col("length_mean"),
+    );
+    let want = [400.0, 800.0, 1200.0, 1600.0, 2000.0, 2400.0, 3400.0, 4400.0];
+    assert_eq!(steps, want, "{metrics}");
+    assert_eq!(dirs, [5.0, 5.0, 0.0, 5.0, 5.0, 0.0, 5.0, 5.0], "{metrics}");
+    assert_eq!(
+        length[..6],
+        [40.0; 6],
+        "judged at the warm-up horizon: {metrics}"
+    );
+    let best = if score[5] > score[2] { 2.0 } else { 1.0 };
+    let want = [1.0, 1.0, 1.0, 2.0, 2.0, 2.0, best, best];
+    assert_eq!(climb, want, "{metrics}");
+    let ckpt = |steps: f64| {
+        format!(
+            "runs/tiny/checkpoints/step-{:012}.safetensors",
+            steps as u64
+        )
+    };
+    let gait = |steps| gait_of(&w, &ckpt(steps));
+    // Judging climb 1 restarted from the starting gait (frequency 0.8, torso gain 1.2), which
+    // the checkpoint keeps for the climbs to come.
+    let start = f64s_of(&w, &ckpt(1200.0), "fd.climbs.start");
+    assert_eq!(gait(1200.0), start);
+    assert_eq!(start[18..], [0.8, 1.2], "{start:?}");
+    assert_ne!(gait(800.0), start, "climb 1 moved");
+    // After the last judgement the run holds the best climb's end.
+    let end_of_best = if best == 2.0 { 2000.0 } else { 800.0 };
+    assert_eq!(gait(2400.0), gait(end_of_best));
+    assert_ne!(gait(2000.0), gait(800.0), "the climbs ended apart");
+    // Climb 1 is the one-climb run's warm-up, iteration for iteration.
+    let (plain, _, _) = Walker::new(&["train", "--config", "c.toml"])
+        .file("c.toml", &tiny_gait_warmup())
+        .status(0);
+    let rows = |w: &Walker| deterministic_metrics(&w.path("runs/tiny/metrics.csv"));
+    assert_eq!(rows(&w)[..2], rows(&plain)[..2]);
+}
+
 /// The warm-up cuts the episodes of every iteration that starts before `warmup_steps` at
 /// `warmup_horizon`, and the rest at `horizon` (the starting gait outlasts both).
 #[test]
@@ -78,7 +165,8 @@ fn fd_warmup_horizon_cuts_the_early_iterations() {
 
 #[test]
 fn fd_one_and_two_threads_train_identical_bits() {
-    for cfg in [TINY_ARS, TINY_GAIT] {
+    let climbs = tiny_gait_climbs();
+    for cfg in [TINY_ARS, TINY_GAIT, climbs.as_str()] {
         let (a, _, _) = Walker::new(&["train", "--config", "c.toml", "--threads", "1"])
             .file("c.toml", cfg)
             .status(0);
@@ -92,14 +180,18 @@ fn fd_one_and_two_threads_train_identical_bits() {
 }
 
 /// Half the steps, resume, the rest equals the whole run in one go; the warm-up's switch of
-/// horizon falls after the resume.
+/// horizon falls after the resume, and so do the climbs' judgements.
 #[test]
 fn fd_resume_continues_exactly() {
     let warmup = tiny_gait_warmup();
+    let climbs = tiny_gait_climbs();
     let cases = [
         (TINY_ARS, "1200", "600"),
         (TINY_GAIT, "3000", "1500"),
         (warmup.as_str(), "3000", "800"),
+        // Resumed between the two climbs, and again after both were judged.
+        (climbs.as_str(), "3600", "1500"),
+        (climbs.as_str(), "3600", "2200"),
     ];
     for (cfg, total, half) in cases {
         let (once, _, _) = Walker::new(&["train", "--config", "c.toml"])
@@ -158,6 +250,14 @@ fn fd_config_errors_name_the_key() {
         (
             TINY_ARS.replace("horizon = 60", "horizon = 60\nwarmup_steps = 300"),
             "fd.warmup_horizon",
+        ),
+        (
+            TINY_ARS.replace("horizon = 60", "horizon = 60\nwarmup_climbs = 2"),
+            "fd.warmup_climbs",
+        ),
+        (
+            TINY_ARS.replace("horizon = 60", "horizon = 60\nwarmup_climbs = 0"),
+            "fd.warmup_climbs",
         ),
     ];
     for (cfg, key) in cases {

@@ -47,6 +47,10 @@ pub(crate) struct FdConfig {
     /// Env steps before the switch to `horizon`: an iteration that starts at fewer uses
     /// `warmup_horizon`. Default 0.
     pub warmup_steps: u64,
+    /// Split the warm-up into this many hill climbs, each from the starting policy; the one
+    /// whose θ scores best at the warm-up horizon continues (`climbs.rs`). Default 1: one
+    /// climb, no restarts.
+    pub warmup_climbs: usize,
     /// Score test episodes without the survival bonus: `[env] healthy_reward` is subtracted
     /// from every step's reward (the ARS code's `shift` for Walker2d). The returns reported
     /// in metrics.csv keep it. Default true.
@@ -65,6 +69,7 @@ impl Default for FdConfig {
             horizon: 1000,
             warmup_horizon: 0,
             warmup_steps: 0,
+            warmup_climbs: 1,
             remove_survival_bonus: true,
         }
     }
@@ -82,15 +87,6 @@ impl FdConfig {
     /// Test episodes per iteration.
     pub(crate) fn episodes(&self) -> usize {
         self.policies() * self.episodes_per_policy
-    }
-
-    /// Where the test episodes of an iteration that starts after `env_steps` are cut.
-    pub(crate) fn horizon_at(&self, env_steps: u64) -> usize {
-        if env_steps < self.warmup_steps {
-            self.warmup_horizon
-        } else {
-            self.horizon
-        }
     }
 
     /// The longest horizon of the run.
@@ -149,6 +145,17 @@ impl LearnerConfig for FdConfig {
         }
         if self.warmup_horizon > 0 {
             count("fd.warmup_horizon", self.warmup_horizon as u64, 10_000_000)?;
+        }
+        count("fd.warmup_climbs", self.warmup_climbs as u64, 1_000)?;
+        if self.warmup_climbs > 1 && self.warmup_steps < self.warmup_climbs as u64 {
+            return Err(Invalid::new(
+                "fd.warmup_climbs",
+                format!(
+                    "{} climbs share a warm-up of {} env steps: each needs at least one",
+                    self.warmup_climbs, self.warmup_steps
+                ),
+            )
+            .hint("set warmup_horizon and warmup_steps for a warm-up, or warmup_climbs = 1"));
         }
         positive("fd.step_size", self.step_size)?;
         positive("fd.noise", self.noise)?;

@@ -5,10 +5,12 @@
 //! policies (parameter vectors of the policy's mean: the mean network or the gait), run each
 //! for whole episodes on the pool ([`crate::env::EnvPool::run_episodes`], one call, results in
 //! a fixed order), score them, and step θ by the method's rule. Nothing in an iteration
-//! depends on the thread count; the learner's only state between iterations is its random
-//! stream (and, for ARS V2, the run's observation normaliser, which the loop checkpoints).
+//! depends on the thread count; the learner's state between iterations is its random stream
+//! and its warm-up climbs ([`climbs`]), and, for ARS V2, the run's observation normaliser,
+//! which the loop checkpoints.
 
 mod ars;
+mod climbs;
 mod config;
 mod controller;
 mod kohl_stone;
@@ -27,6 +29,7 @@ use crate::metrics::{learner_columns, Columns};
 use crate::rng::{Rng, Stream};
 
 use ars::ars_step;
+use climbs::{Climbs, Phase};
 pub(crate) use config::{FdConfig, FdMethod};
 use controller::TestController;
 use kohl_stone::kohl_stone_step;
@@ -45,6 +48,9 @@ learner_columns! {
         score_mean,
         /// Mean forward speed of the test episodes, m/s.
         speed_mean,
+        /// The warm-up climb θ belongs to, from 1 (`[fd] warmup_climbs`; after the warm-up,
+        /// the climb that continued). A row with 0 directions judged that climb.
+        climb,
     }
 }
 
@@ -57,6 +63,8 @@ enum Pending {
     Gaussian(Vec<Vec<f64>>),
     /// Kohl–Stone: perturbation signs `[N][p]`.
     Signs(Vec<Vec<i8>>),
+    /// Every test policy is θ itself: the end of warm-up climb `k` is being judged.
+    Judge(usize),
 }
 
 /// The policy search learner.
@@ -65,6 +73,9 @@ pub(crate) struct Fd {
     /// Subtracted from every step's reward in a score.
     bonus: f64,
     rng: Rng,
+    climbs: Climbs,
+    /// The phase of the iteration under way.
+    phase: Phase,
     pending: Pending,
 }
 
@@ -78,6 +89,8 @@ impl Fd {
                 0.0
             },
             rng: Rng::new(setup.seed, Stream::Direction, 0),
+            climbs: Climbs::new(cfg.warmup_climbs, cfg.warmup_steps),
+            phase: Phase::Continue,
             pending: Pending::None,
         }
     }
@@ -105,14 +118,17 @@ impl Learner for Fd {
         FdStats::NAMES
     }
 
-    fn walk(&mut self, w: &mut Walk<'_>, _agent: &Agent) -> Result<(), CheckpointError> {
-        w.rng("rng.direction", &mut self.rng)
+    fn walk(&mut self, w: &mut Walk<'_>, agent: &Agent) -> Result<(), CheckpointError> {
+        w.rng("rng.direction", &mut self.rng)?;
+        self.climbs.walk(w, agent.mean_range().len())
     }
 }
 
 impl EpisodeLearner for Fd {
     fn propose(&mut self, agent: &Agent, env_steps: u64) -> TestPolicies {
         let range = agent.mean_range();
+        self.climbs.remember_start(&agent.params[range.clone()]);
+        self.phase = self.climbs.begin(env_steps);
         let (n, p, nu) = (self.cfg.directions, range.len(), self.cfg.noise);
         let with = |offset: &dyn Fn(usize) -> f64| {
             let mut v = agent.params.clone();
@@ -122,8 +138,12 @@ impl EpisodeLearner for Fd {
                 .for_each(|(j, x)| *x += offset(j));
             v
         };
-        let params = match self.cfg.method {
-            FdMethod::Ars => {
+        let params = match (self.phase, self.cfg.method) {
+            (Phase::Judge(k), _) => {
+                self.pending = Pending::Judge(k);
+                vec![agent.params.clone(); self.cfg.policies()]
+            }
+            (_, FdMethod::Ars) => {
                 let dirs: Vec<Vec<f64>> = (0..n)
                     .map(|_| (0..p).map(|_| self.rng.normal()).collect())
                     .collect();
@@ -134,7 +154,7 @@ impl EpisodeLearner for Fd {
                 self.pending = Pending::Gaussian(dirs);
                 params
             }
-            FdMethod::KohlStone => {
+            (_, FdMethod::KohlStone) => {
                 let signs: Vec<Vec<i8>> = (0..n)
                     .map(|_| (0..p).map(|_| self.rng.below(3) as i8 - 1).collect())
                     .collect();
@@ -151,7 +171,10 @@ impl EpisodeLearner for Fd {
             plan: EpisodePlan {
                 policies: self.cfg.policies(),
                 per_policy: self.cfg.episodes_per_policy,
-                horizon: self.cfg.horizon_at(env_steps),
+                horizon: match self.phase {
+                    Phase::Climb(_) | Phase::Judge(_) => self.cfg.warmup_horizon,
+                    Phase::Continue => self.cfg.horizon,
+                },
                 obs_moments: false,
             },
         }
@@ -176,6 +199,14 @@ impl EpisodeLearner for Fd {
                 let s = kohl_stone_step(&signs, &scores, self.cfg.step_size);
                 (s.step, signs.len(), std_of(&scores))
             }
+            Pending::Judge(k) => {
+                let range = agent.mean_range();
+                let theta = &agent.params[range];
+                let score = scores.iter().sum::<f64>() / scores.len() as f64;
+                let next = self.climbs.judge(k, theta, score);
+                let jump = next.iter().zip(theta).map(|(n, t)| n - t).collect();
+                (jump, 0, std_of(&scores))
+            }
             Pending::None => panic!("Fd::learn without a proposal"),
         };
         let range = agent.mean_range();
@@ -192,6 +223,7 @@ impl EpisodeLearner for Fd {
             score_best: scores.iter().copied().fold(f64::NEG_INFINITY, f64::max),
             score_mean: scores.iter().sum::<f64>() / k,
             speed_mean: episodes.iter().map(|e| e.distance).sum::<f64>() / seconds,
+            climb: self.climbs.number(self.phase) as f64,
         })
     }
 }
