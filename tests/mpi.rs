@@ -81,8 +81,9 @@ fn checkpoints(run: &Path) -> Vec<std::path::PathBuf> {
 const RUN: &str = "[env]\nmax_episode_steps = 120\n[run]\nname = \"one\"\nseed = 7\nenvs = 4\n\
                    checkpoint_every = 2\nreturn_window = 5\n";
 
-/// One tiny config per learner, each with 4 envs so that K = 4 gives every rank one; and the
-/// rollout learners again with `[run] shards = 4`, where the ranks share each update's sums.
+/// One tiny config per learner, each with 4 envs so that K = 4 gives every rank one; the
+/// rollout learners again with `[run] shards = 4`, where the ranks share each update's sums;
+/// and the gait's Kohl–Stone search with warm-up climbs, judged and restarted on every rank.
 fn learners() -> Vec<(&'static str, String)> {
     vec![
         (
@@ -136,6 +137,30 @@ fn learners() -> Vec<(&'static str, String)> {
                 "algo = \"nac\"\n{RUN}shards = 4\ntotal_steps = 2048\n[policy]\nkind = \"linear\"\n\
                  [nac]\nvariant = \"lstd\"\nsteps_per_env = 128\nkl_target = 0.002\n\
                  [nac.basis]\nrff_features = 32\n"
+            ),
+        ),
+        (
+            "enac",
+            format!(
+                "algo = \"nac\"\n{RUN}total_steps = 10240\n[policy]\nkind = \"linear\"\n\
+                 [nac]\nvariant = \"episodic\"\nsteps_per_env = 128\nkl_target = 0.002\n\
+                 [nac.episodic]\nepisodes = 120\n"
+            ),
+        ),
+        (
+            "enac, 4 shards",
+            format!(
+                "algo = \"nac\"\n{RUN}shards = 4\ntotal_steps = 10240\n[policy]\nkind = \"linear\"\n\
+                 [nac]\nvariant = \"episodic\"\nsteps_per_env = 128\nkl_target = 0.002\n\
+                 [nac.episodic]\nepisodes = 120\n"
+            ),
+        ),
+        (
+            "kohl-stone gait, 2 warm-up climbs",
+            format!(
+                "algo = \"fd\"\n{RUN}total_steps = 1800\n[policy]\nkind = \"gait\"\n\
+                 normalize_obs = false\n[fd]\nmethod = \"kohl-stone\"\ndirections = 5\n\
+                 horizon = 60\nwarmup_horizon = 30\nwarmup_steps = 600\nwarmup_climbs = 2\n"
             ),
         ),
         (
