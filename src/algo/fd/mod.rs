@@ -182,6 +182,8 @@ impl EpisodeLearner for Fd {
 
     fn learn(&mut self, agent: &mut Agent, episodes: &[EpisodeScore]) -> Update {
         let scores = self.scores(episodes);
+        // A judgement moves θ to the next climb's start (or the best climb's end) exactly.
+        let mut restart = None;
         let (step, used, spread) = match std::mem::take(&mut self.pending) {
             Pending::Gaussian(dirs) => {
                 let plus: Vec<f64> = scores.iter().step_by(2).copied().collect();
@@ -205,15 +207,17 @@ impl EpisodeLearner for Fd {
                 let score = scores.iter().sum::<f64>() / scores.len() as f64;
                 let next = self.climbs.judge(k, theta, score);
                 let jump = next.iter().zip(theta).map(|(n, t)| n - t).collect();
+                restart = Some(next);
                 (jump, 0, std_of(&scores))
             }
             Pending::None => panic!("Fd::learn without a proposal"),
         };
         let range = agent.mean_range();
-        agent.params[range]
-            .iter_mut()
-            .zip(&step)
-            .for_each(|(t, d)| *t += d);
+        let theta = &mut agent.params[range];
+        match restart {
+            Some(next) => theta.copy_from_slice(&next),
+            None => theta.iter_mut().zip(&step).for_each(|(t, d)| *t += d),
+        }
         let k = scores.len() as f64;
         let seconds: f64 = episodes.iter().map(|e| e.seconds).sum();
         Update::of(&FdStats {
