@@ -84,16 +84,17 @@ const RUN: &str = "[env]\nmax_episode_steps = 120\n[run]\nname = \"one\"\nseed =
 /// One tiny config per learner, each with 4 envs so that K = 4 gives every rank one; the
 /// rollout learners again with `[run] shards = 4`, where the ranks share each update's sums;
 /// and the gait's Kohl–Stone search with warm-up climbs, judged and restarted on every rank.
-fn learners() -> Vec<(&'static str, String)> {
-    vec![
-        (
+fn learners() -> Vec<(String, String)> {
+    let one = |name: &str, config: String| (name.to_string(), config);
+    let mut all = vec![
+        one(
             "ppo",
             format!(
                 "algo = \"ppo\"\n{RUN}total_steps = 1536\n[policy]\nhidden = [16]\n\
                  value_hidden = [16]\n[ppo]\nsteps_per_env = 64\nepochs = 2\nminibatches = 4\n"
             ),
         ),
-        (
+        one(
             "nac-cg",
             format!(
                 "algo = \"nac\"\n{RUN}total_steps = 2048\n[policy]\nhidden = [16]\n\
@@ -101,7 +102,7 @@ fn learners() -> Vec<(&'static str, String)> {
                  kl_target = 0.002\n[nac.cg]\nvalue_minibatches = 4\n"
             ),
         ),
-        (
+        one(
             "lstd-q",
             format!(
                 "algo = \"nac\"\n{RUN}total_steps = 2048\n[policy]\nkind = \"linear\"\n\
@@ -109,37 +110,14 @@ fn learners() -> Vec<(&'static str, String)> {
                  [nac.basis]\nrff_features = 32\n"
             ),
         ),
-        (
-            "ppo, 4 shards",
-            format!(
-                "algo = \"ppo\"\n{RUN}shards = 4\ntotal_steps = 1536\n[policy]\nhidden = [16]\n\
-                 value_hidden = [16]\n[ppo]\nsteps_per_env = 64\nepochs = 2\nminibatches = 4\n"
-            ),
-        ),
-        (
+        one(
             "ppo shared trunk, 4 shards",
             format!(
                 "algo = \"ppo\"\n{RUN}shards = 4\ntotal_steps = 1536\n[policy]\nhidden = [16]\n\
                  shared = true\n[ppo]\nsteps_per_env = 64\nepochs = 2\nminibatches = 4\n"
             ),
         ),
-        (
-            "nac-cg, 4 shards",
-            format!(
-                "algo = \"nac\"\n{RUN}shards = 4\ntotal_steps = 2048\n[policy]\nhidden = [16]\n\
-                 value_hidden = [16]\n[nac]\nvariant = \"cg\"\nsteps_per_env = 128\n\
-                 kl_target = 0.002\n[nac.cg]\nvalue_minibatches = 4\n"
-            ),
-        ),
-        (
-            "lstd-q, 4 shards",
-            format!(
-                "algo = \"nac\"\n{RUN}shards = 4\ntotal_steps = 2048\n[policy]\nkind = \"linear\"\n\
-                 [nac]\nvariant = \"lstd\"\nsteps_per_env = 128\nkl_target = 0.002\n\
-                 [nac.basis]\nrff_features = 32\n"
-            ),
-        ),
-        (
+        one(
             "enac",
             format!(
                 "algo = \"nac\"\n{RUN}total_steps = 10240\n[policy]\nkind = \"linear\"\n\
@@ -147,15 +125,7 @@ fn learners() -> Vec<(&'static str, String)> {
                  [nac.episodic]\nepisodes = 120\n"
             ),
         ),
-        (
-            "enac, 4 shards",
-            format!(
-                "algo = \"nac\"\n{RUN}shards = 4\ntotal_steps = 10240\n[policy]\nkind = \"linear\"\n\
-                 [nac]\nvariant = \"episodic\"\nsteps_per_env = 128\nkl_target = 0.002\n\
-                 [nac.episodic]\nepisodes = 120\n"
-            ),
-        ),
-        (
+        one(
             "kohl-stone gait, 2 warm-up climbs",
             format!(
                 "algo = \"fd\"\n{RUN}total_steps = 1800\n[policy]\nkind = \"gait\"\n\
@@ -163,14 +133,25 @@ fn learners() -> Vec<(&'static str, String)> {
                  horizon = 60\nwarmup_horizon = 30\nwarmup_steps = 600\nwarmup_climbs = 2\n"
             ),
         ),
-        (
+        one(
             "fd",
             format!(
                 "algo = \"fd\"\n{RUN}total_steps = 2400\n[policy]\nkind = \"linear\"\n\
                  [fd]\nmethod = \"ars\"\ndirections = 3\ntop_directions = 2\nhorizon = 60\n"
             ),
         ),
-    ]
+    ];
+    // The rollout learners again with their sums shared among the ranks.
+    let sharded: Vec<_> = ["ppo", "nac-cg", "lstd-q", "enac"]
+        .iter()
+        .map(|&name| {
+            let (_, config) = all.iter().find(|(n, _)| n == name).unwrap();
+            let config = config.replacen("envs = 4\n", "envs = 4\nshards = 4\n", 1);
+            (format!("{name}, 4 shards"), config)
+        })
+        .collect();
+    all.extend(sharded);
+    all
 }
 
 /// For each learner: K = 1, 2 and 4 ranks (one thread each) give one process's metrics and
