@@ -72,6 +72,14 @@ fn tiny_gait_climbs() -> String {
         .replace("total_steps = 3000", "total_steps = 3600")
 }
 
+/// A run of `config` trained to the end in a fresh directory.
+fn trained(config: &str) -> Walker {
+    let (w, _, _) = Walker::new(&["train", "--config", "c.toml"])
+        .file("c.toml", config)
+        .status(0);
+    w
+}
+
 /// A checkpoint's f64 tensor `name`.
 fn f64s_of(w: &Walker, ckpt: &str, name: &str) -> Vec<f64> {
     let (_, bytes) = tensors(&w.path(ckpt))
@@ -98,9 +106,7 @@ fn gait_of(w: &Walker, ckpt: &str) -> Vec<f64> {
 /// the better score continues with the θ it ended with.
 #[test]
 fn fd_warmup_climbs_restart_and_the_best_continues() {
-    let (w, _, _) = Walker::new(&["train", "--config", "c.toml"])
-        .file("c.toml", &tiny_gait_climbs())
-        .status(0);
+    let w = trained(&tiny_gait_climbs());
     let metrics = std::fs::read_to_string(w.path("runs/tiny/metrics.csv")).unwrap();
     let col = |name| w.metrics_column(name);
     let (steps, dirs, climb, score, length) = (
@@ -139,9 +145,7 @@ fn fd_warmup_climbs_restart_and_the_best_continues() {
     assert_eq!(gait(2400.0), gait(end_of_best));
     assert_ne!(gait(2000.0), gait(800.0), "the climbs ended apart");
     // Climb 1 is the one-climb run's warm-up, iteration for iteration.
-    let (plain, _, _) = Walker::new(&["train", "--config", "c.toml"])
-        .file("c.toml", &tiny_gait_warmup())
-        .status(0);
+    let plain = trained(&tiny_gait_warmup());
     let rows = |w: &Walker| deterministic_metrics(&w.path("runs/tiny/metrics.csv"));
     assert_eq!(rows(&w)[..2], rows(&plain)[..2]);
 }
@@ -150,9 +154,7 @@ fn fd_warmup_climbs_restart_and_the_best_continues() {
 /// `warmup_horizon`, and the rest at `horizon` (the starting gait outlasts both).
 #[test]
 fn fd_warmup_horizon_cuts_the_early_iterations() {
-    let (w, _, _) = Walker::new(&["train", "--config", "c.toml"])
-        .file("c.toml", &tiny_gait_warmup())
-        .status(0);
+    let w = trained(&tiny_gait_warmup());
     let metrics = std::fs::read_to_string(w.path("runs/tiny/metrics.csv")).unwrap();
     let (steps, lengths) = (
         w.metrics_column("env_steps"),
@@ -194,9 +196,7 @@ fn fd_resume_continues_exactly() {
         (climbs.as_str(), "3600", "2200"),
     ];
     for (cfg, total, half) in cases {
-        let (once, _, _) = Walker::new(&["train", "--config", "c.toml"])
-            .file("c.toml", cfg)
-            .status(0);
+        let once = trained(cfg);
         let (split, _, _) = Walker::new(&["train", "--config", "c.toml", "--steps", half])
             .file("c.toml", cfg)
             .status(0);
@@ -208,9 +208,7 @@ fn fd_resume_continues_exactly() {
 /// A gait checkpoint is a checkpoint: `eval` runs it, `export` says why it cannot.
 #[test]
 fn a_gait_checkpoint_evaluates_and_refuses_export() {
-    let (w, _, _) = Walker::new(&["train", "--config", "c.toml"])
-        .file("c.toml", TINY_GAIT)
-        .status(0);
+    let w = trained(TINY_GAIT);
     let ckpt = "runs/tiny/checkpoints/final.safetensors";
     let t = tensors(&w.path(ckpt));
     assert!(t.iter().any(|(name, _)| name == "policy.gait.frequency"));

@@ -241,13 +241,18 @@ mod tests {
     #[test]
     fn the_state_walks_both_ways_and_bad_files_are_refused() {
         use crate::checkpoint::TensorBag;
+        // The checkpoint tensors of `c`, for a policy of 2 parameters.
+        let saved = |c: &mut Climbs| {
+            let mut bag = TensorBag::new();
+            c.walk(&mut Walk::saving(&mut bag), 2).unwrap();
+            bag
+        };
         let mut c = Climbs::new(3, 30);
         c.remember_start(&[1.0, 2.0]);
         c.begin(0);
         c.judge(0, &[3.0, 4.0], -2.5);
         c.begin(12);
-        let mut bag = TensorBag::new();
-        c.walk(&mut Walk::saving(&mut bag), 2).unwrap();
+        let bag = saved(&mut c);
         let mut d = Climbs::new(3, 30);
         let mut w = Walk::loading(&bag);
         d.walk(&mut w, 2).unwrap();
@@ -256,14 +261,12 @@ mod tests {
         // Before any judgement the best score is −∞ again after loading.
         let mut fresh = Climbs::new(3, 30);
         fresh.remember_start(&[1.0, 2.0]);
-        let mut bag = TensorBag::new();
-        fresh.walk(&mut Walk::saving(&mut bag), 2).unwrap();
+        let bag = saved(&mut fresh);
         let mut e = Climbs::new(3, 30);
         e.walk(&mut Walk::loading(&bag), 2).unwrap();
         assert_eq!(e, fresh);
         // A policy of another size, and more climbs judged than the run has.
-        let mut bag = TensorBag::new();
-        c.walk(&mut Walk::saving(&mut bag), 2).unwrap();
+        let bag = saved(&mut c);
         let err = Climbs::new(3, 30)
             .walk(&mut Walk::loading(&bag), 5)
             .unwrap_err();
@@ -273,8 +276,7 @@ mod tests {
         for k in 0..3 {
             three.judge(k, &[1.0, 1.0], k as f64);
         }
-        let mut bag = TensorBag::new();
-        three.walk(&mut Walk::saving(&mut bag), 2).unwrap();
+        let bag = saved(&mut three);
         let err = Climbs::new(2, 30)
             .walk(&mut Walk::loading(&bag), 2)
             .unwrap_err();
