@@ -72,6 +72,16 @@ fn tiny_gait_climbs() -> String {
         .replace("total_steps = 3000", "total_steps = 3600")
 }
 
+/// The warmed-up gait probing with ε = 0.05 in the warm-up and 0.02 after it.
+fn tiny_gait_warmup_noise() -> String {
+    tiny_gait_warmup()
+        .replace("noise = 0.05", "noise = 0.02")
+        .replace(
+            "warmup_steps = 1000",
+            "warmup_steps = 1000\nwarmup_noise = 0.05",
+        )
+}
+
 /// A run of `config` trained to the end in a fresh directory.
 fn trained(config: &str) -> Walker {
     let (w, _, _) = Walker::new(&["train", "--config", "c.toml"])
@@ -165,6 +175,26 @@ fn fd_warmup_horizon_cuts_the_early_iterations() {
     assert_eq!(*steps.last().unwrap(), 3200.0, "{metrics}");
 }
 
+/// `warmup_noise` is the ε of the warm-up only: until the switch (three iterations), the run
+/// is the one whose `noise` is that ε throughout, bit for bit (metrics and θ); from the switch
+/// on, its test policies probe with `noise`, so it parts from that run, and its warm-up is not
+/// the run's that probes with `noise` throughout.
+#[test]
+fn fd_warmup_noise_probes_the_warmup_only() {
+    let own = trained(&tiny_gait_warmup_noise());
+    let wide = trained(&tiny_gait_warmup());
+    let narrow = trained(&tiny_gait_warmup().replace("noise = 0.05", "noise = 0.02"));
+    let rows = |w: &Walker| deterministic_metrics(&w.path("runs/tiny/metrics.csv"));
+    let (own_rows, wide_rows, narrow_rows) = (rows(&own), rows(&wide), rows(&narrow));
+    assert_eq!(own_rows[..3], wide_rows[..3]);
+    assert_ne!(own_rows[3], wide_rows[3]);
+    assert_ne!(own_rows[..3], narrow_rows[..3]);
+    let warm = "runs/tiny/checkpoints/step-000000000800.safetensors";
+    assert_eq!(gait_of(&own, warm), gait_of(&wide, warm));
+    let last = "runs/tiny/checkpoints/final.safetensors";
+    assert_ne!(gait_of(&own, last), gait_of(&wide, last));
+}
+
 #[test]
 fn fd_one_and_two_threads_train_identical_bits() {
     let climbs = tiny_gait_climbs();
@@ -186,11 +216,14 @@ fn fd_one_and_two_threads_train_identical_bits() {
 #[test]
 fn fd_resume_continues_exactly() {
     let warmup = tiny_gait_warmup();
+    let warm_noise = tiny_gait_warmup_noise();
     let climbs = tiny_gait_climbs();
     let cases = [
         (TINY_ARS, "1200", "600"),
         (TINY_GAIT, "3000", "1500"),
         (warmup.as_str(), "3000", "800"),
+        // The warm-up's own noise: resumed before the switch to `noise`.
+        (warm_noise.as_str(), "3000", "800"),
         // Resumed between the two climbs, and again after both were judged.
         (climbs.as_str(), "3600", "1500"),
         (climbs.as_str(), "3600", "2200"),
@@ -256,6 +289,14 @@ fn fd_config_errors_name_the_key() {
         (
             TINY_ARS.replace("horizon = 60", "horizon = 60\nwarmup_climbs = 0"),
             "fd.warmup_climbs",
+        ),
+        (
+            TINY_ARS.replace("horizon = 60", "horizon = 60\nwarmup_noise = 0.05"),
+            "fd.warmup_noise",
+        ),
+        (
+            tiny_gait_warmup().replace("warmup_steps = 1000", "warmup_steps = 1000\nwarmup_noise = -0.1"),
+            "fd.warmup_noise",
         ),
     ];
     for (cfg, key) in cases {

@@ -51,6 +51,9 @@ pub(crate) struct FdConfig {
     /// whose θ scores best at the warm-up horizon continues (`climbs.rs`). Default 1: one
     /// climb, no restarts.
     pub warmup_climbs: usize,
+    /// The warm-up's own `noise` (ε or ν): iterations that cut at `warmup_horizon` probe
+    /// this far, later ones `noise`. 0 (the default) is `noise` throughout. Needs a warm-up.
+    pub warmup_noise: f64,
     /// Score test episodes without the survival bonus: `[env] healthy_reward` is subtracted
     /// from every step's reward (the ARS code's `shift` for Walker2d). The returns reported
     /// in metrics.csv keep it. Default true.
@@ -70,6 +73,7 @@ impl Default for FdConfig {
             warmup_horizon: 0,
             warmup_steps: 0,
             warmup_climbs: 1,
+            warmup_noise: 0.0,
             remove_survival_bonus: true,
         }
     }
@@ -87,6 +91,16 @@ impl FdConfig {
     /// Test episodes per iteration.
     pub(crate) fn episodes(&self) -> usize {
         self.policies() * self.episodes_per_policy
+    }
+
+    /// How far the test policies of an iteration probe: `warmup_noise` in the warm-up (when
+    /// set), `noise` after it.
+    pub(crate) fn probe(&self, in_warmup: bool) -> f64 {
+        if in_warmup && self.warmup_noise != 0.0 {
+            self.warmup_noise
+        } else {
+            self.noise
+        }
     }
 
     /// The longest horizon of the run.
@@ -159,6 +173,16 @@ impl LearnerConfig for FdConfig {
         }
         positive("fd.step_size", self.step_size)?;
         positive("fd.noise", self.noise)?;
+        if self.warmup_noise != 0.0 {
+            positive("fd.warmup_noise", self.warmup_noise)?;
+            if self.warmup_steps == 0 {
+                return Err(Invalid::new(
+                    "fd.warmup_noise",
+                    "a warm-up noise needs a warm-up, and this run has none",
+                )
+                .hint("set warmup_horizon and warmup_steps, or leave warmup_noise out"));
+            }
+        }
         if self.method == FdMethod::Ars
             && (self.top_directions == 0 || self.top_directions > self.directions)
         {
@@ -189,5 +213,25 @@ impl LearnerConfig for FdConfig {
 
     fn build(&self, setup: &Setup, _n_params: usize) -> Box<dyn Learner> {
         Box::new(super::Fd::new(self, setup))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The warm-up probes with `warmup_noise` when it is set, the rest of the run with
+    /// `noise`; left at 0, `noise` is used throughout.
+    #[test]
+    fn the_warmup_probes_with_its_own_noise() {
+        let mut cfg = FdConfig {
+            noise: 0.02,
+            warmup_horizon: 500,
+            warmup_steps: 5_000_000,
+            ..FdConfig::default()
+        };
+        assert_eq!((cfg.probe(true), cfg.probe(false)), (0.02, 0.02));
+        cfg.warmup_noise = 0.05;
+        assert_eq!((cfg.probe(true), cfg.probe(false)), (0.05, 0.02));
     }
 }

@@ -129,7 +129,8 @@ impl EpisodeLearner for Fd {
         let range = agent.mean_range();
         self.climbs.remember_start(&agent.params[range.clone()]);
         self.phase = self.climbs.begin(env_steps);
-        let (n, p, nu) = (self.cfg.directions, range.len(), self.cfg.noise);
+        let in_warmup = !matches!(self.phase, Phase::Continue);
+        let (n, p, nu) = (self.cfg.directions, range.len(), self.cfg.probe(in_warmup));
         let with = |offset: &dyn Fn(usize) -> f64| {
             let mut v = agent.params.clone();
             v[range.clone()]
@@ -171,9 +172,10 @@ impl EpisodeLearner for Fd {
             plan: EpisodePlan {
                 policies: self.cfg.policies(),
                 per_policy: self.cfg.episodes_per_policy,
-                horizon: match self.phase {
-                    Phase::Climb(_) | Phase::Judge(_) => self.cfg.warmup_horizon,
-                    Phase::Continue => self.cfg.horizon,
+                horizon: if in_warmup {
+                    self.cfg.warmup_horizon
+                } else {
+                    self.cfg.horizon
                 },
                 obs_moments: false,
             },
