@@ -295,7 +295,7 @@ fn fd_config_errors_name_the_key() {
             "fd.warmup_noise",
         ),
         (
-            tiny_gait_warmup().replace("warmup_steps = 1000", "warmup_steps = 1000\nwarmup_noise = -0.1"),
+            tiny_gait_warmup_noise().replace("warmup_noise = 0.05", "warmup_noise = -0.1"),
             "fd.warmup_noise",
         ),
     ];
