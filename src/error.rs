@@ -1,4 +1,5 @@
-//! How a failed command ends: one message, and an exit code that says what kind of failure.
+//! How a failed command ends: the kinds of failure the commands tell apart, and one way to
+//! print a failure. Which exit code each kind gets is the command layer's (`crate::cmd`).
 
 /// The run was stopped by Ctrl-C after saving its work (exit code 130, as shells expect).
 #[derive(Debug, thiserror::Error)]
@@ -26,33 +27,8 @@ pub fn print_error(message: impl std::fmt::Display) {
     let _ = std::io::stderr().lock().write_all(line.as_bytes());
 }
 
-/// The exit code for an error returned by [`crate::run`].
-pub fn exit_code(e: &anyhow::Error) -> u8 {
-    if let Some(Quiet(code)) = e.downcast_ref::<Quiet>() {
-        *code
-    } else if e.downcast_ref::<Interrupted>().is_some() {
-        130
-    } else if e.downcast_ref::<UsageError>().is_some()
-        || e.downcast_ref::<crate::config::ConfigError>().is_some()
-        || e.downcast_ref::<crate::checkpoint::CheckpointError>()
-            .is_some()
-        || bad_model(e)
-    {
-        2
-    } else {
-        1
-    }
-}
-
-/// Whether `e` is a model file that cannot be used (bad input, not a failure of the run).
-fn bad_model(e: &anyhow::Error) -> bool {
-    use crate::env::EnvError;
-    use crate::mujoco::MujocoError;
-    matches!(
-        e.downcast_ref::<EnvError>(),
-        Some(EnvError::UnsuitableModel { .. } | EnvError::Mujoco(MujocoError::Load { .. }))
-    ) || matches!(
-        e.downcast_ref::<MujocoError>(),
-        Some(MujocoError::Load { .. })
-    )
-}
+/// A replicated error: every rank hit it at the same point from the same numbers (a diverged
+/// run, ranks that disagree). Rank 0 reports it; the others end quietly with its exit code.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub(crate) struct Unanimous(pub(crate) String);

@@ -15,11 +15,11 @@ use crate::checkpoint::TensorBag;
 use crate::config::{Config, Overrides, RunHome};
 use crate::env::normalize::ObsNormalizer;
 use crate::env::{EnvPool, EnvSpec, ModelText};
-use crate::experiment::stats::quantile;
 use crate::mujoco::Model;
 use crate::nn::gaussian;
 use crate::rng::{Rng, Stream};
 use crate::state::TrainState;
+use crate::stats::quantile;
 
 /// One checkpoint's results.
 #[derive(Clone, Debug, Serialize)]

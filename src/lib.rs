@@ -4,7 +4,7 @@
 //! live in [`cmd`]); the other modules know nothing of the command line.
 //!
 //! The library's API is what a program reading walker's files or driving its env needs: the
-//! command line ([`cmd::Cli`], [`run`], [`error::exit_code`]), checkpoints
+//! command line ([`cmd::Cli`], [`run`], [`cmd::exit_code`]), checkpoints
 //! ([`checkpoint::TensorBag`]), the Walker2d env and its MuJoCo model ([`env`], [`mujoco`]) and
 //! the seeded random streams ([`rng`]). Everything else is `pub(crate)`, so the compiler sees
 //! dead code, and the `unreachable_pub` lint keeps it so.
@@ -35,11 +35,14 @@ mod render;
 pub mod rng;
 mod run_dir;
 mod state;
+mod stats;
+mod sum;
 mod team;
 mod tensorboard;
 #[cfg(test)]
 mod test_util;
 mod train;
+mod wire;
 
 /// Runs one command line.
 pub fn run(cli: cmd::Cli) -> anyhow::Result<()> {

@@ -8,7 +8,7 @@ fn main() -> ExitCode {
             if e.downcast_ref::<walker::error::Quiet>().is_none() {
                 walker::error::print_error(format_args!("{e:#}"));
             }
-            ExitCode::from(walker::error::exit_code(&e))
+            ExitCode::from(walker::cmd::exit_code(&e))
         }
     }
 }

@@ -363,7 +363,7 @@ mod learners {
     /// and in four (`[run] shards = 4`).
     #[test]
     fn ppo_update_gives_the_same_bits_on_one_thread_or_two() {
-        use crate::team::tree::Split;
+        use crate::sum::Split;
         let r = rollout(256, 8, 1);
         let mut rng = Rng::new(2, Stream::Init, 0);
         let (adv, ret): (Vec<f64>, Vec<f64>) =
@@ -413,18 +413,8 @@ mod learners {
                 ..plan.setup()
             };
             let mut nac = Nac::new(cfg, &setup);
-            let (first, _) = nac.learn(
-                &mut agent,
-                &r,
-                &r.rewards,
-                crate::team::tree::Split::here(1),
-            );
-            let (second, _) = nac.learn(
-                &mut agent,
-                &r,
-                &r.rewards,
-                crate::team::tree::Split::here(1),
-            );
+            let (first, _) = nac.learn(&mut agent, &r, &r.rewards, crate::sum::Split::here(1));
+            let (second, _) = nac.learn(&mut agent, &r, &r.rewards, crate::sum::Split::here(1));
             assert!(
                 first.step_size > 0.0 && second.value_loss.is_finite(),
                 "{first:?}"

@@ -8,7 +8,7 @@ use std::collections::VecDeque;
 
 use crate::algo::agent::Agent;
 use crate::algo::rollout::Collector;
-use crate::algo::{Learner, Update};
+use crate::algo::{Iteration, Learner, Update};
 use crate::checkpoint::{CheckpointError, Dim::Free, Dim::Is, TensorBag, Walk};
 use crate::config::Plan;
 use crate::env::normalize::{ObsNormalizer, RewardScaler};
@@ -136,6 +136,23 @@ impl TrainState {
         w.meta("diverged", &mut c.diverged)?;
         w.meta("wall_seconds", &mut c.wall_seconds)?;
         w.meta("best_return", &mut c.best_return)
+    }
+
+    /// Counts the step `it` into the run's counters and its finished episodes into the recent
+    /// window of `window` episodes; `wall_seconds` is the run's wall time so far.
+    pub(crate) fn record(&mut self, it: &Iteration, window: usize, wall_seconds: f64) {
+        let c = &mut self.counters;
+        c.update += 1;
+        c.env_steps += it.steps;
+        c.episodes += it.episodes.len() as u64;
+        c.diverged += it.diverged;
+        c.wall_seconds = wall_seconds;
+        for &e in &it.episodes {
+            self.recent.push_back(e);
+            if self.recent.len() > window {
+                self.recent.pop_front();
+            }
+        }
     }
 
     /// The metrics row after an update.

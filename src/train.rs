@@ -1,8 +1,9 @@
-//! `walker train`: the training loop — collect, GAE, update, report, checkpoint.
+//! `walker train`: the training loop — collect and update, check, report, checkpoint.
 //!
 //! A learner collects in one of two ways ([`Collect`]): a fixed `[T, N]` rollout of the
-//! stochastic policy, or whole episodes of test policies (a policy search, `algo = "fd"`).
-//! Everything after the collect-and-update step is the same for both.
+//! stochastic policy ([`RolloutStep`]), or whole episodes of test policies (a policy search,
+//! `algo = "fd"`, [`episode_step::step`]). Each way is one step function beside the trait it
+//! drives; everything after the step is the same for both.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -10,17 +11,18 @@ use std::time::Instant;
 
 use anyhow::Context;
 
-use crate::algo::rollout::Rollout;
+use crate::algo::episode_step;
+use crate::algo::rollout_step::{Learning, RolloutPlan, RolloutStep};
 use crate::algo::{Collect, Iteration};
 use crate::checkpoint::{TensorBag, Walk};
 use crate::config::Plan;
-use crate::env::EnvPool;
-use crate::error::Interrupted;
+use crate::env::{EnvPool, EnvState, Share};
+use crate::error::{Interrupted, Unanimous};
 use crate::metrics::{MetricsRow, MetricsWriter};
 use crate::mujoco::Model;
 use crate::state::TrainState;
-use crate::team::tree::Split;
-use crate::team::{Team, Unanimous};
+use crate::team::Team;
+use crate::tensorboard::EventWriter;
 
 /// Hears about each finished update (the CLI's progress bar; tests collect rows).
 pub(crate) trait Reporter {
@@ -87,204 +89,224 @@ pub(crate) fn run(
     stop: &AtomicBool,
     team: &Team,
 ) -> anyhow::Result<TrainSummary> {
-    let cfg = &plan.config;
-    let seed = cfg.run.seed;
-    let n = cfg.run.envs;
-    let run_dir = plan.run_dir.clone();
-    let ckpt_dir = checkpoint_dir(&run_dir);
     // A resumed state is checked whole before anything is written; every rank goes on only
     // if every rank's state loaded and rank 0 could set up the run directory.
-    let loaded = team.agree(
-        resume
-            .map(|bag| TrainState::load(bag, plan, plan.obs_dim, plan.act_dim))
-            .transpose()
-            .map_err(anyhow::Error::from)
-            .and_then(|loaded| {
-                if team.is_root() {
-                    set_up(plan, resume.is_some(), reporter)?;
-                }
-                Ok(loaded)
-            }),
-        |_| 0,
-    )?;
-
+    let loaded = team.agree(start(plan, resume, team.is_root(), reporter), |_| 0)?;
     std::thread::scope(|scope| -> anyhow::Result<TrainSummary> {
-        let share = team.share(n);
+        let (seed, envs) = (plan.config.run.seed, plan.config.run.envs);
+        let share = Share::of(team.rank(), team.size(), envs);
         let mut pool = EnvPool::of_share(scope, model, &plan.env, share, plan.threads, seed)?;
-        let (od, ad) = (pool.obs_dim(), pool.act_dim());
         let mut st = match loaded {
             Some((st, envs)) => {
                 pool.restore(&envs[share.range()])?;
                 st
             }
-            None => TrainState::new(plan, od, ad),
+            None => TrainState::new(plan, pool.obs_dim(), pool.act_dim()),
         };
+        let mut out = Outputs::open(plan, &st, resume.is_some(), team.is_root())?;
+        let mut rollouts = RolloutStep::default();
+        let (wall_base, started) = (st.counters.wall_seconds, Instant::now());
+        while st.counters.env_steps < plan.step_budget {
+            // The one exchange of every update: the ranks stop together and still agree.
+            let update = st.counters.update;
+            if team.after_update(stop.load(Ordering::Relaxed), &st.agent.params, update)? {
+                return Err(out.interrupted(&mut st, &mut pool, plan, team));
+            }
+            let it = step(&mut st, &mut pool, &mut rollouts, plan, team)?;
+            diverging(&it, envs, update + 1, out.last_saved.as_deref())?;
+            finite(&st, update + 1, out.last_saved.as_deref())?;
+            let wall = wall_base + started.elapsed().as_secs_f64();
+            st.record(&it, plan.config.run.return_window, wall);
+            let row = out.report(&st, &it, plan, reporter)?;
+            out.checkpoint(&mut st, &mut pool, &row, plan, team)?;
+        }
+        let final_checkpoint = save(&mut st, &mut pool, plan, &out.ckpt_dir, "final", team)?;
+        Ok(TrainSummary {
+            final_checkpoint,
+            rows: out.rows,
+            learner_summary: st.learner.summary(),
+        })
+    })
+}
+
+/// A resumed run's state and its envs', loaded from the checkpoint and checked whole.
+type Loaded = (TrainState, Vec<EnvState>);
+
+/// Loads `resume`'s state, if any, and on the rank that `writes` creates (or reopens) the run
+/// directory.
+fn start(
+    plan: &Plan,
+    resume: Option<&TensorBag>,
+    writes: bool,
+    reporter: &mut dyn Reporter,
+) -> anyhow::Result<Option<Loaded>> {
+    let loaded = resume
+        .map(|bag| TrainState::load(bag, plan, plan.obs_dim, plan.act_dim))
+        .transpose()?;
+    if writes {
+        set_up(plan, resume.is_some(), reporter)?;
+    }
+    Ok(loaded)
+}
+
+/// One collect-and-update step of the run's learner, in the way it collects.
+fn step(
+    st: &mut TrainState,
+    pool: &mut EnvPool<'_>,
+    rollouts: &mut RolloutStep,
+    plan: &Plan,
+    team: &Team,
+) -> anyhow::Result<Iteration> {
+    let normalize_obs = plan.config.policy.normalize_obs;
+    Ok(match st.learner.collect() {
+        Collect::Rollouts(learner) => {
+            let how = RolloutPlan {
+                steps_per_env: plan.steps_per_env,
+                normalize_obs,
+                normalize_reward: plan.normalize_reward,
+                shards: plan.config.run.shards,
+            };
+            let x = Learning {
+                agent: &mut st.agent,
+                obs_norm: &mut st.obs_norm,
+                reward_scaler: &mut st.reward_scaler,
+                collector: &mut st.collector,
+            };
+            let progress = st.counters.update as f64 / plan.updates as f64;
+            rollouts.run(learner, x, pool, team, &how, progress)?
+        }
+        Collect::Episodes(learner) => {
+            let (agent, norm) = (&mut st.agent, &mut st.obs_norm);
+            let env_steps = st.counters.env_steps;
+            episode_step::step(learner, agent, norm, normalize_obs, pool, team, env_steps)?
+        }
+    })
+}
+
+/// Where a run writes as it goes (rank 0 only: the others keep no files), and what it has
+/// written: the rows, the last checkpoint, the warnings passed on.
+struct Outputs {
+    writers: Option<(MetricsWriter, EventWriter)>,
+    ckpt_dir: PathBuf,
+    rows: Vec<MetricsRow>,
+    last_saved: Option<PathBuf>,
+    warnings: Warnings,
+}
+
+impl Outputs {
+    /// Opens the run's metrics and TensorBoard files on the rank that `writes`; a resumed run
+    /// keeps the rows up to its checkpoint's update.
+    fn open(plan: &Plan, st: &TrainState, resumed: bool, writes: bool) -> anyhow::Result<Outputs> {
+        let run_dir = &plan.run_dir;
         let columns = st.learner.columns();
-        let keep = resume.map(|_| st.counters.update);
-        let resumed_at = resume.map(|_| st.counters.env_steps);
-        let mut writers = if team.is_root() {
-            let metrics = MetricsWriter::open(&run_dir, &cfg.run.name, columns, keep)
+        let writers = if writes {
+            let keep = resumed.then_some(st.counters.update);
+            let metrics = MetricsWriter::open(run_dir, &plan.config.run.name, columns, keep)
                 .with_context(|| format!("cannot write metrics in {}", run_dir.display()))?;
-            let events = crate::tensorboard::EventWriter::create(&run_dir, columns, resumed_at)
-                .with_context(|| {
-                    format!("cannot write a TensorBoard file in {}", run_dir.display())
-                })?;
+            let resumed_at = resumed.then_some(st.counters.env_steps);
+            let events = EventWriter::create(run_dir, columns, resumed_at).with_context(|| {
+                format!("cannot write a TensorBoard file in {}", run_dir.display())
+            })?;
             Some((metrics, events))
         } else {
             None
         };
-        let mut warnings = Warnings::default();
-        let mut rows = Vec::new();
-        let mut rollout = Rollout::default();
-        let (mut scaled, mut dones) = (Vec::new(), Vec::new());
-        let wall_base = st.counters.wall_seconds;
-        let started = Instant::now();
-        let steps = plan.steps_per_env;
-        let mut last_saved: Option<PathBuf> = None;
-        while st.counters.env_steps < plan.step_budget {
-            // The one exchange of every update: the ranks stop together and still agree.
-            let stopping = team.after_update(
-                stop.load(Ordering::Relaxed),
-                &st.agent.params,
-                st.counters.update,
-            )?;
-            if stopping {
-                let path = save(&mut st, &mut pool, plan, &ckpt_dir, "interrupted", team)?;
-                if let Some((metrics, _)) = &writers {
-                    metrics.plot().ok();
-                }
-                // No rank ends before rank 0 has written: a launcher ends the whole job when
-                // any rank exits with an error.
-                team.wait_for_all();
-                return Err(Interrupted(format!(
-                    "checkpoint written to {}; continue with `walker train --resume {}`",
-                    path.display(),
-                    path.display()
-                ))
-                .into());
-            }
-            let it = match st.learner.collect() {
-                Collect::Rollouts(learner) => {
-                    // collect
-                    let t0 = Instant::now();
-                    st.collector.collect(
-                        &mut pool,
-                        &st.agent,
-                        &st.obs_norm,
-                        steps,
-                        &mut rollout,
-                    )?;
-                    pool.rest()?;
-                    let sim_seconds = t0.elapsed().as_secs_f64();
-                    let t_comm = Instant::now();
-                    team.gather_rollout(share, &mut rollout);
-                    let comm_seconds = t_comm.elapsed().as_secs_f64();
-                    let t1 = Instant::now();
-                    let split = Split::over(team, cfg.run.shards);
-                    if cfg.policy.normalize_obs {
-                        st.obs_norm.update_in_parts(&rollout.raw_obs, split);
-                    }
-
-                    // update (GAE inside: each learner estimates advantages its own way)
-                    let len = rollout.len();
-                    scaled.resize(len, 0.0);
-                    if plan.normalize_reward {
-                        dones.clear();
-                        dones.extend(
-                            (0..len).map(|k| rollout.terminated[k] || rollout.truncated[k]),
-                        );
-                        st.reward_scaler.process_in_parts(
-                            &rollout.rewards,
-                            &dones,
-                            &mut scaled,
-                            split,
-                        );
-                    } else {
-                        scaled.copy_from_slice(&rollout.rewards);
-                    }
-                    let progress = st.counters.update as f64 / plan.updates as f64;
-                    let update = learner.update(&mut st.agent, &rollout, &scaled, progress, team);
-                    // The exchanges of shared sums count as communication, not learning.
-                    let sums = team.take_sum_seconds();
-                    Iteration {
-                        update,
-                        episodes: std::mem::take(&mut rollout.episodes),
-                        steps: len as u64,
-                        diverged: rollout.diverged as u64,
-                        sim_seconds,
-                        comm_seconds: comm_seconds + sums,
-                        learn_seconds: t1.elapsed().as_secs_f64() - sums,
-                    }
-                }
-                // collect whole test episodes, update
-                Collect::Episodes(learner) => crate::algo::fd::iterate(
-                    learner,
-                    &mut st.agent,
-                    &mut st.obs_norm,
-                    cfg.policy.normalize_obs,
-                    &mut pool,
-                    team,
-                    st.counters.env_steps,
-                )?,
-            };
-            let (update, len) = (&it.update, it.steps as usize);
-            let (sim_seconds, learn_seconds) = (it.sim_seconds, it.learn_seconds);
-            diverging(&it, n, st.counters.update + 1, last_saved.as_deref())?;
-            if let Some(i) = st.agent.params.iter().position(|x| !x.is_finite()) {
-                return Err(Unanimous(format!(
-                    "update {} made policy parameter {i} {}: learning diverged (a learning rate \
-                     or step size too large for this task?); {}",
-                    st.counters.update + 1,
-                    st.agent.params[i],
-                    kept(last_saved.as_deref())
-                ))
-                .into());
-            }
-
-            // report
-            let c = &mut st.counters;
-            c.update += 1;
-            c.env_steps += it.steps;
-            c.episodes += it.episodes.len() as u64;
-            c.diverged += it.diverged;
-            c.wall_seconds = wall_base + started.elapsed().as_secs_f64();
-            for &e in &it.episodes {
-                st.recent.push_back(e);
-                if st.recent.len() > cfg.run.return_window {
-                    st.recent.pop_front();
-                }
-            }
-            if let Some(w) = &update.warning {
-                warnings.pass(st.counters.update, w, reporter);
-            }
-            let row = st.metrics_row(update, len, sim_seconds, it.comm_seconds, learn_seconds);
-            let done = st.counters.env_steps >= plan.step_budget;
-            if let Some((metrics, events)) = &mut writers {
-                metrics.push(&row, done)?;
-                events.push(&row)?;
-            }
-            reporter.update(&row, plan);
-            rows.push(row.clone());
-
-            // checkpoint
-            if row.return_mean > st.counters.best_return && st.recent.len() == cfg.run.return_window
-            {
-                st.counters.best_return = row.return_mean;
-                last_saved = Some(save(&mut st, &mut pool, plan, &ckpt_dir, "best", team)?);
-            }
-            let every = cfg.run.checkpoint_every;
-            if every > 0 && st.counters.update.is_multiple_of(every) && !done {
-                let name = format!("step-{:012}", st.counters.env_steps);
-                last_saved = Some(save(&mut st, &mut pool, plan, &ckpt_dir, &name, team)?);
-            }
-        }
-        let final_checkpoint = save(&mut st, &mut pool, plan, &ckpt_dir, "final", team)?;
-        Ok(TrainSummary {
-            final_checkpoint,
-            rows,
-            learner_summary: st.learner.summary(),
+        Ok(Outputs {
+            writers,
+            ckpt_dir: checkpoint_dir(run_dir),
+            rows: Vec::new(),
+            last_saved: None,
+            warnings: Warnings::default(),
         })
-    })
+    }
+
+    /// The row of the update just recorded: written, shown and kept.
+    fn report(
+        &mut self,
+        st: &TrainState,
+        it: &Iteration,
+        plan: &Plan,
+        reporter: &mut dyn Reporter,
+    ) -> anyhow::Result<MetricsRow> {
+        if let Some(w) = &it.update.warning {
+            self.warnings.pass(st.counters.update, w, reporter);
+        }
+        let (sim, comm, learn) = (it.sim_seconds, it.comm_seconds, it.learn_seconds);
+        let row = st.metrics_row(&it.update, it.steps as usize, sim, comm, learn);
+        let done = st.counters.env_steps >= plan.step_budget;
+        if let Some((metrics, events)) = &mut self.writers {
+            metrics.push(&row, done)?;
+            events.push(&row)?;
+        }
+        reporter.update(&row, plan);
+        self.rows.push(row.clone());
+        Ok(row)
+    }
+
+    /// `best` when the recent return is the run's best over a full window; `step-<steps>`
+    /// every `[run] checkpoint_every` updates but the last.
+    fn checkpoint(
+        &mut self,
+        st: &mut TrainState,
+        pool: &mut EnvPool<'_>,
+        row: &MetricsRow,
+        plan: &Plan,
+        team: &Team,
+    ) -> anyhow::Result<()> {
+        let run = &plan.config.run;
+        if row.return_mean > st.counters.best_return && st.recent.len() == run.return_window {
+            st.counters.best_return = row.return_mean;
+            self.last_saved = Some(save(st, pool, plan, &self.ckpt_dir, "best", team)?);
+        }
+        let every = run.checkpoint_every;
+        let done = st.counters.env_steps >= plan.step_budget;
+        if every > 0 && st.counters.update.is_multiple_of(every) && !done {
+            let name = format!("step-{:012}", st.counters.env_steps);
+            self.last_saved = Some(save(st, pool, plan, &self.ckpt_dir, &name, team)?);
+        }
+        Ok(())
+    }
+
+    /// Ctrl-C reached the ranks: `interrupted.safetensors`, the curve drawn, and the error
+    /// that says how to go on.
+    fn interrupted(
+        &self,
+        st: &mut TrainState,
+        pool: &mut EnvPool<'_>,
+        plan: &Plan,
+        team: &Team,
+    ) -> anyhow::Error {
+        let path = match save(st, pool, plan, &self.ckpt_dir, "interrupted", team) {
+            Ok(path) => path,
+            Err(e) => return e,
+        };
+        if let Some((metrics, _)) = &self.writers {
+            metrics.plot().ok();
+        }
+        // No rank ends before rank 0 has written: a launcher ends the whole job when any rank
+        // exits with an error.
+        team.wait_for_all();
+        Interrupted(format!(
+            "checkpoint written to {}; continue with `walker train --resume {}`",
+            path.display(),
+            path.display()
+        ))
+        .into()
+    }
+}
+
+/// Stops a run whose update made a policy parameter non-finite.
+fn finite(st: &TrainState, update: u64, saved: Option<&Path>) -> anyhow::Result<()> {
+    match st.agent.params.iter().position(|x| !x.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(Unanimous(format!(
+            "update {update} made policy parameter {i} {}: learning diverged (a learning rate \
+             or step size too large for this task?); {}",
+            st.agent.params[i],
+            kept(saved)
+        ))
+        .into()),
+    }
 }
 
 /// Stops a run in which most episodes of an iteration ended because the simulation diverged:
@@ -348,7 +370,8 @@ fn save(
     team: &Team,
 ) -> anyhow::Result<PathBuf> {
     let path = dir.join(format!("{name}.safetensors"));
-    let mut envs = team.gather_envs(pool.share(), pool.states()?, &mut st.collector.action_rngs);
+    let rngs = &mut st.collector.action_rngs;
+    let mut envs = crate::env::gather_envs(team, pool.share(), pool.states()?, rngs);
     if !team.is_root() {
         return Ok(path);
     }

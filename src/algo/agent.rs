@@ -140,6 +140,46 @@ impl PolicyConfig {
         (self.policy_params(obs_dim, act_dim) + value, widths)
     }
 
+    /// A gait policy's requirements, if this config asks for one: a policy search to learn it
+    /// (`fd`: `algo = "fd"`), raw observations, and the planar walker's observation layout.
+    pub(crate) fn check_gait(
+        &self,
+        fd: bool,
+        obs_dim: usize,
+        act_dim: usize,
+    ) -> Result<(), Invalid> {
+        if self.kind != PolicyKind::Gait {
+            return Ok(());
+        }
+        if !fd {
+            return Err(Invalid::new(
+                "policy.kind",
+                "the gait controller has no gradient: only the policy search learns it",
+            )
+            .hint(
+                "set algo = \"fd\" (see configs/fd-gait.toml), or kind = \"linear\" or \"mlp\"",
+            ));
+        }
+        if self.normalize_obs {
+            return Err(Invalid::new(
+                "policy.normalize_obs",
+                "the gait controller tracks joint angles in radians, so it needs raw observations",
+            )
+            .hint("set normalize_obs = false"));
+        }
+        if obs_dim != 2 * act_dim + 5 {
+            return Err(Invalid::new(
+                "policy.kind",
+                format!(
+                    "the gait controller needs a planar walker with one hinge per actuator \
+                     (2 × {act_dim} + 5 observations), this model gives {obs_dim}"
+                ),
+            )
+            .hint("use the built-in walker, or kind = \"linear\""));
+        }
+        Ok(())
+    }
+
     pub(crate) fn check(&self) -> Result<(), Invalid> {
         for (key, layers) in [
             ("policy.hidden", self.hidden.as_slice()),

@@ -21,54 +21,13 @@
 use std::f64::consts::PI;
 use std::ops::Range;
 
-use crate::check::Invalid;
 use crate::nn::ParamLayout;
-
-use super::agent::{PolicyConfig, PolicyKind};
 
 /// Proportional gain of the joint tracking loop (action units per radian; the built-in
 /// actuators have gear 100, so 2 is 200 N·m per radian before clipping to ±1).
 pub(crate) const KP: f64 = 2.0;
 /// Derivative gain (action units per rad/s).
 pub(crate) const KD: f64 = 0.1;
-
-/// A gait policy's requirements, if `policy` asks for one: a policy search to learn it
-/// (`fd`: `algo = "fd"`), raw observations, and the planar walker's observation layout.
-pub(crate) fn check(
-    policy: &PolicyConfig,
-    fd: bool,
-    obs_dim: usize,
-    act_dim: usize,
-) -> Result<(), Invalid> {
-    if policy.kind != PolicyKind::Gait {
-        return Ok(());
-    }
-    if !fd {
-        return Err(Invalid::new(
-            "policy.kind",
-            "the gait controller has no gradient: only the policy search learns it",
-        )
-        .hint("set algo = \"fd\" (see configs/fd-gait.toml), or kind = \"linear\" or \"mlp\""));
-    }
-    if policy.normalize_obs {
-        return Err(Invalid::new(
-            "policy.normalize_obs",
-            "the gait controller tracks joint angles in radians, so it needs raw observations",
-        )
-        .hint("set normalize_obs = false"));
-    }
-    if obs_dim != 2 * act_dim + 5 {
-        return Err(Invalid::new(
-            "policy.kind",
-            format!(
-                "the gait controller needs a planar walker with one hinge per actuator \
-                 (2 × {act_dim} + 5 observations), this model gives {obs_dim}"
-            ),
-        )
-        .hint("use the built-in walker, or kind = \"linear\""));
-    }
-    Ok(())
-}
 
 /// Where a gait's parameters live.
 #[derive(Clone, Debug, PartialEq, Eq)]

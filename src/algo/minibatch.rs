@@ -2,7 +2,7 @@
 //! rollout by one gather for the policy and the value network alike.
 
 use super::rollout::Rollout;
-use crate::team::tree::{parts, Split};
+use crate::sum::{parts, Split};
 
 /// Samples `idx` of a rollout, copied into contiguous buffers: sample `j` of the minibatch is
 /// rollout sample `idx[j]`. Matrices are column-major with one column per sample, as in
@@ -82,7 +82,7 @@ impl Minibatch {
         }
     }
 
-    /// The tree sum over `split`'s parts of this minibatch ([`crate::team::tree`]): each part
+    /// The tree sum over `split`'s parts of this minibatch ([`crate::sum`]): each part
     /// is copied into `scratch` and handed to `leaf` (with whether it is part 0), which returns
     /// the part's `len` numbers.
     pub(crate) fn sum_in_parts(

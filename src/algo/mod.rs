@@ -1,11 +1,15 @@
-//! Learning: the actor-critic, rollouts, GAE, and the learners that turn a rollout into an
-//! update. The training loop knows only [`Learner`]; each algorithm is one variant.
+//! Learning: the actor-critic, rollouts, GAE, and the learners that turn experience into an
+//! update. The training loop knows only [`Learner`]; each algorithm is one variant, and each
+//! way of collecting is one step function beside the trait it drives
+//! ([`rollout_step::RolloutStep`], [`episode_step::step`]).
 
 pub(crate) mod advantage;
 pub(crate) mod agent;
+pub(crate) mod episode_step;
 pub(crate) mod fd;
 pub(crate) mod gae;
 pub(crate) mod gait;
+mod learner;
 pub(crate) mod minibatch;
 pub(crate) mod nac;
 pub(crate) mod ppo;
@@ -13,163 +17,16 @@ pub(crate) mod ppo_config;
 pub(crate) mod ppo_loss;
 pub(crate) mod ppo_shared;
 pub(crate) mod rollout;
+pub(crate) mod rollout_step;
+mod update;
 pub(crate) mod value;
 
-use crate::check::Invalid;
-use crate::checkpoint::{CheckpointError, Walk};
-use crate::env::{EpisodePlan, EpisodeScore};
-use crate::metrics::Columns;
-use crate::nn::Precision;
-use agent::Agent;
+pub(crate) use episode_step::{EpisodeLearner, TestPolicies};
+pub(crate) use learner::{Collect, Learner, LearnerConfig, LearnerContext, Setup};
 pub(crate) use nac::NacConfig;
 pub(crate) use ppo_config::PpoConfig;
-use rollout::Rollout;
-
-/// The pluggable update step of the one training loop. A learner owns its config section
-/// (see [`crate::config`]), its metrics columns, its checkpoint state and its update.
-pub(crate) trait Learner: Send {
-    /// How the learner takes its experience: the one place where the loop's two ways of
-    /// collecting part.
-    fn collect(&mut self) -> Collect<'_>;
-
-    /// The names of the `metrics.csv` columns that [`Update::metrics`] fills, in order.
-    fn columns(&self) -> &'static [&'static str];
-
-    /// The learner's own state (optimiser, random streams, statistics) in a checkpoint: saved
-    /// or loaded by one walk over its fields.
-    fn walk(&mut self, w: &mut Walk<'_>, agent: &Agent) -> Result<(), CheckpointError>;
-
-    /// A line for the end-of-run summary, if the learner has something to say.
-    fn summary(&self) -> Option<String> {
-        None
-    }
-}
-
-/// The two ways a learner takes experience from the pool.
-pub(crate) enum Collect<'a> {
-    /// A fixed `[T, N]` rollout of the stochastic policy, then [`RolloutLearner::update`].
-    Rollouts(&'a mut dyn RolloutLearner),
-    /// Whole episodes of test policies ([`crate::env::EnvPool::run_episodes`]), then
-    /// [`EpisodeLearner::learn`]; see [`fd::iterate`].
-    Episodes(&'a mut dyn EpisodeLearner),
-}
-
-/// A learner of fixed rollouts (PPO, NAC).
-pub(crate) trait RolloutLearner {
-    /// One update from a rollout. `rewards` `[T·N]` are the (possibly scaled) rewards to learn
-    /// from; `progress` is the fraction of the run's updates already done.
-    /// `team`: the ranks that share the run (one process alone without MPI); a learner may
-    /// share the parts of its sums with them (`[run] shards`, `team::tree`).
-    fn update(
-        &mut self,
-        agent: &mut Agent,
-        r: &Rollout,
-        rewards: &[f64],
-        progress: f64,
-        team: &crate::team::Team,
-    ) -> Update;
-}
-
-/// A learner that scores whole test policies (finite-difference policy search).
-pub(crate) trait EpisodeLearner {
-    /// The next iteration's test policies, when the run has taken `env_steps` env steps:
-    /// parameter vectors laid out as [`Agent::params`], and how to run them.
-    fn propose(&mut self, agent: &Agent, env_steps: u64) -> TestPolicies;
-    /// Moves the agent from its test policies' episodes, in [`crate::env::EpisodePlan`]'s
-    /// order (episode `e` belongs to test policy `e / per_policy`).
-    fn learn(&mut self, agent: &mut Agent, scores: &[EpisodeScore]) -> Update;
-}
-
-/// An iteration's test policies.
-#[derive(Clone, Debug)]
-pub(crate) struct TestPolicies {
-    /// One full parameter vector per test policy.
-    pub(crate) params: Vec<Vec<f64>>,
-    pub(crate) plan: EpisodePlan,
-}
-
-/// What one collect-and-update step did, for the loop's report (either kind of learner).
-pub(crate) struct Iteration {
-    pub update: Update,
-    /// The episodes that ended, in order: (return, length).
-    pub episodes: Vec<(f64, usize)>,
-    pub steps: u64,
-    pub diverged: u64,
-    pub sim_seconds: f64,
-    /// Seconds spent exchanging the collected data between ranks (0 for one process).
-    pub comm_seconds: f64,
-    pub learn_seconds: f64,
-}
-
-/// What one update reports.
-#[derive(Clone, Debug, PartialEq)]
-pub(crate) struct Update {
-    /// One value per column of [`Learner::columns`].
-    pub(crate) metrics: Vec<f64>,
-    /// A failure the user should hear about (the update went on without it), or `None`.
-    pub(crate) warning: Option<String>,
-}
-
-impl Update {
-    /// The columns of `stats`, with no warning.
-    pub(crate) fn of(stats: &impl Columns) -> Update {
-        Update {
-            metrics: stats.values(),
-            warning: None,
-        }
-    }
-}
-
-/// What every learner's config section answers: the sizes the training loop needs, its
-/// checks, and the learner it builds. Registered once in `config` (the `learners!` list).
-pub(crate) trait LearnerConfig {
-    /// Steps each env takes per update.
-    fn steps_per_env(&self) -> usize;
-    /// Env steps the run takes, for `[run] total_steps`: by default whole updates of
-    /// `batch` steps (rounded up); a learner whose iterations vary in length stops at the
-    /// first iteration that reaches `total_steps`.
-    fn step_budget(&self, total_steps: u64, batch: usize) -> u64 {
-        total_steps.div_ceil(batch as u64) * batch as u64
-    }
-    /// The discount, also used by the reward scaler.
-    fn gamma(&self) -> f64;
-    /// Whether rewards are scaled by the running std of the discounted return.
-    fn normalize_reward(&self) -> bool;
-    /// What the networks compute in when `[policy] precision` is left out.
-    fn default_precision(&self) -> Precision;
-    /// Checks every key of the section once, knowing the run's other sections and the model.
-    fn check(&self, cx: &LearnerContext<'_>) -> Result<(), Invalid>;
-    /// The learner, for a run set up as `setup` and an agent of `n_params` parameters.
-    fn build(&self, setup: &Setup, n_params: usize) -> Box<dyn Learner>;
-}
-
-/// What a learner's checks know beyond its own section.
-pub(crate) struct LearnerContext<'a> {
-    pub(crate) envs: usize,
-    /// Env steps per update, `envs × steps_per_env` (checked not to overflow).
-    pub(crate) batch: usize,
-    /// `[run] shards`: the parts every sum of an update is split into.
-    pub(crate) shards: usize,
-    pub(crate) policy: &'a agent::PolicyConfig,
-    pub(crate) obs_dim: usize,
-    pub(crate) act_dim: usize,
-}
-
-/// What a learner is built for: the run's sizes and seed, from its plan.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Setup {
-    pub(crate) seed: u64,
-    /// Threads the learner may use besides the caller's (results never depend on it).
-    pub(crate) threads: usize,
-    pub(crate) envs: usize,
-    /// Env steps per update.
-    pub(crate) batch: usize,
-    /// `[run] shards`: the parts every sum of an update is split into (`team::tree`).
-    pub(crate) shards: usize,
-    pub(crate) max_episode_steps: usize,
-    /// The env's reward per healthy step (a policy search may score without it).
-    pub(crate) healthy_reward: f64,
-}
+pub(crate) use rollout_step::RolloutLearner;
+pub(crate) use update::{Iteration, Update};
 
 #[cfg(test)]
 mod tests {
@@ -217,7 +74,7 @@ mod tests {
     /// is the original's, bit for bit.
     fn round_trip(text: &str) {
         let (plan, mut agent, rollouts) = setup(text);
-        let solo = crate::team::Team::solo();
+        let solo = crate::sum::Alone;
         let n_params = agent.params.len();
         let mut a = plan.learner(n_params);
         rollouts_of(&mut *a).update(&mut agent, &rollouts[0], &rollouts[0].rewards, 0.0, &solo);
@@ -290,16 +147,10 @@ mod tests {
         pool: &mut EnvPool<'_>,
     ) -> super::Iteration {
         match l.collect() {
-            Collect::Episodes(e) => super::fd::iterate(
-                e,
-                agent,
-                norm,
-                normalize,
-                pool,
-                &crate::team::Team::solo(),
-                0,
-            )
-            .unwrap(),
+            Collect::Episodes(e) => {
+                super::episode_step::step(e, agent, norm, normalize, pool, &crate::sum::Alone, 0)
+                    .unwrap()
+            }
             Collect::Rollouts(_) => panic!("fd collects episodes"),
         }
     }

@@ -15,7 +15,7 @@
 //! [`Steps`].
 //!
 //! `[run] shards`: each minibatch's gradient is the tree sum of that many parts of it
-//! ([`crate::team::tree`]), each part's losses divided by the whole minibatch's size and the
+//! ([`crate::sum`]), each part's losses divided by the whole minibatch's size and the
 //! entropy bonus in part 0 only. One part is the plain gradient. When MPI ranks share the
 //! parts, [`RankSteps`] takes both networks' parts on this thread (the one that talks to the
 //! other ranks) and trades them in one exchange per step.
@@ -29,8 +29,8 @@ use super::PpoConfig;
 use crate::nn::{self, adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
 use crate::parallel::{with_lane, Lane, Worker};
 use crate::rng::{Rng, Stream};
-use crate::team::tree::Split;
-use crate::team::Team;
+use crate::sum::Exchange;
+use crate::sum::Split;
 
 use crate::checkpoint::{CheckpointError, Walk};
 
@@ -378,7 +378,7 @@ impl Ppo {
         rewards: &[f64],
         progress: f64,
         minibatch: usize,
-        team: &Team,
+        ranks: &dyn Exchange,
     ) -> PpoStats {
         let (mut adv, mut ret) = (std::mem::take(&mut self.adv), std::mem::take(&mut self.ret));
         adv.resize(r.len(), 0.0);
@@ -400,7 +400,7 @@ impl Ppo {
         } else {
             1.0
         };
-        let split = Split::over(team, self.shards);
+        let split = Split::over(ranks, self.shards);
         let stats = self.update(agent, r, &adv, &ret, self.cfg.lr * frac, minibatch, split);
         (self.adv, self.ret) = (adv, ret);
         stats
@@ -682,9 +682,9 @@ impl RolloutLearner for Ppo {
         r: &Rollout,
         rewards: &[f64],
         progress: f64,
-        team: &Team,
+        ranks: &dyn Exchange,
     ) -> Update {
-        Update::of(&self.learn(agent, r, rewards, progress, self.minibatch, team))
+        Update::of(&self.learn(agent, r, rewards, progress, self.minibatch, ranks))
     }
 }
 

@@ -24,7 +24,7 @@ use super::rollout::Rollout;
 use super::value::ValueLoss;
 use super::PpoConfig;
 use crate::nn::{adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
-use crate::team::tree::Split;
+use crate::sum::Split;
 
 /// What one combined gradient reports.
 #[derive(Clone, Copy, Debug, Default)]

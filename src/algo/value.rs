@@ -16,7 +16,7 @@ use crate::rng::Rng;
 use super::minibatch::Minibatch;
 use super::ppo_loss::{clipped_value_loss_part, value_loss_part};
 use super::rollout::Rollout;
-use crate::team::tree::Split;
+use crate::sum::Split;
 
 /// Which loss the value side minimises, times what.
 #[derive(Clone, Copy, Debug, PartialEq)]

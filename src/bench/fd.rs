@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 
 use crate::algo::agent::Agent;
-use crate::algo::fd::iterate;
+use crate::algo::episode_step::step;
 use crate::algo::Collect;
 use crate::config::{prepare, Overrides, RunHome, Source, ARS_CONFIG};
 use crate::env::normalize::ObsNormalizer;
@@ -47,7 +47,7 @@ pub(super) fn run(
     cfg.run.envs = envs;
     let (plan, model) = prepare(cfg, &source, RunHome::Fresh)?;
     let seed = plan.config.run.seed;
-    let solo = crate::team::Team::solo();
+    let solo = crate::sum::Alone;
     std::thread::scope(|s| {
         let mut pool = EnvPool::new(s, &model, &plan.env, envs, threads, seed)?;
         let (od, ad) = (pool.obs_dim(), pool.act_dim());
@@ -60,7 +60,7 @@ pub(super) fn run(
         let (mut iterations, mut episodes, mut steps) = (0u64, 0u64, 0u64);
         let start = Instant::now();
         while iterations == 0 || start.elapsed() < budget {
-            let it = iterate(search, &mut agent, &mut norm, true, &mut pool, &solo, steps)?;
+            let it = step(search, &mut agent, &mut norm, true, &mut pool, &solo, steps)?;
             iterations += 1;
             episodes += it.episodes.len() as u64;
             steps += it.steps;

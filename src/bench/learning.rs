@@ -107,13 +107,7 @@ pub(super) fn run(
         while times.len() < 3 || (start.elapsed() < budget / 5 && times.len() < 50) {
             let t = Instant::now();
             if let Collect::Rollouts(l) = learner.collect() {
-                l.update(
-                    &mut agent,
-                    &rollout,
-                    &rewards,
-                    0.0,
-                    &crate::team::Team::solo(),
-                );
+                l.update(&mut agent, &rollout, &rewards, 0.0, &crate::sum::Alone);
             }
             times.push(t.elapsed().as_secs_f64());
         }

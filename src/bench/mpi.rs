@@ -88,7 +88,7 @@ fn time_reps(team: &Team, budget: f64, mut exchange: impl FnMut()) -> f64 {
     }
     let per = t.elapsed().as_secs_f64() / 3.0;
     let mine = ((budget / per.max(1e-7)) as u64).clamp(20, 20_000);
-    let reps = crate::team::wire::Reader::new(&team.all_gather(&mine.to_le_bytes())[0]).u64();
+    let reps = crate::wire::Reader::new(&team.all_gather(&mine.to_le_bytes())[0]).u64();
     let times: Vec<f64> = (0..reps)
         .map(|_| {
             let t = Instant::now();
@@ -116,17 +116,16 @@ pub(crate) fn run(team: &Team, seconds: f64, threads: Option<usize>) -> anyhow::
     let obs_dim = 17;
     // A PPO rollout row: obs, raw and next obs, action, five scalars, time and two flags.
     let row_bytes = 8 * (3 * obs_dim + 6 + 5 + 1) + 2;
-    let share_rows = team.share(envs).len * steps;
+    let share_rows = crate::env::Share::of(team.rank(), team.size(), envs).len * steps;
     let hosts: Vec<String> = team
         .all_gather(team.host().as_bytes())
         .into_iter()
         .map(|h| String::from_utf8_lossy(&h).into_owned())
         .collect();
     // The run directory is rank 0's: named by its pid, the same on every rank.
-    let id = crate::team::wire::Reader::new(
-        &team.all_gather(&u64::from(std::process::id()).to_le_bytes())[0],
-    )
-    .u64();
+    let id =
+        crate::wire::Reader::new(&team.all_gather(&u64::from(std::process::id()).to_le_bytes())[0])
+            .u64();
     let out = std::env::temp_dir().join(format!("walker-bench-mpi-{id}"));
     let probe = Overrides {
         threads,
@@ -191,7 +190,10 @@ pub(crate) fn run(team: &Team, seconds: f64, threads: Option<usize>) -> anyhow::
         cfg.run.checkpoint_every = 0;
         cfg.run.shards = s;
         let (mut plan, model) = prepare(cfg, &source, RunHome::Fresh)?;
-        plan.threads = plan.threads.min(team.share(envs).len).max(1);
+        plan.threads = plan
+            .threads
+            .min(crate::env::Share::of(team.rank(), team.size(), envs).len)
+            .max(1);
         threads_per_rank = plan.threads;
         let summary = crate::train::run(
             &plan,
@@ -231,11 +233,11 @@ pub(crate) fn run(team: &Team, seconds: f64, threads: Option<usize>) -> anyhow::
     })
 }
 
-/// Median seconds of a [`Team::tree_sum`] of `n` f64s over as many parts as ranks.
+/// Median seconds of a shared [`crate::sum::Split::sum`] of `n` f64s over as many parts as ranks.
 fn time_tree_sum(team: &Team, n: usize, budget: f64) -> f64 {
     let v = vec![1.0; n];
     time_reps(team, budget, || {
-        team.tree_sum(team.size(), n, |_| v.clone());
+        crate::sum::Split::over(team, team.size()).sum(n, |_| v.clone());
     })
 }
 

@@ -67,7 +67,7 @@ pub(crate) fn bench_update(
                     &mut a,
                     &rollout,
                     &rollout.rewards,
-                    crate::team::tree::Split::here(1),
+                    crate::sum::Split::here(1),
                 );
                 t.elapsed().as_secs_f64()
             })

@@ -48,13 +48,13 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         return Err(UsageError("--envs must be at least 1".into()).into());
     }
     if a.mpi {
-        let team = crate::team::Team::join()?;
+        let team = crate::team::Team::join(crate::cmd::exit_code)?;
         let report = crate::bench::mpi::run(&team, a.seconds, a.threads);
         let report = match report {
             Ok(r) => r,
             Err(e) if team.size() > 1 => {
                 crate::error::print_error(format_args!("{}: {e:#}", team.who()));
-                team.abort(crate::error::exit_code(&e))
+                team.abort(super::exit_code(&e))
             }
             Err(e) => return Err(e),
         };

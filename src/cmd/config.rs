@@ -58,6 +58,17 @@ fn unknown(name: &str) -> UsageError {
 /// The largest config file walker reads (its own are 3 KB).
 const MAX_CONFIG_BYTES: u64 = 1 << 20;
 
+/// The config `--config` names, else the built-in default.
+pub(super) fn source(path: Option<&Path>) -> anyhow::Result<crate::config::Source> {
+    Ok(match path {
+        Some(p) => {
+            let (text, name) = read(p)?;
+            crate::config::Source::text(&text, &name)
+        }
+        None => crate::config::Source::default_config(),
+    })
+}
+
 pub(crate) fn read(path: &Path) -> anyhow::Result<(String, String)> {
     if path.exists() {
         let fail = |why: String| UsageError(format!("config {}: {why}", path.display()));

@@ -7,7 +7,7 @@ use crate::error::UsageError;
 use crate::eval::{box_plot_svg, evaluate};
 use crate::experiment::group::{self, Target};
 use crate::experiment::report::{self, Group};
-use crate::experiment::stats::Bootstrap;
+use crate::stats::Bootstrap;
 
 #[derive(Debug, clap::Args)]
 #[command(allow_negative_numbers = true)]

@@ -9,7 +9,9 @@ mod bench;
 mod completions;
 mod config;
 mod eval;
+mod exit;
 mod export;
+mod interrupt;
 mod man;
 mod plot;
 mod progress;
@@ -18,6 +20,8 @@ mod train;
 mod train_group;
 
 use clap::{Parser, Subcommand};
+
+pub use exit::exit_code;
 
 /// Teach a simulated biped to walk: MuJoCo physics, PPO and the Natural Actor-Critic.
 #[derive(Debug, Parser)]

@@ -7,8 +7,8 @@ use crate::error::UsageError;
 use crate::experiment::curves::{aggregate, coverage};
 use crate::experiment::group;
 use crate::experiment::plot::{band_plot_svg, Axes, Band};
-use crate::experiment::stats::{self, Bootstrap};
 use crate::metrics::{line_plot_svg, read_xy, steps_label};
+use crate::stats::{self, Bootstrap};
 
 /// What the x axis shows.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]

@@ -1,8 +1,6 @@
 //! `walker train`: a new run from a config, or `--resume` one from its checkpoint.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 
 use super::progress::ProgressReporter;
 use crate::error::{Interrupted, Quiet, UsageError};
@@ -48,40 +46,32 @@ pub struct Args {
     pub jobs: usize,
 }
 
-/// Set by Ctrl-C; the training loop checkpoints and stops when it sees it.
-pub(super) fn interrupt_flag() -> Arc<AtomicBool> {
-    static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
-    FLAG.get_or_init(|| {
-        let flag = Arc::new(AtomicBool::new(false));
-        let f = flag.clone();
-        // If a handler cannot be installed, Ctrl-C just kills the process as usual; periodic
-        // checkpoints still bound the loss.
-        let _ = ctrlc::set_handler(move || f.store(true, Ordering::SeqCst));
-        flag
-    })
-    .clone()
-}
-
-/// The config `--config` names, else the built-in default.
-pub(super) fn source(a: &Args) -> anyhow::Result<config::Source> {
-    Ok(match &a.config {
-        Some(p) => {
-            let (text, name) = super::config::read(p)?;
-            config::Source::text(&text, &name)
-        }
-        None => config::Source::default_config(),
-    })
-}
-
 pub(crate) fn run(a: Args) -> anyhow::Result<()> {
-    let team = Team::join()?;
+    let team = Team::join(crate::cmd::exit_code)?;
     if let Some(spec) = &a.seeds {
-        return super::train_group::run(&a, spec, &team);
+        let group = super::train_group::Request {
+            seeds: spec.clone(),
+            jobs: a.jobs,
+            threads: a.threads,
+            config: a.config.clone(),
+            overrides: config::Overrides {
+                total_steps: a.steps,
+                out: a.out.clone(),
+                name: a.name.clone(),
+                model: a.model.clone(),
+                ..config::Overrides::default()
+            },
+        };
+        return super::train_group::run(group, &team);
     }
     // Every rank checks its own input; all go on only if all accept the same (`Team::agree`).
     let prepared = prepare(&a).and_then(|p| fits(&team, p));
     let (mut plan, model, resume) = team.agree(prepared, fingerprint)?;
-    plan.threads = team_threads(&team, plan.threads, team.share(plan.config.run.envs).len);
+    plan.threads = team_threads(
+        &team,
+        plan.threads,
+        crate::env::Share::of(team.rank(), team.size(), plan.config.run.envs).len,
+    );
     let result = train(&team, &plan, &model, resume.as_ref());
     settle(&team, result)
 }
@@ -132,17 +122,17 @@ fn settle(team: &Team, result: anyhow::Result<()>) -> anyhow::Result<()> {
         return Err(e);
     }
     let together = e.downcast_ref::<Interrupted>().is_some()
-        || e.downcast_ref::<crate::team::Unanimous>().is_some();
+        || e.downcast_ref::<crate::error::Unanimous>().is_some();
     if together {
         // Said now, before MPI is finalised: when the launcher is ending the job (Ctrl-C on
         // mpirun), finalising may never return before its SIGKILL.
         if team.is_root() {
             crate::error::print_error(format_args!("{e:#}"));
         }
-        return Err(Quiet(crate::error::exit_code(&e)).into());
+        return Err(Quiet(super::exit_code(&e)).into());
     }
     crate::error::print_error(format_args!("{}: {e:#}", team.who()));
-    team.abort(crate::error::exit_code(&e))
+    team.abort(super::exit_code(&e))
 }
 
 type Prepared = (
@@ -176,7 +166,7 @@ fn prepare(a: &Args) -> anyhow::Result<Prepared> {
             (plan, model, Some(bag))
         }
         None => {
-            let source = source(a)?;
+            let source = super::config::source(a.config.as_deref())?;
             let cfg = source.parse()?.with(&overrides);
             let (plan, model) = config::prepare(cfg, &source, config::RunHome::Fresh)?;
             (plan, model, None)
@@ -192,7 +182,7 @@ fn train(
     model: &crate::mujoco::Model,
     resume: Option<&checkpoint::TensorBag>,
 ) -> anyhow::Result<()> {
-    let stop = interrupt_flag();
+    let stop = super::interrupt::flag();
     if !team.is_root() {
         crate::train::run(plan, model, resume, &mut crate::train::Silent, &stop, team)?;
         return Ok(());

@@ -12,7 +12,6 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Mutex;
 
 use super::progress::ProgressReporter;
-use super::train::{interrupt_flag, source, Args};
 use crate::checkpoint::TensorBag;
 use crate::config::{self, Overrides, Plan, RunHome};
 use crate::error::{Interrupted, Quiet, UsageError};
@@ -39,6 +38,20 @@ impl Reporter for SeedLines {
     }
 }
 
+/// The group `walker train --seeds` asks for.
+pub(super) struct Request {
+    /// The `--seeds` spelling, e.g. `1-5,8`.
+    pub(super) seeds: String,
+    /// `--jobs`: seeds trained side by side.
+    pub(super) jobs: usize,
+    /// `--threads`, if given.
+    pub(super) threads: Option<usize>,
+    /// `--config`, else the built-in default.
+    pub(super) config: Option<PathBuf>,
+    /// What the other flags override in every seed's config (`run.seed` aside).
+    pub(super) overrides: Overrides,
+}
+
 /// What the group will train: the seeds still to do, how many at a time, and where.
 struct Group {
     todo: Vec<Job>,
@@ -48,19 +61,13 @@ struct Group {
 }
 
 /// Plans every seed of the group still to train.
-fn plan_group(a: &Args, spec: &str, cores: Option<usize>) -> anyhow::Result<Group> {
-    let seeds = crate::experiment::seeds::parse(spec)?;
+fn plan_group(a: &Request, cores: Option<usize>) -> anyhow::Result<Group> {
+    let seeds = crate::experiment::seeds::parse(&a.seeds)?;
     if a.jobs == 0 {
         return Err(UsageError("--jobs must be at least 1".into()).into());
     }
-    let source = source(a)?;
-    let base = source.parse()?.with(&Overrides {
-        total_steps: a.steps,
-        out: a.out.clone(),
-        name: a.name.clone(),
-        model: a.model.clone(),
-        ..Overrides::default()
-    });
+    let source = super::config::source(a.config.as_deref())?;
+    let base = source.parse()?.with(&a.overrides);
     let group_dir = base.run.out.join(&base.run.name);
     let algo = base.algo_name();
     let existing = group::runs_of(&group_dir)?.unwrap_or_default();
@@ -96,7 +103,7 @@ fn plan_group(a: &Args, spec: &str, cores: Option<usize>) -> anyhow::Result<Grou
                 let (cfg, src) = config::embedded(&bag)?;
                 let o = Overrides {
                     threads,
-                    total_steps: a.steps,
+                    total_steps: a.overrides.total_steps,
                     ..Overrides::default()
                 };
                 let (plan, model) = config::prepare(cfg.with(&o), &src, RunHome::Existing(dir))?;
@@ -139,10 +146,10 @@ fn plan_group(a: &Args, spec: &str, cores: Option<usize>) -> anyhow::Result<Grou
 /// Trains the group. Under MPI every rank plans the same group, and rank `r` of `K` trains
 /// every K-th seed still to do, starting at the r-th; rank 0 reports them all at the end and
 /// writes the group's summary.
-pub(super) fn run(a: &Args, spec: &str, team: &Team) -> anyhow::Result<()> {
+pub(super) fn run(a: Request, team: &Team) -> anyhow::Result<()> {
     // With several ranks on a host, each trains with its share of the host's cores.
     let cores = (team.size() > 1 && a.threads.is_none()).then(|| team.cores_here());
-    let plan = plan_group(a, spec, cores);
+    let plan = plan_group(&a, cores);
     let Group {
         todo,
         jobs,
@@ -183,7 +190,7 @@ pub(super) fn run(a: &Args, spec: &str, team: &Team) -> anyhow::Result<()> {
             group_dir.display()
         );
     }
-    let stop = interrupt_flag();
+    let stop = super::interrupt::flag();
     let results = if jobs == 1 && ranks == 1 {
         one_after_another(todo, &stop)
     } else {
@@ -238,58 +245,58 @@ fn settle_ranks(
     group_dir: &std::path::Path,
     algo: &str,
 ) -> anyhow::Result<()> {
-    use crate::team::wire::{Reader, Writer};
-    let mut w = Writer::default();
-    w.u64(results.len() as u64);
-    for (seed, r) in &results {
-        let (code, line) = match r {
-            Ok(s) => (
-                0,
-                format!(
+    use crate::experiment::outcome::{self, SeedEnd, SeedOutcome};
+    let mine: Vec<SeedOutcome> = results
+        .iter()
+        .map(|(seed, r)| SeedOutcome {
+            seed: *seed,
+            rank: team.rank(),
+            end: match r {
+                Ok(s) => SeedEnd::Done(format!(
                     "done, recent return {:.1}; final checkpoint {}",
                     s.rows.last().map_or(f64::NAN, |r| r.return_mean),
                     s.final_checkpoint.display()
-                ),
-            ),
-            Err(e) => (crate::error::exit_code(e), format!("{e:#}")),
-        };
-        w.u64(*seed).u64(code.into()).text(&line);
-    }
+                )),
+                Err(e) if e.downcast_ref::<Interrupted>().is_some() => SeedEnd::Stopped,
+                Err(e) => SeedEnd::Failed {
+                    exit_code: super::exit_code(e),
+                    message: format!("{e:#}"),
+                },
+            },
+        })
+        .collect();
     team.wait_for_all();
-    let mut all: Vec<(u64, u8, String, usize)> = Vec::new();
-    for (rank, bytes) in team.all_gather(&w.bytes).iter().enumerate() {
-        let mut r = Reader::new(bytes);
-        for _ in 0..r.usize() {
-            all.push((r.u64(), r.u64() as u8, r.text(), rank));
-        }
-    }
-    all.sort_by_key(|x| x.0);
-    let worst = all
-        .iter()
-        .map(|x| x.1)
-        .filter(|&c| c != 0)
-        .max_by_key(|&c| c != 130);
+    let all = outcome::gather(team, &mine);
+    let worst = outcome::worst(&all);
     if !team.is_root() {
-        return worst.map_or(Ok(()), |c| Err(Quiet(c).into()));
+        return match worst {
+            None => Ok(()),
+            Some(SeedEnd::Stopped) => Err(Quiet(130).into()),
+            Some(SeedEnd::Failed { exit_code, .. }) => Err(Quiet(*exit_code).into()),
+            Some(SeedEnd::Done(_)) => unreachable!("a done seed is no group's worst"),
+        };
     }
-    for (seed, code, line, rank) in &all {
-        match code {
-            0 => eprintln!("seed {seed} (rank {rank}): {line}"),
-            130 => eprintln!("seed {seed} (rank {rank}): stopped and checkpointed"),
-            _ => eprintln!("seed {seed} (rank {rank}): failed: {line}"),
+    for o in &all {
+        let (seed, rank) = (o.seed, o.rank);
+        match &o.end {
+            SeedEnd::Done(line) => eprintln!("seed {seed} (rank {rank}): {line}"),
+            SeedEnd::Stopped => eprintln!("seed {seed} (rank {rank}): stopped and checkpointed"),
+            SeedEnd::Failed { message, .. } => {
+                eprintln!("seed {seed} (rank {rank}): failed: {message}")
+            }
         }
     }
     match worst {
-        Some(130) => Err(Interrupted(format!(
+        Some(SeedEnd::Stopped) => Err(Interrupted(format!(
             "run the same command again to resume the group in {}",
             group_dir.display()
         ))
         .into()),
-        Some(c) => {
+        Some(SeedEnd::Failed { exit_code, .. }) => {
             crate::error::print_error("some seeds failed (above)");
-            Err(Quiet(c).into())
+            Err(Quiet(*exit_code).into())
         }
-        None => {
+        Some(SeedEnd::Done(_)) | None => {
             let summary = group::write_summary(group_dir, algo)?;
             eprintln!("group summary: {}", summary.display());
             eprintln!(

@@ -439,7 +439,7 @@ impl Config {
         };
         learner.check(&cx).map_err(fail)?;
         let fd = self.algo.algo() == Algo::Fd;
-        crate::algo::gait::check(&self.policy, fd, obs_dim, act_dim).map_err(fail)?;
+        self.policy.check_gait(fd, obs_dim, act_dim).map_err(fail)?;
         let precision = *self
             .policy
             .precision

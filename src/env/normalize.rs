@@ -7,7 +7,7 @@
 //! `Vec<f64>`/`f64` for checkpointing; [`RunningMeanStd::to_vec`] / [`RunningMeanStd::from_slice`]
 //! flatten it.
 
-use crate::team::tree::{parts, Split};
+use crate::sum::{parts, Split};
 
 /// Per-dimension running mean and (population) variance of a stream of `dim`-vectors.
 #[derive(Clone, Debug, PartialEq)]

@@ -6,7 +6,7 @@
 //! row, so where runs are of unequal length the aggregate is over fewer of them, and the
 //! per-point run count says how many.
 
-use super::stats::{Bootstrap, Estimate, Scores};
+use crate::stats::{Bootstrap, Estimate, Scores};
 
 /// A curve's value at `x`, interpolated between its neighbouring points; `None` outside the
 /// curve. The points are in increasing x.
@@ -79,7 +79,7 @@ pub(crate) fn coverage(points: &[Point], all: usize) -> Option<Option<(f64, f64)
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::experiment::stats::mean;
+    use crate::stats::mean;
 
     #[test]
     fn values_interpolate_inside_a_curve_only() {

@@ -8,8 +8,8 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use super::plot::{band_plot_svg, Axes, Band};
-use super::stats::{self, Bootstrap, Estimate, Scores};
 use crate::eval::EvalResult;
+use crate::stats::{self, Bootstrap, Estimate, Scores};
 
 /// One group's evaluated runs.
 pub(crate) struct Group {

@@ -2,14 +2,14 @@
 //! (with the `mpi` feature). See `docs/mpi.md`.
 //!
 //! The decomposition is chosen so that K never changes a bit. Each rank steps a fixed,
-//! contiguous share of the run's envs ([`Share`]); env `i` keeps its random streams
+//! contiguous share of the run's envs (`crate::env::Share`); env `i` keeps its random streams
 //! `(seed, i)` wherever it lives, and the policy's forward pass gives each env the same bits in
 //! any batch (see `nn::kernel`). After collecting, the ranks all-gather what they collected —
 //! a rollout's rows, or a policy search's episode scores — and lay it out exactly as one
 //! process would have collected it.
 //!
 //! Then the update. Every sum in it is cut into `[run] shards` fixed parts and added along a
-//! fixed tree ([`tree`]). With one part (the default) every rank computes the whole update on
+//! fixed tree (`crate::sum`). With one part (the default) every rank computes the whole update on
 //! the same data; with more, the ranks share the parts and trade them, one exchange per sum
 //! (PPO: per minibatch step). Either way every rank ends with the same parameters, equal to
 //! one process's with the same `shards`. A checksum of the parameters, exchanged after every
@@ -27,15 +27,12 @@
 //! A rank that fails inside the loop ends the whole job ([`Team::abort`]); bad input is
 //! agreed on before the first collective of the loop ([`Team::agree`]).
 
-mod gather;
 mod link;
-pub(crate) mod tree;
-pub(crate) mod wire;
 
-use crate::env::Share;
-use crate::error::Quiet;
+use crate::error::{Quiet, Unanimous};
+use crate::sum::Exchange;
+use crate::wire::{Reader, Writer};
 use link::Link;
-use wire::{Reader, Writer};
 
 /// This process's place in its job.
 pub(crate) struct Team {
@@ -43,16 +40,10 @@ pub(crate) struct Team {
     size: usize,
     host: String,
     link: Link,
-    /// Seconds spent in the exchanges of shared sums ([`tree`]) since the last
-    /// [`take_sum_seconds`](Self::take_sum_seconds).
-    sum_seconds: std::cell::Cell<f64>,
+    /// The exit code a refused input ends the job with ([`Team::agree`]): the command layer's
+    /// classification of its errors.
+    exit_code: fn(&anyhow::Error) -> u8,
 }
-
-/// A replicated error: every rank hit it at the same point from the same numbers (a diverged
-/// run, ranks that disagree). Rank 0 reports it; the others end quietly with its exit code.
-#[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub(crate) struct Unanimous(pub(crate) String);
 
 impl Team {
     /// One process, no MPI.
@@ -64,14 +55,15 @@ impl Team {
             size,
             host,
             link,
-            sum_seconds: Default::default(),
+            exit_code: |_| 1,
         }
     }
 
     /// This process's team: its MPI job when `mpirun` (or `srun`) started it, else alone.
     /// Without the `mpi` feature a process started as one of several ranks is refused, since
     /// each would otherwise train the whole run on its own into the same directory.
-    pub(crate) fn join() -> anyhow::Result<Team> {
+    /// A refused input ends the job with the code `exit_code` gives its error.
+    pub(crate) fn join(exit_code: fn(&anyhow::Error) -> u8) -> anyhow::Result<Team> {
         let Some(launched) = link::launched_size() else {
             return Ok(Team::solo());
         };
@@ -85,7 +77,7 @@ impl Team {
             size,
             host,
             link,
-            sum_seconds: Default::default(),
+            exit_code,
         })
     }
 
@@ -121,27 +113,15 @@ impl Team {
         format!("rank {} on {}", self.rank, self.host)
     }
 
-    /// This rank's envs of a run with `envs` of them: rank `r` of `K` steps envs
-    /// `r·N/K .. (r+1)·N/K`. Checked by the caller to leave none empty.
-    pub(crate) fn share(&self, envs: usize) -> Share {
-        Share::of(self.rank, self.size, envs)
-    }
-
-    /// Every rank's `mine`, in rank order (a copy of `mine` alone for one process).
-    pub(crate) fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>> {
-        self.link.all_gather(mine)
-    }
-
     /// MPI's all-reduce (sum), for timing only: its order of additions is the
     /// implementation's, so no result of training may depend on it ([`tree`] sums instead).
     pub(crate) fn all_reduce_sum(&self, mine: &[f64]) -> Vec<f64> {
         self.link.all_reduce_sum(mine)
     }
 
-    /// The seconds spent trading the parts of shared sums since the last call (waiting for
-    /// the slowest rank included), for the metrics' communication column.
-    pub(crate) fn take_sum_seconds(&self) -> f64 {
-        self.sum_seconds.take()
+    /// Every rank's `mine`, in rank order (a copy of `mine` alone for one process).
+    pub(crate) fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>> {
+        self.link.all_gather(mine)
     }
 
     /// Waits, without spinning, until every rank gets here (ranks with unequal work).
@@ -168,55 +148,45 @@ impl Team {
         if self.size == 1 {
             return mine;
         }
-        let mut w = Writer::default();
-        match &mine {
-            Ok(v) => w.u64(1).u64(fingerprint(v)).u64(0).text(""),
-            Err(e) => w
-                .u64(0)
-                .u64(0)
-                .u64(crate::error::exit_code(e).into())
-                .text(&format!("{e:#}")),
+        let verdict = Verdict {
+            accepted: mine.is_ok(),
+            fingerprint: mine.as_ref().map_or(0, &fingerprint),
+            exit_code: mine.as_ref().err().map_or(0, self.exit_code),
+            host: self.host.clone(),
+            version: env!("CARGO_PKG_VERSION").to_string(),
         };
-        w.text(&self.host).text(env!("CARGO_PKG_VERSION"));
-        let verdicts: Vec<(bool, u64, u8, String, String)> = self
-            .all_gather(&w.bytes)
+        let all: Vec<Verdict> = self
+            .all_gather(&verdict.encode())
             .iter()
-            .map(|b| {
-                let mut r = Reader::new(b);
-                let ok = r.u64() == 1;
-                let (print, code) = (r.u64(), r.u64() as u8);
-                r.text(); // the message, for the failing rank to print itself
-                (ok, print, code, r.text(), r.text())
-            })
+            .map(|b| Verdict::decode(b))
             .collect();
-        if let Some(r) = (1..self.size).find(|&r| verdicts[r].4 != verdicts[0].4) {
+        if let Some(r) = (1..self.size).find(|&r| all[r].version != all[0].version) {
             // Different versions may lay out their messages otherwise: stop before the loop.
             let said = self.is_root().then(|| {
                 anyhow::Error::from(crate::error::UsageError(format!(
                     "rank {r} on {} runs walker {}, rank 0 runs {}: start every rank with the \
                      same walker build",
-                    verdicts[r].3, verdicts[r].4, verdicts[0].4
+                    all[r].host, all[r].version, all[0].version
                 )))
             });
             return Err(self.refuse(said, 2));
         }
-        let failed: Vec<usize> = (0..self.size).filter(|&r| !verdicts[r].0).collect();
+        let failed: Vec<usize> = (0..self.size).filter(|&r| !all[r].accepted).collect();
         if let Some(&first) = failed.first() {
             let said = match mine {
                 Err(e) if self.rank == first && failed.len() == self.size => Some(e),
                 Err(e) if self.rank == first => Some(e.context(self.who())),
                 _ => None,
             };
-            return Err(self.refuse(said, verdicts[first].2));
+            return Err(self.refuse(said, all[first].exit_code));
         }
-        let root = verdicts[0].1;
-        if let Some(r) = (1..self.size).find(|&r| verdicts[r].1 != root) {
+        if let Some(r) = (1..self.size).find(|&r| all[r].fingerprint != all[0].fingerprint) {
             let said = self.is_root().then(|| {
                 anyhow::Error::from(crate::error::UsageError(format!(
                     "rank {r} on {} was given another config, model or checkpoint than rank 0 \
                      on {}: every rank must read the same files (put them on a shared \
                      directory, or copy them to the same path on every host)",
-                    verdicts[r].3, self.host
+                    all[r].host, self.host
                 )))
             });
             return Err(self.refuse(said, 2));
@@ -250,24 +220,85 @@ impl Team {
         }
         let mut w = Writer::default();
         w.u64(u64::from(stop)).u64(checksum(params));
-        let all: Vec<(bool, u64)> = self
+        let all: Vec<AfterUpdate> = self
             .all_gather(&w.bytes)
             .iter()
             .map(|b| {
                 let mut r = Reader::new(b);
-                (r.u64() == 1, r.u64())
+                AfterUpdate {
+                    stop: r.u64() == 1,
+                    checksum: r.u64(),
+                }
             })
             .collect();
-        if let Some(r) = (1..self.size).find(|&r| all[r].1 != all[0].1) {
+        if let Some(r) = (1..self.size).find(|&r| all[r].checksum != all[0].checksum) {
             return Err(Unanimous(format!(
                 "after update {update} the parameters on rank {r} differ from rank 0's \
                  (checksums {:016x} and {:016x}): the ranks no longer compute alike (different \
                  CPU kinds — FMA or not — or different walker builds); run every rank on the \
                  same kind of machine with the same binary",
-                all[r].1, all[0].1
+                all[r].checksum, all[0].checksum
             )));
         }
-        Ok(all.iter().any(|&(s, _)| s))
+        Ok(all.iter().any(|a| a.stop))
+    }
+}
+
+/// What each rank says of its input in [`Team::agree`].
+struct Verdict {
+    accepted: bool,
+    /// The input's fingerprint (0 when refused).
+    fingerprint: u64,
+    /// The exit code of the refusal (0 when accepted).
+    exit_code: u8,
+    host: String,
+    version: String,
+}
+
+impl Verdict {
+    fn encode(&self) -> Vec<u8> {
+        let mut w = Writer::default();
+        w.u64(u64::from(self.accepted))
+            .u64(self.fingerprint)
+            .u64(self.exit_code.into())
+            .text(&self.host)
+            .text(&self.version);
+        w.bytes
+    }
+
+    fn decode(bytes: &[u8]) -> Verdict {
+        let mut r = Reader::new(bytes);
+        Verdict {
+            accepted: r.u64() == 1,
+            fingerprint: r.u64(),
+            exit_code: r.u64() as u8,
+            host: r.text(),
+            version: r.text(),
+        }
+    }
+}
+
+/// What each rank says after every update in [`Team::after_update`].
+struct AfterUpdate {
+    /// This rank was asked to stop (Ctrl-C).
+    stop: bool,
+    /// Its parameters' checksum.
+    checksum: u64,
+}
+
+/// The sums of an update, shared among the ranks ([`crate::sum`]).
+impl Exchange for Team {
+    fn rank(&self) -> usize {
+        self.rank
+    }
+    fn size(&self) -> usize {
+        self.size
+    }
+    fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>> {
+        self.link.all_gather(mine)
+    }
+    fn all_gather_f64s(&self, mine: &[f64], counts: &[usize]) -> Vec<f64> {
+        self.link.all_gather_f64s(mine, counts)
     }
 }
 

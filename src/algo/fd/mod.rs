@@ -12,26 +12,18 @@
 mod ars;
 mod climbs;
 mod config;
-mod controller;
 mod kohl_stone;
 
-use std::sync::Arc;
-use std::time::Instant;
-
-use crate::team::Team;
-
 use crate::algo::agent::Agent;
-use crate::algo::{Collect, EpisodeLearner, Iteration, Learner, Setup, TestPolicies, Update};
+use crate::algo::{Collect, EpisodeLearner, Learner, Setup, TestPolicies, Update};
 use crate::checkpoint::{CheckpointError, Walk};
-use crate::env::normalize::ObsNormalizer;
-use crate::env::{EnvError, EnvPool, EpisodePlan, EpisodeScore};
+use crate::env::{EpisodePlan, EpisodeScore};
 use crate::metrics::{learner_columns, Columns};
 use crate::rng::{Rng, Stream};
 
 use ars::ars_step;
 use climbs::{Climbs, Phase};
 pub(crate) use config::{FdConfig, FdMethod};
-use controller::TestController;
 use kohl_stone::kohl_stone_step;
 
 learner_columns! {
@@ -238,45 +230,4 @@ impl EpisodeLearner for Fd {
 fn std_of(x: &[f64]) -> f64 {
     let m = x.iter().sum::<f64>() / x.len() as f64;
     (x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / x.len() as f64).sqrt()
-}
-
-/// One iteration of `learner` in a run that has taken `env_steps` env steps: propose test
-/// policies, run them on `pool` with the frozen normaliser `norm`, merge their observations
-/// into `norm` in episode order when `normalize` (ARS V2), and learn from the scores.
-pub(crate) fn iterate(
-    learner: &mut dyn EpisodeLearner,
-    agent: &mut Agent,
-    norm: &mut ObsNormalizer,
-    normalize: bool,
-    pool: &mut EnvPool<'_>,
-    team: &Team,
-    env_steps: u64,
-) -> Result<Iteration, EnvError> {
-    let t0 = Instant::now();
-    let mut tests = learner.propose(agent, env_steps);
-    tests.plan.obs_moments = normalize && !norm.frozen;
-    let episodes = tests.plan.episodes();
-    let controller = TestController::new(agent, norm, tests.params);
-    let mine = pool.run_episodes_of_share(Arc::new(controller), tests.plan)?;
-    pool.rest()?;
-    let t_comm = Instant::now();
-    let scores = team.gather_scores(mine, episodes);
-    let comm_seconds = t_comm.elapsed().as_secs_f64();
-    for s in &scores {
-        if let Some((mean, var)) = &s.obs_moments {
-            norm.rms.update_from_moments(mean, var, s.length as f64);
-        }
-    }
-    let sim_seconds = t0.elapsed().as_secs_f64();
-    let t1 = Instant::now();
-    let update = learner.learn(agent, &scores);
-    Ok(Iteration {
-        update,
-        episodes: scores.iter().map(|s| (s.ret, s.length)).collect(),
-        steps: scores.iter().map(|s| s.length as u64).sum(),
-        diverged: scores.iter().filter(|s| s.diverged).count() as u64,
-        sim_seconds: sim_seconds - comm_seconds,
-        comm_seconds,
-        learn_seconds: t1.elapsed().as_secs_f64(),
-    })
 }

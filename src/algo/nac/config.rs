@@ -12,9 +12,8 @@ use serde::{Deserialize, Serialize};
 use super::basis::{Bandwidth, BasisKind};
 use super::policy::Fisher;
 use crate::algo::agent::PolicyKind;
-use crate::algo::{Learner, LearnerConfig, LearnerContext, Setup};
+use crate::algo::LearnerContext;
 use crate::check::{count, divides, non_negative, positive, shards_fit, unit, Invalid};
-use crate::nn::Precision;
 
 /// Which estimator of the natural gradient `w = F⁻¹∇J`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -480,28 +479,6 @@ impl NacConfig {
                 )))
             }
         }
-    }
-}
-
-impl LearnerConfig for NacConfig {
-    fn steps_per_env(&self) -> usize {
-        self.steps_per_env
-    }
-    fn gamma(&self) -> f64 {
-        self.gamma
-    }
-    fn normalize_reward(&self) -> bool {
-        self.normalize_reward
-    }
-    /// f64: the solvers work with small differences of Fisher-vector products.
-    fn default_precision(&self) -> Precision {
-        Precision::F64
-    }
-    fn check(&self, cx: &LearnerContext<'_>) -> Result<(), Invalid> {
-        NacConfig::check(self, cx)
-    }
-    fn build(&self, setup: &Setup, _n_params: usize) -> Box<dyn Learner> {
-        Box::new(super::Nac::new(self, setup))
     }
 }
 

@@ -21,7 +21,7 @@ use faer::MatRef;
 
 use crate::algo::Setup;
 use crate::checkpoint::{CheckpointError, Dim::Free, Dim::Is, Walk};
-use crate::nn::{gaussian, AdamConfig, AdamState, Mlp};
+use crate::nn::{gaussian, AdamConfig, AdamState, Mlp, Precision};
 use crate::parallel;
 use crate::rng::{Rng, Stream};
 
@@ -40,9 +40,10 @@ use crate::algo::agent::Agent;
 use crate::algo::gae::gae;
 use crate::algo::rollout::Rollout;
 use crate::algo::value::{fit, FitOptions, ValueLoss, ValueSide};
-use crate::algo::{Collect, Learner, RolloutLearner, Update};
+use crate::algo::{Collect, Learner, LearnerConfig, LearnerContext, RolloutLearner, Update};
+use crate::check::Invalid;
 use crate::metrics::{learner_columns, Columns};
-use crate::team::tree::Split;
+use crate::sum::Split;
 
 /// NAC's state between updates.
 #[derive(Clone, Debug)]
@@ -108,9 +109,9 @@ impl RolloutLearner for Nac {
         r: &Rollout,
         rewards: &[f64],
         _: f64,
-        team: &crate::team::Team,
+        ranks: &dyn crate::sum::Exchange,
     ) -> Update {
-        let split = Split::over(team, self.shards);
+        let split = Split::over(ranks, self.shards);
         let (stats, failure) = self.learn(agent, r, rewards, split);
         Update {
             metrics: stats.values(),
@@ -738,4 +739,27 @@ fn start_features(b: &Basis, phi: &[f64], out: &mut [f64]) {
     out[..o].copy_from_slice(&phi[1..=o]);
     let rest = 1 + o + if b.time_features() { 3 } else { 0 };
     out[o..].copy_from_slice(&phi[rest..]);
+}
+
+/// What the `[nac]` section answers the training loop; its checks are [`NacConfig::check`]'s.
+impl LearnerConfig for NacConfig {
+    fn steps_per_env(&self) -> usize {
+        self.steps_per_env
+    }
+    fn gamma(&self) -> f64 {
+        self.gamma
+    }
+    fn normalize_reward(&self) -> bool {
+        self.normalize_reward
+    }
+    /// f64: the solvers work with small differences of Fisher-vector products.
+    fn default_precision(&self) -> Precision {
+        Precision::F64
+    }
+    fn check(&self, cx: &LearnerContext<'_>) -> Result<(), Invalid> {
+        NacConfig::check(self, cx)
+    }
+    fn build(&self, setup: &Setup, _n_params: usize) -> Box<dyn Learner> {
+        Box::new(Nac::new(self, setup))
+    }
 }

@@ -8,7 +8,7 @@
 use faer::MatRef;
 
 use crate::parallel::join;
-use crate::team::tree::{parts, Split};
+use crate::sum::{parts, Split};
 
 use super::basis::Basis;
 use super::lstdq::{AngleTest, LstdQ};

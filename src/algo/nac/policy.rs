@@ -16,10 +16,10 @@
 //!
 //! # Determinism
 //!
-//! The samples are split into fixed parts ([`tree::parts`]): two, or `[run] shards` when that
+//! The samples are split into fixed parts ([`sum::parts`]): two, or `[run] shards` when that
 //! is more. Each part is cut into chunks of at most [`CHUNK`] columns, every sum runs over the
 //! chunks of a part in order, and the parts' results are added last along the fixed tree of
-//! [`crate::team::tree`] (for two parts: part 0 + part 1). So running the parts on one thread
+//! [`crate::sum`] (for two parts: part 0 + part 1). So running the parts on one thread
 //! or two ([`parallel::join`]), or sharing them among MPI ranks, changes only the time.
 
 use std::ops::Range;
@@ -28,7 +28,7 @@ use faer::{Mat, MatMut, MatRef};
 
 use crate::nn::{gaussian, Mlp, MlpWorkspace};
 use crate::parallel;
-use crate::team::tree::{self, Split};
+use crate::sum::{self, Split};
 
 /// Columns per chunk of a half.
 pub(crate) const CHUNK: usize = 2048;
@@ -149,7 +149,7 @@ impl<'t> PolicyBatch<'t> {
                 .collect()
         };
         let split = split.with_shards(split.shards().max(2));
-        let parts = tree::parts(idx.len(), split.shards())
+        let parts = sum::parts(idx.len(), split.shards())
             .into_iter()
             .map(|p| build(&idx[p.clone()], p.start))
             .collect();

@@ -7,6 +7,8 @@
 //! The observation normaliser is frozen during a rollout and updated once afterwards from the
 //! raw observations in sample order, so no statistic depends on thread timing.
 
+mod gather;
+
 use faer::MatRef;
 
 use crate::env::{EnvError, EnvPool, Outcome};

@@ -16,8 +16,6 @@
 use std::collections::HashMap;
 use std::ops::Range;
 
-use super::Team;
-
 /// The `count` contiguous parts of `0..len`: part `g` is `⌈g·len/count⌉ .. ⌈(g+1)·len/count⌉`
 /// (so two parts split as `len.div_ceil(2)`).
 pub(crate) fn parts(len: usize, count: usize) -> Vec<Range<usize>> {
@@ -101,8 +99,8 @@ fn add(left: &mut [f64], right: &[f64]) {
 
 /// The tree sum of `shards` leaves of `len` numbers each, as rank `rank` of `size` computes it:
 /// `leaf(g)` for its own leaves only, `exchange` to trade its nodes (concatenated, in order)
-/// for every rank's (concatenated in rank order). Separated from [`Team`] so that tests can
-/// play every rank of a job in one process.
+/// for every rank's (concatenated in rank order). Separated from [`super::Exchange`] so that
+/// tests can play every rank of a job in one process.
 pub(crate) fn tree_sum_as(
     rank: usize,
     size: usize,
@@ -137,153 +135,6 @@ pub(crate) fn tree_sum_as(
         }
     }
     value(shards, root(shards), &known, leaf)
-}
-
-/// How an update adds its parts: all on this rank, or shared with the other ranks of its
-/// team. Either way every sum comes out the same, bit for bit.
-#[derive(Clone, Copy)]
-pub(crate) struct Split<'t> {
-    shards: usize,
-    team: Option<&'t Team>,
-}
-
-impl<'t> Split<'t> {
-    /// `shards` parts, all computed here.
-    pub(crate) fn here(shards: usize) -> Split<'static> {
-        Split {
-            shards: shards.max(1),
-            team: None,
-        }
-    }
-
-    /// `shards` parts shared among `team`'s ranks; all here for one process or one part (one
-    /// part is then computed by every rank alike, with no exchange).
-    pub(crate) fn over(team: &'t Team, shards: usize) -> Split<'t> {
-        let shards = shards.max(1);
-        Split {
-            shards,
-            team: (team.size > 1 && shards > 1).then_some(team),
-        }
-    }
-
-    pub(crate) fn shards(&self) -> usize {
-        self.shards
-    }
-
-    /// The same ranks adding `shards` parts instead.
-    pub(crate) fn with_shards(self, shards: usize) -> Split<'t> {
-        Split {
-            shards: shards.max(1),
-            ..self
-        }
-    }
-
-    /// Whether the parts are shared with other ranks.
-    pub(crate) fn shared(&self) -> bool {
-        self.team.is_some()
-    }
-
-    /// The parts this rank computes.
-    pub(crate) fn mine(&self) -> Range<usize> {
-        match self.team {
-            Some(t) => owned(t.rank, t.size, self.shards),
-            None => 0..self.shards,
-        }
-    }
-
-    /// The tree sum of the parts (`leaf(g)` gives part `g`, `len` numbers), as
-    /// [`Team::tree_sum`].
-    pub(crate) fn sum(&self, len: usize, mut leaf: impl FnMut(usize) -> Vec<f64>) -> Vec<f64> {
-        match self.team {
-            Some(t) => t.tree_sum(self.shards, len, leaf),
-            None => tree_sum_as(0, 1, self.shards, len, &mut leaf, |_, _| {
-                unreachable!("one rank trades with no one")
-            }),
-        }
-    }
-
-    /// [`leaves`](Self::leaves), this rank's parts worked out on two threads when `parallel`
-    /// (the first half of them here, the rest on a second thread).
-    pub(crate) fn leaves_on(
-        &self,
-        parallel: bool,
-        leaf: impl Fn(usize) -> Vec<f64> + Sync,
-    ) -> Vec<Vec<f64>> {
-        let mine = self.mine();
-        let half = mine.start + mine.len().div_ceil(2);
-        let run = |gs: Range<usize>| gs.map(&leaf).collect::<Vec<_>>();
-        let two = parallel && half < mine.end;
-        let (mut done, rest) =
-            crate::parallel::join(two, || run(mine.start..half), || run(half..mine.end));
-        done.extend(rest);
-        let mut done = done.into_iter();
-        self.leaves(|_| done.next().expect("one leaf per part of this rank"))
-    }
-
-    /// Every part, in order, as [`Team::leaves`].
-    pub(crate) fn leaves(&self, leaf: impl FnMut(usize) -> Vec<f64>) -> Vec<Vec<f64>> {
-        match self.team {
-            Some(t) => t.leaves(self.shards, leaf),
-            None => (0..self.shards).map(leaf).collect(),
-        }
-    }
-}
-
-impl Team {
-    /// The sum of `shards` leaves of `len` numbers each, added along the fixed tree: this rank
-    /// computes `leaf(g)` for its own leaves ([`owned`]) and the ranks trade their nodes, so
-    /// every rank returns the same vector, which is one process's. One collective per call
-    /// (none for one process); every rank must call it at the same point.
-    pub(crate) fn tree_sum(
-        &self,
-        shards: usize,
-        len: usize,
-        mut leaf: impl FnMut(usize) -> Vec<f64>,
-    ) -> Vec<f64> {
-        tree_sum_as(
-            self.rank,
-            self.size,
-            shards,
-            len,
-            &mut leaf,
-            |mine, counts| {
-                let t = std::time::Instant::now();
-                let all = self.link.all_gather_f64s(&mine, counts);
-                self.sum_seconds
-                    .set(self.sum_seconds.get() + t.elapsed().as_secs_f64());
-                all
-            },
-        )
-    }
-
-    /// Every one of `shards` leaves, in leaf order: this rank computes its own ([`owned`]),
-    /// the others come from their ranks. For sums that are not plain additions (statistics
-    /// merged one after another). One collective per call (none for one process).
-    pub(crate) fn leaves(
-        &self,
-        shards: usize,
-        mut leaf: impl FnMut(usize) -> Vec<f64>,
-    ) -> Vec<Vec<f64>> {
-        if self.size == 1 {
-            return (0..shards).map(leaf).collect();
-        }
-        let mut w = super::wire::Writer::default();
-        for g in owned(self.rank, self.size, shards) {
-            w.f64s(&leaf(g));
-        }
-        let mut all = Vec::with_capacity(shards);
-        let t = std::time::Instant::now();
-        let gathered = self.all_gather(&w.bytes);
-        self.sum_seconds
-            .set(self.sum_seconds.get() + t.elapsed().as_secs_f64());
-        for (r, bytes) in gathered.iter().enumerate() {
-            let mut rd = super::wire::Reader::new(bytes);
-            for _ in owned(r, self.size, shards) {
-                all.push(rd.f64s());
-            }
-        }
-        all
-    }
 }
 
 #[cfg(test)]
