@@ -5,14 +5,24 @@
 /// How many ranks the launcher started, from the variables `mpirun` (Open MPI, MPICH's Hydra)
 /// and Slurm's `srun` (PMI/PMIx) set; `None` when no launcher did.
 pub(super) fn launched_size() -> Option<usize> {
+    launched_size_in(|name| std::env::var(name).ok())
+}
+
+/// The job size that the launcher variables `var` gives, if a launcher started this process
+/// as one of a job's ranks. Only variables set per rank count: Open MPI's
+/// `OMPI_COMM_WORLD_SIZE`, PMI's and PMIx's sizes, and Slurm's `SLURM_STEP_NUM_TASKS`, which
+/// `srun` sets for the tasks of a job step. `SLURM_NTASKS` does not count: every shell of an
+/// `sbatch -n 4` or `salloc -n 4` allocation has it, so a plain `walker train` typed there is
+/// one process, not one of four.
+fn launched_size_in(var: impl Fn(&str) -> Option<String>) -> Option<usize> {
     [
         "OMPI_COMM_WORLD_SIZE",
         "PMI_SIZE",
         "PMIX_SIZE",
-        "SLURM_NTASKS",
+        "SLURM_STEP_NUM_TASKS",
     ]
     .iter()
-    .find_map(|v| std::env::var(v).ok()?.trim().parse().ok())
+    .find_map(|v| var(v)?.trim().parse().ok())
 }
 
 pub(super) enum Link {
@@ -197,4 +207,30 @@ where
         world.all_gather_varcount_into(mine, &mut part);
     }
     buf
+}
+
+#[cfg(test)]
+mod tests {
+    use super::launched_size_in;
+
+    fn env<'a>(vars: &'a [(&str, &str)]) -> impl Fn(&str) -> Option<String> + 'a {
+        move |name| {
+            vars.iter()
+                .find(|(k, _)| *k == name)
+                .map(|(_, v)| v.to_string())
+        }
+    }
+
+    /// Issue 28: a plain run in an `sbatch -n 4` / `salloc` shell (SLURM_NTASKS set, no job
+    /// step) is one process; `srun`'s tasks and mpirun's ranks are one of several.
+    #[test]
+    fn a_slurm_allocation_shell_is_not_a_job_of_ranks() {
+        let allocation = [("SLURM_NTASKS", "4"), ("SLURM_JOB_ID", "17")];
+        assert_eq!(launched_size_in(env(&allocation)), None);
+        let srun = [("SLURM_NTASKS", "4"), ("SLURM_STEP_NUM_TASKS", "4")];
+        assert_eq!(launched_size_in(env(&srun)), Some(4));
+        let mpirun = [("OMPI_COMM_WORLD_SIZE", "2")];
+        assert_eq!(launched_size_in(env(&mpirun)), Some(2));
+        assert_eq!(launched_size_in(env(&[])), None);
+    }
 }
