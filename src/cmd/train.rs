@@ -193,49 +193,14 @@ fn train(
     for note in &plan.notes {
         eprintln!("{note}");
     }
-    let ranks = if team.size() > 1 {
-        format!("{} ranks, ", team.size())
-    } else {
-        String::new()
-    };
-    eprintln!(
-        "training {} for {} updates of {} steps ({} envs, {ranks}{} threads{}) into {}",
-        plan.config.algo_name(),
-        plan.updates,
-        plan.batch,
-        plan.config.run.envs,
-        plan.threads,
-        if team.size() > 1 { " each" } else { "" },
-        plan.run_dir.display()
-    );
+    eprintln!("{}", start_line(plan, team));
     let mut bar = ProgressReporter::new(plan, start);
     if team.size() > 1 {
         // mpirun hands rank 0's stderr on through a pipe, where no bar draws.
         bar = bar.with_lines(std::time::Duration::from_secs(10));
-    }
-    if team.size() > 1 && plan.config.algo.algo() != crate::config::Algo::Fd {
-        let shards = plan.config.run.shards;
-        eprintln!(
-            "{}",
-            if shards == 1 {
-                "every rank runs the whole update on the gathered rollout ([run] shards = 1); \
-                 `shards = K` shares its sums among the ranks (docs/mpi.md)"
-                    .to_string()
-            } else {
-                format!(
-                    "the ranks share the update's sums, cut into {shards} parts ([run] shards){}",
-                    if shards < team.size() {
-                        format!(
-                            "; {} of the {} ranks own no part and wait for the others",
-                            team.size() - shards,
-                            team.size()
-                        )
-                    } else {
-                        String::new()
-                    }
-                )
-            }
-        );
+        if let Some(note) = shards_note(plan, team) {
+            eprintln!("{note}");
+        }
     }
     let result = crate::train::run(plan, model, resume, &mut bar, &stop, team);
     bar.finish();
@@ -257,4 +222,48 @@ fn train(
         summary.final_checkpoint.display()
     );
     Ok(())
+}
+
+/// `training PPO for 489 updates of 2048 steps (8 envs, 2 threads) into runs/walker-ppo`.
+fn start_line(plan: &config::Plan, team: &Team) -> String {
+    let ranks = if team.size() > 1 {
+        format!("{} ranks, ", team.size())
+    } else {
+        String::new()
+    };
+    format!(
+        "training {} for {} updates of {} steps ({} envs, {ranks}{} threads{}) into {}",
+        plan.config.algo_name(),
+        plan.updates,
+        plan.batch,
+        plan.config.run.envs,
+        plan.threads,
+        if team.size() > 1 { " each" } else { "" },
+        plan.run_dir.display()
+    )
+}
+
+/// Under MPI, how the ranks take the update: each the whole of it, or its sums in parts.
+/// Nothing for the policy search, whose update is one small step.
+fn shards_note(plan: &config::Plan, team: &Team) -> Option<String> {
+    if plan.config.algo.algo() == crate::config::Algo::Fd {
+        return None;
+    }
+    let shards = plan.config.run.shards;
+    Some(if shards == 1 {
+        "every rank runs the whole update on the gathered rollout ([run] shards = 1); \
+         `shards = K` shares its sums among the ranks (docs/mpi.md)"
+            .to_string()
+    } else {
+        let idle = if shards < team.size() {
+            format!(
+                "; {} of the {} ranks own no part and wait for the others",
+                team.size() - shards,
+                team.size()
+            )
+        } else {
+            String::new()
+        };
+        format!("the ranks share the update's sums, cut into {shards} parts ([run] shards){idle}")
+    })
 }

@@ -199,6 +199,16 @@ pub(super) fn run(a: Request, team: &Team) -> anyhow::Result<()> {
     if ranks > 1 {
         return settle_ranks(team, results, &group_dir, algo);
     }
+    settle_alone(results, &stop, &group_dir, algo)
+}
+
+/// One process: reports each seed, then the group's summary — or what stopped it.
+fn settle_alone(
+    results: Vec<SeedResult>,
+    stop: &AtomicBool,
+    group_dir: &std::path::Path,
+    algo: &str,
+) -> anyhow::Result<()> {
     let mut stopped = Vec::new();
     let mut failed = None;
     for (seed, result) in results {
@@ -228,7 +238,7 @@ pub(super) fn run(a: Request, team: &Team) -> anyhow::Result<()> {
         ))
         .into());
     }
-    let summary = group::write_summary(&group_dir, algo)?;
+    let summary = group::write_summary(group_dir, algo)?;
     eprintln!("group summary: {}", summary.display());
     eprintln!(
         "evaluate the group with: walker eval {}",
