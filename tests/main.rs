@@ -10,6 +10,7 @@ mod cli_seeds;
 mod cli_shell;
 mod cli_train;
 mod compat;
+mod docs;
 mod hostile;
 mod learning;
 mod mpi;
