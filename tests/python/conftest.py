@@ -1,7 +1,7 @@
 """Shared fixtures for walker's Python checks: the walker binary and a tiny trained run.
 
-Run by `cargo test --release` (tests/python_bridges.rs), which sets WALKER_BIN; or by hand:
-`WALKER_BIN=target/release/walker python -m pytest tests/python -q`.
+Run by `cargo test --release` (the test `python_bridges` in tests/bridges.rs), which sets
+WALKER_BIN; or by hand: `WALKER_BIN=target/release/walker python -m pytest tests/python -q`.
 """
 
 import os
