@@ -19,7 +19,8 @@
 //! - a page that copies a generated file between `<!-- name -->` and `<!-- /name -->` holds it
 //!   unchanged;
 //! - docs/README.md links every page under docs/, README.md stays a front page (at most 250
-//!   lines), and `.ci/run` ends with the README's test command.
+//!   lines), `.ci/run` ends with the README's test command, and every package `.ci/run`
+//!   installs before it (apt or pip) is in the README's set-up command.
 //!
 //! A failure names the citing file and line and what is missing. There is no allow-list: a
 //! placeholder such as `runs/<run>/…` does not start with a repository root, so it is not read
@@ -585,9 +586,53 @@ fn check_front(repo: &Repo) -> Vec<String> {
                     format!("ends with `{last}`, which is not a line of README.md (the README's test command)"),
                 ));
             }
+            // What CI installs before the test command, the README's set-up command installs
+            // too, so that the test command passes right after it.
+            let readme_installs: BTreeSet<&str> = installs(readme).map(|(_, p)| p).collect();
+            for (n, package) in installs(ci) {
+                if !readme_installs.contains(package) {
+                    out.push(problem(
+                        ".ci/run",
+                        n,
+                        format!("installs `{package}`, which the README's set-up command does not"),
+                    ));
+                }
+            }
         }
     }
     out
+}
+
+/// The packages a script or page installs with `apt-get install` or `pip install`, with the
+/// line of each (a command continued with `\` counts from its first line). Flags, and a
+/// `&&` that ends the install, are left out.
+fn installs(text: &str) -> impl Iterator<Item = (usize, &str)> {
+    let mut continued: Option<usize> = None;
+    let mut out = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        if line.trim_start().starts_with('#') {
+            continue;
+        }
+        let start = continued.unwrap_or(n + 1);
+        let mut words = line.split_whitespace().peekable();
+        let mut installing = continued.is_some();
+        while let Some(word) = words.next() {
+            if word == "install" {
+                installing = true;
+            } else if word == "&&" || word == ";" {
+                installing = false;
+            } else if installing && !word.starts_with('-') && word != "\\" {
+                out.push((start, word.trim_matches('\'')));
+            }
+            if words.peek().is_none() {
+                continued = (installing && word == "\\").then_some(start);
+            }
+        }
+        if line.trim().is_empty() {
+            continued = None;
+        }
+    }
+    out.into_iter()
 }
 
 fn assert_none(what: &str, problems: Vec<String>) {
@@ -716,8 +761,14 @@ fn copies_and_front_page_can_fail() {
             "docs/p.md",
             "# P\n\n<!-- t.md -->\n| a |\n|---|\n| 2 |\n<!-- /t.md -->\n",
         ),
-        ("README.md", &long),
-        (".ci/run", "apt-get install x\ncargo test\n"),
+        (
+            "README.md",
+            &(long + "    apt-get install -y x && pip install --quiet 'p[q]' && cargo run\n"),
+        ),
+        (
+            ".ci/run",
+            "apt-get install -y x \\\n    y\npip install 'p[q]' z\ncargo test\n",
+        ),
     ]);
     assert_eq!(
         check_copies(&repo),
@@ -729,10 +780,12 @@ fn copies_and_front_page_can_fail() {
             "docs/README.md:1: does not link docs/p.md".to_string(),
             format!(
                 "README.md:{n}: is {n} lines; a front page has at most {README_MAX_LINES}: move detail to docs/",
-                n = README_MAX_LINES + 1
+                n = README_MAX_LINES + 2
             ),
-            ".ci/run:2: ends with `cargo test`, which is not a line of README.md (the README's test command)"
+            ".ci/run:4: ends with `cargo test`, which is not a line of README.md (the README's test command)"
                 .to_string(),
+            ".ci/run:1: installs `y`, which the README's set-up command does not".to_string(),
+            ".ci/run:3: installs `z`, which the README's set-up command does not".to_string(),
         ]
     );
 }
