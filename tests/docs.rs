@@ -8,10 +8,10 @@
 //!   that ends in `/` a directory;
 //! - every `§N` or `§N.M` names a numbered heading of its document (`## 3. …`, `### 3.4 …`, or
 //!   with the `§` in the heading, as in docs/fd.md). Its document is the `docs/….md` (in
-//!   Markdown also the linked `.md` page) cited last before it on its line, or at the very end
-//!   of the line before (a citation a line break split); else, in a source file, the document
-//!   its leading comment names (`//!`, or `#` in configs and scripts); else, inside docs/, the
-//!   page itself. A `§` with none of these is an error;
+//!   Markdown also the linked `.md` page) cited last before it on its line, or, in Markdown,
+//!   at the very end of the line before (a citation a line break split); else, in a source
+//!   file, the document its leading comment names (`//!`, or `#` in configs and scripts);
+//!   else, inside docs/, the page itself. A `§` with none of these is an error;
 //! - a heading cited by name, as `(docs/statistics.md, "Curves across seeds")`, is a heading of
 //!   that document;
 //! - every relative Markdown link or image `[x](path#anchor)` resolves, and its anchor is one of
