@@ -22,10 +22,14 @@
 //!   lines), `.ci/run` ends with the README's test command, and every package `.ci/run`
 //!   installs before it (apt or pip) is in the README's set-up command.
 //!
+//! Rust cites in its comments, and outside test code in its string literals; the strings of
+//! test code are fixtures, not citations (see `cited_text`). So this file's own tests
+//! (`*_can_fail`), which show on a made-up repository that each check catches what it is for,
+//! are not read as citations, nor are other tests' fixtures.
+//!
 //! A failure names the citing file and line and what is missing. There is no allow-list: a
 //! placeholder such as `runs/<run>/…` does not start with a repository root, so it is not read
-//! as a path. Only this file is not read, because its own tests (`*_can_fail`) cite a made-up
-//! repository to show that each check catches what it is for.
+//! as a path.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -63,10 +67,6 @@ impl Repo {
         for dir in ROOTS {
             repo.walk(root, dir);
         }
-        // This file's examples cite a made-up repository (see the module comment).
-        let own = repo.files.remove(file!());
-        assert!(own.is_some(), "{} is read as tests/docs.rs", file!());
-        repo.other.insert(file!().to_string());
         repo
     }
 
@@ -85,7 +85,7 @@ impl Repo {
             } else if is_read(&path) {
                 let text = std::fs::read_to_string(root.join(&path))
                     .unwrap_or_else(|e| panic!("{path}: {e}"));
-                self.files.insert(path, text);
+                self.files.insert(path.clone(), cited_text(&path, &text));
             } else {
                 self.other.insert(path);
             }
@@ -105,7 +105,7 @@ impl Repo {
                 repo.dirs.insert(parent.to_string());
                 dir = parent;
             }
-            repo.files.insert(path.to_string(), text.to_string());
+            repo.files.insert(path.to_string(), cited_text(path, text));
         }
         repo
     }
@@ -134,6 +134,105 @@ fn is_read(path: &str) -> bool {
         Some("examples") => ext(".py"),
         _ => false,
     }
+}
+
+/// What a file cites, line for line. A document, script or config cites with all its text. Rust
+/// cites with its comments, and outside test code with its string literals too (an error
+/// message that names a file is a citation). The strings of test code are fixtures, such as a
+/// made-up repository, not citations: test code is all of tests/, a file named `tests.rs` or
+/// `*_tests.rs`, and every item under a `#[cfg(…test…)]` attribute. Of a line of test code only
+/// its comment is kept (from `//`), so line numbers hold.
+fn cited_text(path: &str, text: &str) -> String {
+    if !path.ends_with(".rs") {
+        return text.to_string();
+    }
+    let name = path.rsplit('/').next().unwrap_or("");
+    let test_file = path.starts_with("tests/") || name == "tests.rs" || name.ends_with("_tests.rs");
+    // Inside a string literal: `Some(None)` for "…", `Some(Some(n))` for a raw string with n `#`.
+    let mut string: Option<Option<usize>> = None;
+    let mut depth = 0usize;
+    // The brace depth a `#[cfg(test)]` item opened at, and whether one is about to open.
+    let mut test_item: Option<usize> = None;
+    let mut pending = false;
+    let mut out = String::with_capacity(text.len());
+    for line in text.lines() {
+        let mut in_test = test_item.is_some();
+        if string.is_none() {
+            let t = line.trim_start();
+            pending |= t.starts_with("#[cfg(") && t.contains("test");
+        }
+        let chars: Vec<(usize, char)> = line.char_indices().collect();
+        let at = |k: usize| chars.get(k).map(|&(_, c)| c);
+        let mut comment = None;
+        let mut k = 0;
+        while k < chars.len() {
+            let (byte, c) = chars[k];
+            match string {
+                Some(None) => {
+                    if c == '\\' {
+                        k += 1;
+                    } else if c == '"' {
+                        string = None;
+                    }
+                }
+                Some(Some(hashes)) => {
+                    if c == '"' && (1..=hashes).all(|h| at(k + h) == Some('#')) {
+                        string = None;
+                        k += hashes;
+                    }
+                }
+                None => match c {
+                    '/' if at(k + 1) == Some('/') => {
+                        comment = Some(byte);
+                        break;
+                    }
+                    '"' => string = Some(None),
+                    'r' if !k
+                        .checked_sub(1)
+                        .and_then(at)
+                        .is_some_and(|p| p.is_alphanumeric() || p == '_') =>
+                    {
+                        let hashes = (1..).take_while(|&h| at(k + h) == Some('#')).count();
+                        if at(k + 1 + hashes) == Some('"') {
+                            string = Some(Some(hashes));
+                            k += 1 + hashes;
+                        }
+                    }
+                    // A char literal ('{', '\'', '\n'); a lifetime has no closing quote.
+                    '\'' if at(k + 1) == Some('\\') => {
+                        if let Some(end) = (k + 3..chars.len()).find(|&j| at(j) == Some('\'')) {
+                            k = end;
+                        }
+                    }
+                    '\'' if at(k + 2) == Some('\'') => k += 2,
+                    '{' => {
+                        depth += 1;
+                        if pending {
+                            test_item = Some(depth);
+                            pending = false;
+                            in_test = true;
+                        }
+                    }
+                    '}' => {
+                        if test_item == Some(depth) {
+                            test_item = None;
+                        }
+                        depth = depth.saturating_sub(1);
+                    }
+                    ';' if pending => pending = false,
+                    _ => {}
+                },
+            }
+            k += 1;
+        }
+        if test_file || in_test {
+            out.push_str(comment.map_or("", |c| &line[c..]));
+        } else {
+            out.push_str(line);
+        }
+        out.push('\n');
+    }
+    out
 }
 
 fn is_markdown(path: &str) -> bool {
@@ -292,8 +391,8 @@ fn section_number(s: &str) -> Option<(String, usize)> {
     Some((s[..i].to_string(), i))
 }
 
-/// The section numbers cited on a line, with their byte offsets: `§3.4`, `§ 5`, both ends of
-/// `§3.3–3.5` and `§3–§5`.
+/// The section numbers cited on a line, with their byte offsets: `§N.M`, `§ N`, and both ends
+/// of `§N.M–N.K` and `§N–§K` (with digits for the letters).
 fn cited_sections(line: &str) -> Vec<(usize, String)> {
     let mut out = Vec::new();
     for (at, _) in line.match_indices('§') {
@@ -683,12 +782,33 @@ fn paths_can_fail() {
             "docs/a.md",
             "# A\n\nThe code is in src/lib.rs and src/nowhere/.\n",
         ),
+        (
+            "src/m.rs",
+            concat!(
+                "fn f() -> &'static str { \"see src/m2.rs\" } // '{' in a comment\n",
+                "#[cfg(test)]\n",
+                "mod tests {\n",
+                "    const FIXTURE: &str = \"src/fake.rs\"; // but src/gone2.rs\n",
+                "    const RAW: &str = r#\"src/fake2.rs \"quoted\" \"#;\n",
+                "    fn g() { let c = '{'; }\n",
+                "}\n",
+                "const AFTER: &str = \"src/after.rs\";\n",
+            ),
+        ),
+        (
+            "tests/t.rs",
+            "// src/t_gone.rs\nconst F: &str = \"src/t_fake.rs\";\n",
+        ),
     ]);
     assert_eq!(
         check_paths(&repo),
         [
             "docs/a.md:3: cites `src/nowhere/`, no such directory",
             "src/lib.rs:1: cites `src/gone.rs`, no such file",
+            "src/m.rs:1: cites `src/m2.rs`, no such file",
+            "src/m.rs:4: cites `src/gone2.rs`, no such file",
+            "src/m.rs:8: cites `src/after.rs`, no such file",
+            "tests/t.rs:1: cites `src/t_gone.rs`, no such file",
         ]
     );
 }
