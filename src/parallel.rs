@@ -23,6 +23,11 @@ use crate::nn::clear_upper_simd_state;
 /// How many times a receive polls before it parks the thread.
 const SPIN_POLLS: usize = 20_000;
 
+/// `threads` if given, else one per core of this machine.
+pub(crate) fn threads_or_cores(threads: Option<usize>) -> usize {
+    threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
 /// Receives from `rx`, spinning briefly before blocking. Panics if the sender is gone, which
 /// only happens if the thread on the other side panicked (a bug, which its scope reports too).
 pub(crate) fn receive<T>(rx: &Receiver<T>) -> T {

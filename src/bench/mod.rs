@@ -15,6 +15,7 @@ mod fd;
 mod learning;
 pub(crate) mod mpi;
 mod nac;
+mod options;
 mod sim;
 
 pub(crate) use fd::FdRate;
@@ -28,24 +29,8 @@ use serde::Serialize;
 use crate::env::{load_model, EnvSpec, WalkerEnv};
 use crate::eval::{load_policy, LoadedPolicy};
 use crate::mujoco::{Data, Model};
+pub(crate) use options::BenchOptions;
 use sim::{action_table, env_rate, policy_pool_rate, pool_rate, raw_rate, reset_rate, Until};
-
-/// What to measure and for how long.
-#[derive(Clone, Debug)]
-pub(crate) struct BenchOptions {
-    /// Total wall-clock budget, split over the measurements.
-    pub seconds: f64,
-    /// Largest thread count measured (rates are reported for 1..=threads).
-    pub threads: usize,
-    /// Envs in the pool.
-    pub envs: usize,
-    pub spec: EnvSpec,
-    pub seed: u64,
-    /// Also measure acting, the PPO update and a short training run.
-    pub learning: bool,
-    /// Also measure the pool driven by this checkpoint's policy.
-    pub policy: Option<PathBuf>,
-}
 
 /// One row of the thread-scaling table.
 #[derive(Clone, Debug, Serialize)]

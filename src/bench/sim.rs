@@ -14,7 +14,7 @@ use crate::eval::LoadedPolicy;
 use crate::mujoco::{Data, Model};
 use crate::rng::{Rng, Stream};
 
-use super::BenchOptions;
+use super::options::BenchOptions;
 
 /// Rows in the table of random controls.
 const TABLE_ROWS: usize = 4096;

@@ -69,7 +69,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     }
     let opts = BenchOptions {
         seconds: a.seconds,
-        threads: super::threads_or_cores(a.threads),
+        threads: crate::parallel::threads_or_cores(a.threads),
         envs: a.envs,
         spec: EnvSpec {
             model: a.model,

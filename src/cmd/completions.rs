@@ -1,6 +1,5 @@
 //! `walker completions SHELL`: a completion script on stdout, from clap's own command tree.
 
-use clap::CommandFactory;
 use clap_complete::Shell;
 
 #[derive(Debug, clap::Args)]
@@ -10,8 +9,8 @@ pub struct Args {
     pub shell: Shell,
 }
 
-pub(crate) fn run(a: Args) -> anyhow::Result<()> {
-    let mut cmd = super::Cli::command();
+/// Prints the completion script for `a.shell` of the command line's definition `cmd`.
+pub(crate) fn run(a: Args, mut cmd: clap::Command) -> anyhow::Result<()> {
     // Into a buffer first: clap_complete panics on a write error (a closed pipe).
     let mut out = Vec::new();
     clap_complete::generate(a.shell, &mut cmd, "walker", &mut out);

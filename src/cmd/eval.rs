@@ -67,7 +67,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         ))
         .into());
     }
-    let threads = super::threads_or_cores(a.threads);
+    let threads = crate::parallel::threads_or_cores(a.threads);
     let mut targets = Vec::new();
     for p in &a.checkpoints {
         targets.push(group::resolve(p, a.every_checkpoint)?);

@@ -2,8 +2,6 @@
 //! or walker-COMMAND(1) for one command, as git splits its pages. For example
 //! `walker man > ~/.local/share/man/man1/walker.1`.
 
-use clap::CommandFactory;
-
 use crate::error::UsageError;
 
 #[derive(Debug, clap::Args)]
@@ -12,8 +10,9 @@ pub struct Args {
     pub command: Option<String>,
 }
 
-pub(crate) fn run(a: Args) -> anyhow::Result<()> {
-    let cli = super::Cli::command().version(super::version());
+/// Prints the page of `a.command`, or walker's own, from the command line's definition `cli`.
+pub(crate) fn run(a: Args, cli: clap::Command) -> anyhow::Result<()> {
+    let version: &'static str = Box::leak(cli.get_version().unwrap_or_default().into());
     let cmd = match &a.command {
         None => cli,
         Some(name) => {
@@ -26,7 +25,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
             })?;
             // clap names are `&'static str`; this process prints one page and exits.
             let page: &'static str = Box::leak(format!("walker-{name}").into_boxed_str());
-            sub.name(page).version(super::version())
+            sub.name(page).version(version)
         }
     };
     let mut out = Vec::new();

@@ -71,10 +71,16 @@ pub fn version() -> &'static str {
     })
 }
 
-/// Parses the command line, with [`version`] for `--version`.
+/// The command line's definition, with [`version`] for `--version`.
+fn cli() -> clap::Command {
+    use clap::CommandFactory;
+    Cli::command().version(version())
+}
+
+/// Parses the command line.
 pub fn parse() -> Cli {
-    use clap::{CommandFactory, FromArgMatches};
-    let matches = Cli::command().version(version()).get_matches();
+    use clap::FromArgMatches;
+    let matches = cli().get_matches();
     Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
 }
 
@@ -87,13 +93,8 @@ pub(crate) fn run(command: Command) -> anyhow::Result<()> {
         Command::Plot(a) => plot::run(a),
         Command::Render(a) => render::run(a),
         Command::Bench(a) => bench::run(a),
-        Command::Completions(a) => completions::run(a),
+        Command::Completions(a) => completions::run(a, cli()),
         Command::Config(a) => config::run(a),
-        Command::Man(a) => man::run(a),
+        Command::Man(a) => man::run(a, cli()),
     }
-}
-
-/// `--threads`, else one per core.
-fn threads_or_cores(threads: Option<usize>) -> usize {
-    threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }

@@ -91,7 +91,7 @@ fn plan_group(a: &Request, cores: Option<usize>) -> anyhow::Result<Group> {
     }
     let jobs = a.jobs.min(progress.len()).max(1);
     let threads = if jobs > 1 {
-        Some((cores.unwrap_or_else(|| super::threads_or_cores(a.threads)) / jobs).max(1))
+        Some((cores.unwrap_or_else(|| crate::parallel::threads_or_cores(a.threads)) / jobs).max(1))
     } else {
         a.threads.or(cores)
     };

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use color_quant::NeuQuant;
 
-use super::{commit, create_part, tick, Encoder};
+use super::encoder::{commit, create_part, tick, Encoder};
 
 /// NeuQuant's sampling factor: 1 learns from every pixel. Its usual 10 lets small areas
 /// lose their colour (the walker's left leg came out grey); every pixel of one frame costs

@@ -9,23 +9,15 @@
 //! MP4 and GIF are written to `OUT.part` and renamed into place when finished, so a failed
 //! render never leaves a truncated video under the asked-for name.
 
+mod encoder;
 mod gif;
 mod mp4;
 mod png;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use crate::error::UsageError;
-
-/// A video being written. Frames are RGB, `[height, width, 3]`, rows from the top.
-pub(crate) trait Encoder: Send {
-    /// Appends one frame.
-    fn push(&mut self, rgb: &[u8]) -> anyhow::Result<()>;
-    /// Completes the file (or directory) and returns where it is.
-    fn finish(self: Box<Self>) -> anyhow::Result<PathBuf>;
-    /// Gives up: removes a partial file (a PNG directory keeps the frames it has).
-    fn abort(self: Box<Self>) {}
-}
+pub(crate) use encoder::Encoder;
 
 /// The kind of output a path asks for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -107,36 +99,4 @@ pub(crate) fn open(
         Format::Gif => Box::new(gif::GifEncoder::create(path, width, height, fps)?),
         Format::PngDir => Box::new(png::PngDirEncoder::create(path, width, height)?),
     })
-}
-
-/// `OUT.part` beside `OUT`.
-fn part_path(path: &Path) -> PathBuf {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(".part");
-    path.with_file_name(name)
-}
-
-/// Creates `path`'s `.part` file, with an error that names the path.
-fn create_part(path: &Path) -> anyhow::Result<(std::fs::File, PathBuf)> {
-    let part = part_path(path);
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .map_err(|e| anyhow::anyhow!("cannot create directory {}: {e}", dir.display()))?;
-    }
-    let f = std::fs::File::create(&part)
-        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", part.display()))?;
-    Ok((f, part))
-}
-
-/// Moves a finished `.part` file into place.
-fn commit(part: &Path, path: &Path) -> anyhow::Result<PathBuf> {
-    std::fs::rename(part, path).map_err(|e| {
-        anyhow::anyhow!("cannot move {} to {}: {e}", part.display(), path.display())
-    })?;
-    Ok(path.to_path_buf())
-}
-
-/// Frame `i`'s start in ticks of `1 / timescale` s, rounded so durations add up exactly.
-fn tick(i: u64, fps: f64, timescale: f64) -> u64 {
-    (i as f64 * timescale / fps).round() as u64
 }

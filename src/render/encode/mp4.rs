@@ -15,7 +15,7 @@ use openh264::encoder::{
 use openh264::formats::{RgbSliceU8, YUVBuffer};
 use openh264::OpenH264API;
 
-use super::{commit, create_part, tick, Encoder};
+use super::encoder::{commit, create_part, tick, Encoder};
 
 /// MP4 track ticks per second: 90 kHz, the video convention, divides common frame rates.
 const TIMESCALE: u32 = 90_000;

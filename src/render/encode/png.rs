@@ -3,7 +3,7 @@
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use super::Encoder;
+use super::encoder::Encoder;
 
 pub(super) struct PngDirEncoder {
     dir: PathBuf,
