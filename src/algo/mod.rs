@@ -13,9 +13,6 @@ mod learner;
 pub(crate) mod minibatch;
 pub(crate) mod nac;
 pub(crate) mod ppo;
-pub(crate) mod ppo_config;
-pub(crate) mod ppo_loss;
-pub(crate) mod ppo_shared;
 pub(crate) mod rollout;
 pub(crate) mod rollout_step;
 mod update;
@@ -24,7 +21,7 @@ pub(crate) mod value;
 pub(crate) use episode_step::{EpisodeLearner, TestPolicies};
 pub(crate) use learner::{Collect, Learner, LearnerConfig, LearnerContext, Setup};
 pub(crate) use nac::NacConfig;
-pub(crate) use ppo_config::PpoConfig;
+pub(crate) use ppo::PpoConfig;
 pub(crate) use rollout_step::RolloutLearner;
 pub(crate) use update::{Iteration, Update};
 

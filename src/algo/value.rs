@@ -14,7 +14,7 @@ use crate::nn::{adam, AdamConfig, Mlp, MlpWorkspace};
 use crate::rng::Rng;
 
 use super::minibatch::Minibatch;
-use super::ppo_loss::{clipped_value_loss_part, value_loss_part};
+use super::ppo::loss::{clipped_value_loss_part, value_loss_part};
 use super::rollout::Rollout;
 use crate::sum::Split;
 

@@ -6,7 +6,7 @@
 //! L = L_clip(θ) + vf_coef · L_V(θ) − ent_coef · H(π_θ)
 //! ```
 //!
-//! with the same pieces as the separate networks' update (`ppo_loss`, the clipped value loss,
+//! with the same pieces as the separate networks' update (`loss`, the clipped value loss,
 //! per-minibatch advantage normalisation, the global gradient-norm clip, Adam). Reverse mode
 //! runs through both heads to the features, adds the two feature gradients, and runs the sum
 //! through the trunk: `vf_coef` now decides how much the critic's fit moves the features the
@@ -16,13 +16,13 @@ use std::ops::Range;
 
 use faer::{MatMut, MatRef};
 
-use super::advantage::normalize_advantages;
-use super::agent::Agent;
-use super::minibatch::Minibatch;
-use super::ppo::{Figures, PolicyLoss, Steps};
-use super::rollout::Rollout;
-use super::value::ValueLoss;
-use super::PpoConfig;
+use super::config::PpoConfig;
+use super::{Figures, PolicyLoss, Steps};
+use crate::algo::advantage::normalize_advantages;
+use crate::algo::agent::Agent;
+use crate::algo::minibatch::Minibatch;
+use crate::algo::rollout::Rollout;
+use crate::algo::value::ValueLoss;
 use crate::nn::{adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
 use crate::sum::Split;
 
@@ -197,7 +197,7 @@ impl<'a> SharedSide<'a> {
     }
 }
 
-/// The shared network's minibatch step for [`super::ppo::run_epochs`].
+/// The shared network's minibatch step for [`super::run_epochs`].
 pub(super) struct SharedSteps<'a, 't> {
     side: SharedSide<'a>,
     adam: AdamConfig,
@@ -265,7 +265,7 @@ impl Steps for SharedSteps<'_, '_> {
 mod tests {
     use super::*;
     use crate::algo::agent::{ActScratch, PolicyConfig};
-    use crate::algo::ppo_loss::{clipped_surrogate, clipped_value_loss, value_loss};
+    use crate::algo::ppo::loss::{clipped_surrogate, clipped_value_loss, value_loss};
     use crate::nn::Precision;
     use crate::rng::{Rng, Stream};
 

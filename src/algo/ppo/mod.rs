@@ -9,7 +9,7 @@
 //! it answers with each minibatch's gradient and steps once told the policy's squared norm, so
 //! the two sides meet once per minibatch. With one thread the same jobs run in place.
 //!
-//! The shared network (`[policy] shared`, [`super::ppo_shared`]) has one gradient of the
+//! The shared network (`[policy] shared`, [`shared`]) has one gradient of the
 //! combined loss through its trunk, so it takes its steps on one thread. Either way the epochs,
 //! the minibatch order and the early stop are [`run_epochs`]'s, and a minibatch step is a
 //! [`Steps`].
@@ -25,12 +25,16 @@ use std::sync::Arc;
 
 use faer::{MatMut, MatRef};
 
-use super::PpoConfig;
+pub(crate) mod config;
+pub(crate) mod loss;
+mod shared;
+
 use crate::nn::{self, adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
 use crate::parallel::{with_lane, Lane, Worker};
 use crate::rng::{Rng, Stream};
 use crate::sum::Exchange;
 use crate::sum::Split;
+pub(crate) use config::PpoConfig;
 
 use crate::checkpoint::{CheckpointError, Walk};
 
@@ -38,12 +42,12 @@ use super::advantage::{explained_variance, normalize_advantages};
 use super::agent::Agent;
 use super::gae::gae;
 use super::minibatch::Minibatch;
-use super::ppo_loss::{clipped_surrogate_part, Surrogate};
-use super::ppo_shared::SharedSteps;
 use super::rollout::Rollout;
 use super::value::{ValueLoss, ValueOut, ValueSide};
 use super::{Collect, Learner, RolloutLearner, Update};
 use crate::metrics::{learner_columns, Columns};
+use loss::{clipped_surrogate_part, Surrogate};
+use shared::SharedSteps;
 
 /// The value lane lets go of an epoch's order with its last minibatch, before that answer.
 const LANE_HOLDS_ORDER: &str = "the value lane still holds the last epoch's order";

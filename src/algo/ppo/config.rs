@@ -112,7 +112,7 @@ impl LearnerConfig for PpoConfig {
     fn build(&self, setup: &Setup, n_params: usize) -> Box<dyn Learner> {
         let minibatch = setup.batch / self.minibatches;
         Box::new(
-            super::ppo::Ppo::new(self, n_params, setup.seed, setup.threads)
+            super::Ppo::new(self, n_params, setup.seed, setup.threads)
                 .with_minibatch(minibatch)
                 .with_shards(setup.shards),
         )
