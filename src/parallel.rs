@@ -327,7 +327,7 @@ mod learners {
     use crate::algo::agent::Agent;
     use crate::algo::agent::PolicyConfig;
     use crate::algo::nac::Nac;
-    use crate::algo::ppo::Ppo;
+    use crate::algo::ppo::{Batch, Ppo};
     use crate::algo::rollout::Rollout;
     use crate::algo::PpoConfig;
     use crate::config::{prepare, AlgoConfig, RunHome, Source, NAC_CONFIG};
@@ -372,9 +372,14 @@ mod learners {
             let mut agent = Agent::new(&PolicyConfig::default(), Precision::F64, 17, 6, 0);
             let mut ppo = Ppo::new(&PpoConfig::default(), agent.params.len(), 1, threads);
             let split = Split::here(shards);
-            let first = ppo.update(&mut agent, &r, &adv, &ret, 3e-4, 64, split);
+            let batch = Batch {
+                rollout: &r,
+                adv: &adv,
+                ret: &ret,
+            };
+            let first = ppo.update(&mut agent, batch, 3e-4, 64, split);
             ppo.cfg.target_kl = 1e-9;
-            let second = ppo.update(&mut agent, &r, &adv, &ret, 2e-4, 64, split);
+            let second = ppo.update(&mut agent, batch, 2e-4, 64, split);
             assert_eq!(second.epochs, 1.0, "the KL target stops the second update");
             (format!("{first:?} {second:?}"), agent.params, ppo.adam)
         };

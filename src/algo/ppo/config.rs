@@ -1,10 +1,8 @@
-//! `[ppo]`: PPO's knobs (CleanRL's MuJoCo defaults), and their checks.
+//! `[ppo]`: PPO's knobs (CleanRL's MuJoCo defaults). Their checks and the learner they build
+//! are the section's `LearnerConfig`, beside `Ppo` in `mod.rs`, so that this file imports
+//! nothing of the learner's.
 
 use serde::{Deserialize, Serialize};
-
-use crate::algo::{Learner, LearnerConfig, LearnerContext, Setup};
-use crate::check::{count, divides, non_negative, positive, shards_fit, unit, Invalid};
-use crate::nn::Precision;
 
 /// `[ppo]`: the learner's knobs, with CleanRL's MuJoCo defaults.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -64,57 +62,5 @@ impl Default for PpoConfig {
             normalize_reward: true,
             target_kl: 0.0,
         }
-    }
-}
-
-impl LearnerConfig for PpoConfig {
-    fn steps_per_env(&self) -> usize {
-        self.steps_per_env
-    }
-    fn gamma(&self) -> f64 {
-        self.gamma
-    }
-    fn normalize_reward(&self) -> bool {
-        self.normalize_reward
-    }
-    /// f32, what PyTorch (so SB3 and CleanRL) trains in: the update runs 1.5× faster.
-    fn default_precision(&self) -> Precision {
-        Precision::F32
-    }
-    fn check(&self, cx: &LearnerContext<'_>) -> Result<(), Invalid> {
-        positive("ppo.lr", self.lr)?;
-        positive("ppo.adam_eps", self.adam_eps)?;
-        positive("ppo.clip", self.clip)?;
-        unit("ppo.gamma", self.gamma)?;
-        unit("ppo.gae_lambda", self.gae_lambda)?;
-        for (key, v) in [
-            ("ppo.ent_coef", self.ent_coef),
-            ("ppo.vf_coef", self.vf_coef),
-            ("ppo.max_grad_norm", self.max_grad_norm),
-            ("ppo.target_kl", self.target_kl),
-        ] {
-            non_negative(key, v)?;
-        }
-        count("ppo.steps_per_env", self.steps_per_env as u64, 1_000_000)?;
-        count("ppo.epochs", self.epochs as u64, 1_000)?;
-        divides(
-            "ppo.minibatches",
-            self.minibatches,
-            cx.batch,
-            &format!(
-                "run.envs {} × ppo.steps_per_env {}",
-                cx.envs, self.steps_per_env
-            ),
-        )?;
-        let minibatch = cx.batch / self.minibatches;
-        shards_fit(cx.shards, minibatch, "a minibatch", "ppo.minibatches")
-    }
-    fn build(&self, setup: &Setup, n_params: usize) -> Box<dyn Learner> {
-        let minibatch = setup.batch / self.minibatches;
-        Box::new(
-            super::Ppo::new(self, n_params, setup.seed, setup.threads)
-                .with_minibatch(minibatch)
-                .with_shards(setup.shards),
-        )
     }
 }

@@ -2,52 +2,59 @@
 //! with the MuJoCo details of Huang et al. 2022: per-minibatch advantage normalisation, clipped
 //! value loss, global gradient-norm clipping, Adam with eps 1e-5 and a linearly annealed rate.
 //!
-//! Two threads without changing a bit: the policy and value networks are separate, so their
-//! gradients and Adam steps are independent but for the global gradient norm, which each side
-//! adds in one order (policy + value). With two or more threads the value network lives on a
-//! second lane ([`crate::parallel::with_lane`]) for the whole update: asked each epoch's order,
-//! it answers with each minibatch's gradient and steps once told the policy's squared norm, so
-//! the two sides meet once per minibatch. With one thread the same jobs run in place.
+//! [`Ppo::update`] runs the epochs, the minibatch order and the early stop ([`run_epochs`]), and
+//! takes each minibatch step by one of three [`Steps`]:
 //!
-//! The shared network (`[policy] shared`, [`shared`]) has one gradient of the
-//! combined loss through its trunk, so it takes its steps on one thread. Either way the epochs,
-//! the minibatch order and the early stop are [`run_epochs`]'s, and a minibatch step is a
-//! [`Steps`].
+//! - [`separate`]: the policy and value networks are separate, so their gradients and Adam
+//!   steps are independent but for the global gradient norm. With two or more threads the value
+//!   network lives on a second lane for the whole update; with one the same jobs run in place.
+//!   Either way the same bits.
+//! - [`rank`]: the same two networks when MPI ranks share each minibatch's parts.
+//! - [`shared`]: the shared network (`[policy] shared`), one gradient of the combined loss
+//!   through its trunk, on one thread.
+//!
+//! Every strategy ends its step with the one optimiser step of [`optim`]: the global norm of
+//! the gradient (the policy's squares, then the value's), the clip, and Adam.
 //!
 //! `[run] shards`: each minibatch's gradient is the tree sum of that many parts of it
 //! ([`crate::sum`]), each part's losses divided by the whole minibatch's size and the
-//! entropy bonus in part 0 only. One part is the plain gradient. When MPI ranks share the
-//! parts, [`RankSteps`] takes both networks' parts on this thread (the one that talks to the
-//! other ranks) and trades them in one exchange per step.
-
-use std::ops::Range;
-use std::sync::Arc;
-
-use faer::{MatMut, MatRef};
+//! entropy bonus in part 0 only. One part is the plain gradient.
+//!
+//! The files: [`config`] (the knobs), [`loss`] (the loss pieces), [`policy`] (the policy's
+//! loss and side), [`steps`] (what the strategies share), [`optim`], and one file per strategy.
 
 pub(crate) mod config;
 pub(crate) mod loss;
+mod optim;
+mod policy;
+mod rank;
+mod separate;
 mod shared;
+mod steps;
 
-use crate::nn::{self, adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
-use crate::parallel::{with_lane, Lane, Worker};
-use crate::rng::{Rng, Stream};
-use crate::sum::Exchange;
-use crate::sum::Split;
-pub(crate) use config::PpoConfig;
+use std::sync::Arc;
 
+use crate::algo::advantage::explained_variance;
+use crate::algo::agent::Agent;
+use crate::algo::gae::gae;
+use crate::algo::rollout::Rollout;
+use crate::algo::{Collect, Learner, LearnerConfig, LearnerContext, RolloutLearner, Setup, Update};
+use crate::check::{count, divides, non_negative, positive, shards_fit, unit, Invalid};
 use crate::checkpoint::{CheckpointError, Walk};
-
-use super::advantage::{explained_variance, normalize_advantages};
-use super::agent::Agent;
-use super::gae::gae;
-use super::minibatch::Minibatch;
-use super::rollout::Rollout;
-use super::value::{ValueLoss, ValueOut, ValueSide};
-use super::{Collect, Learner, RolloutLearner, Update};
 use crate::metrics::{learner_columns, Columns};
-use loss::{clipped_surrogate_part, Surrogate};
+use crate::nn::{self, AdamState, Precision};
+use crate::parallel::with_lane;
+use crate::rng::{Rng, Stream};
+use crate::sum::{Exchange, Split};
+
+pub(crate) use config::PpoConfig;
+use optim::Optimiser;
+use policy::sides;
+use rank::RankSteps;
+use separate::{SeparateSteps, ValueLane};
 use shared::SharedSteps;
+pub(crate) use steps::Batch;
+use steps::{Figures, Steps};
 
 /// The value lane lets go of an epoch's order with its last minibatch, before that answer.
 const LANE_HOLDS_ORDER: &str = "the value lane still holds the last epoch's order";
@@ -66,282 +73,6 @@ pub(crate) struct Ppo {
     order: Arc<Vec<usize>>,
     adv: Vec<f64>,
     ret: Vec<f64>,
-}
-
-/// What the policy side reports per minibatch.
-#[derive(Clone, Copy, Default)]
-struct PolicyOut {
-    sum_sq: f64,
-    loss: f64,
-    approx_kl: f64,
-    clip_frac: f64,
-}
-
-/// Adam step `t` for the value network, given the policy's squared gradient norm: the global
-/// norm is `sqrt(policy + value)`, added in that order on both sides.
-#[derive(Clone, Copy)]
-struct PolicyNorm {
-    t: u64,
-    sum_sq: f64,
-}
-
-/// The policy network (mean MLP and log-std), which starts the parameter vector.
-struct PolicySide<'a> {
-    mlp: Mlp,
-    log_std: Range<usize>,
-    params: &'a mut [f64],
-    m: &'a mut [f64],
-    v: &'a mut [f64],
-    adam: AdamConfig,
-    max_norm: f64,
-    grads: Vec<f64>,
-    ws: MlpWorkspace,
-    loss: PolicyLoss,
-}
-
-/// The policy's part of PPO's loss, `surrogate − ent_coef·entropy`, from the policy means: its
-/// gradient with respect to the means and the log-std. Owns only scratch.
-#[derive(Default)]
-pub(super) struct PolicyLoss {
-    new_logp: Vec<f64>,
-    d_logp: Vec<f64>,
-    /// `[act_dim, B]`: `dL/dmean` of the last [`gradient`](Self::gradient).
-    pub(super) d_mean: Vec<f64>,
-}
-
-impl PolicyLoss {
-    /// For the means `mean` `[A, B]` of the minibatch `mb` (its advantages already normalised
-    /// if wanted): writes `dL/dmean` into [`d_mean`](Self::d_mean) and ADDS `dL/dlog_std` into
-    /// `d_log_std` `[A]`.
-    ///
-    /// `mb` may be a part of a minibatch of `total` samples: the surrogate's means and
-    /// gradients are then the part's share, and only the `first` part carries the entropy term.
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn gradient(
-        &mut self,
-        mean: MatRef<'_, f64>,
-        log_std: &[f64],
-        mb: &Minibatch,
-        c: &PpoConfig,
-        d_log_std: &mut [f64],
-        total: usize,
-        first: bool,
-    ) -> Surrogate {
-        let (ad, n) = (mean.nrows(), mb.len());
-        for v in [&mut self.new_logp, &mut self.d_logp] {
-            v.resize(n, 0.0);
-        }
-        let acts = MatRef::from_column_major_slice(&mb.actions, ad, n);
-        gaussian::log_prob_into(mean, log_std, acts, &mut self.new_logp);
-        let sur = clipped_surrogate_part(
-            &self.new_logp,
-            &mb.logp,
-            &mb.adv,
-            c.clip,
-            &mut self.d_logp,
-            total,
-        );
-        self.d_mean.clear();
-        self.d_mean.resize(ad * n, 0.0);
-        let d_mean = MatMut::from_column_major_slice_mut(&mut self.d_mean, ad, n);
-        gaussian::log_prob_grad(mean, log_std, acts, &self.d_logp, d_mean, d_log_std);
-        if first {
-            gaussian::entropy_grad(log_std, -c.ent_coef, d_log_std);
-        }
-        sur
-    }
-}
-
-/// How an update takes its minibatch steps: the separate networks on their two sides, or the
-/// shared network's one combined step.
-pub(super) trait Steps {
-    /// An epoch starts; its minibatches are `order` in chunks.
-    fn epoch(&mut self, order: &Arc<Vec<usize>>);
-    /// The gradient on the samples `idx` and Adam step `t`; returns the minibatch's figures.
-    fn step(&mut self, idx: &[usize], t: u64) -> Figures;
-}
-
-/// The separate networks' step: the policy side here, the value network on its lane.
-struct SeparateSteps<'a, 'l> {
-    policy: PolicySide<'a>,
-    value: &'l mut Lane<ValueLane<'a>>,
-    r: &'a Rollout,
-    adv: &'a [f64],
-    c: &'a PpoConfig,
-    mb: Minibatch,
-    /// `[run] shards`: each side adds its parts here.
-    shards: usize,
-    part: Minibatch,
-}
-
-impl Steps for SeparateSteps<'_, '_> {
-    fn epoch(&mut self, order: &Arc<Vec<usize>>) {
-        // The value network walks the same minibatches, on its own lane.
-        self.value.ask(Arc::clone(order));
-    }
-
-    fn step(&mut self, idx: &[usize], t: u64) -> Figures {
-        let mb = &mut self.mb;
-        mb.gather_policy(self.r, idx, self.adv);
-        if self.c.norm_adv {
-            normalize_advantages(&mut mb.adv);
-        }
-        let split = Split::here(self.shards);
-        let p = self.policy.gradient(mb, self.c, split, &mut self.part);
-        // The value network steps as soon as it has both squared norms.
-        let sum_sq = p.sum_sq;
-        self.value.tell(PolicyNorm { t, sum_sq });
-        let v = self.value.answer();
-        let norm = (p.sum_sq + v.sum_sq).sqrt();
-        self.policy.apply(t, norm);
-        Figures {
-            policy_loss: p.loss,
-            value_loss: v.loss,
-            entropy: gaussian::entropy(self.policy.log_std()),
-            approx_kl: p.approx_kl,
-            clip_frac: p.clip_frac,
-            grad_norm: norm,
-        }
-    }
-}
-
-/// The separate networks' step when the ranks share each minibatch's parts: this rank takes
-/// the gradients of its parts of both networks, the ranks trade them in one exchange, and
-/// every rank steps both networks with the same sums, on this thread.
-struct RankSteps<'a, 't> {
-    policy: PolicySide<'a>,
-    value: ValueLane<'a>,
-    split: Split<'t>,
-    r: &'a Rollout,
-    adv: &'a [f64],
-    c: &'a PpoConfig,
-    mb: Minibatch,
-    part: Minibatch,
-}
-
-impl Steps for RankSteps<'_, '_> {
-    fn epoch(&mut self, _order: &Arc<Vec<usize>>) {}
-
-    fn step(&mut self, idx: &[usize], t: u64) -> Figures {
-        // Both networks' columns in one minibatch, cut into parts once.
-        let mb = &mut self.mb;
-        mb.gather_all(self.r, idx, self.adv, self.value.ret);
-        if self.c.norm_adv {
-            normalize_advantages(&mut mb.adv);
-        }
-        let n = idx.len();
-        let (pp, vp) = (self.policy.grads.len(), self.value.side.grads().len());
-        let (policy, value, c) = (&mut self.policy, &mut self.value, self.c);
-        let total = mb.sum_in_parts(self.split, pp + vp + 4, &mut self.part, |part, first| {
-            let s = policy.part(part, c, n, first);
-            let v = value.side.part(part, value.loss, n);
-            let figures = [s.loss, s.approx_kl, s.clip_frac, v];
-            [&policy.grads[..], value.side.grads(), &figures].concat()
-        });
-        self.policy.grads.copy_from_slice(&total[..pp]);
-        self.value.side.set_gradient(&total[pp..pp + vp]);
-        let f = &total[pp + vp..];
-        let (p_sq, v_sq) = (
-            adam::sum_of_squares(&self.policy.grads),
-            adam::sum_of_squares(self.value.side.grads()),
-        );
-        // As on two lanes: the global norm adds the policy's squares, then the value's.
-        let norm = (p_sq + v_sq).sqrt();
-        self.policy.apply(t, norm);
-        let (adam, max_norm) = (self.value.adam, self.value.max_norm);
-        self.value.side.apply(norm, max_norm, &adam, t, adam.lr);
-        Figures {
-            policy_loss: f[0],
-            value_loss: f[3],
-            entropy: gaussian::entropy(self.policy.log_std()),
-            approx_kl: f[1],
-            clip_frac: f[2],
-            grad_norm: norm,
-        }
-    }
-}
-
-/// The epochs of one update: each shuffles `order` (the samples `0..len`), walks it in
-/// minibatches of `minibatch` through `steps` with Adam steps numbered on from `*t` (`*t` is
-/// advanced), and the update stops early once an epoch's mean approx-KL passes `target_kl`.
-/// Returns the figures' sums and the epochs run.
-fn run_epochs(
-    c: &PpoConfig,
-    shuffle: &mut Rng,
-    order: &mut Arc<Vec<usize>>,
-    minibatch: usize,
-    t: &mut u64,
-    steps: &mut impl Steps,
-) -> (Sums, usize) {
-    let (mut sums, mut epochs) = (Sums::default(), 0);
-    for _ in 0..c.epochs {
-        epochs += 1;
-        shuffle.shuffle(Arc::get_mut(order).expect(LANE_HOLDS_ORDER));
-        steps.epoch(order);
-        let (mut epoch_kl, mut batches) = (0.0, 0.0);
-        for idx in order.chunks_exact(minibatch) {
-            *t += 1;
-            let f = steps.step(idx, *t);
-            sums.add(f);
-            epoch_kl += f.approx_kl;
-            batches += 1.0;
-        }
-        if c.target_kl > 0.0 && epoch_kl / batches > c.target_kl {
-            break;
-        }
-    }
-    (sums, epochs)
-}
-
-/// The value network as the [`Worker`] of the second lane: asked an epoch's sample order, it
-/// answers with each minibatch's gradient in turn, and steps once told the policy's norm.
-struct ValueLane<'a> {
-    side: ValueSide<'a>,
-    loss: ValueLoss,
-    adam: AdamConfig,
-    max_norm: f64,
-    r: &'a Rollout,
-    ret: &'a [f64],
-    minibatch: usize,
-    mb: Minibatch,
-    /// `[run] shards`, and the scratch of one part.
-    shards: usize,
-    part: Minibatch,
-    /// The squared norm of the last gradient.
-    sum_sq: f64,
-    /// The epoch's order until its last minibatch is gathered, and where the next one starts.
-    order: Option<Arc<Vec<usize>>>,
-    next: usize,
-}
-
-impl Worker for ValueLane<'_> {
-    type Question = Arc<Vec<usize>>;
-    type Answer = ValueOut;
-    type Order = PolicyNorm;
-    fn ask(&mut self, order: Arc<Vec<usize>>) {
-        self.next = 0;
-        self.order = (order.len() >= self.minibatch).then_some(order);
-    }
-    fn answer(&mut self) -> Option<ValueOut> {
-        let order = self.order.as_ref()?;
-        let end = self.next + self.minibatch;
-        self.mb
-            .gather_value(self.r, &order[self.next..end], self.ret);
-        self.next = end;
-        if end + self.minibatch > order.len() {
-            self.order = None;
-        }
-        let split = Split::here(self.shards);
-        let out = self
-            .side
-            .gradient_in_parts(&self.mb, self.loss, split, &mut self.part);
-        self.sum_sq = out.sum_sq;
-        Some(out)
-    }
-    fn obey(&mut self, p: PolicyNorm) {
-        let (norm, lr) = ((p.sum_sq + self.sum_sq).sqrt(), self.adam.lr);
-        self.side.apply(norm, self.max_norm, &self.adam, p.t, lr);
-    }
 }
 
 impl Ppo {
@@ -405,7 +136,12 @@ impl Ppo {
             1.0
         };
         let split = Split::over(ranks, self.shards);
-        let stats = self.update(agent, r, &adv, &ret, self.cfg.lr * frac, minibatch, split);
+        let batch = Batch {
+            rollout: r,
+            adv: &adv,
+            ret: &ret,
+        };
+        let stats = self.update(agent, batch, self.cfg.lr * frac, minibatch, split);
         (self.adv, self.ret) = (adv, ret);
         stats
     }
@@ -416,25 +152,21 @@ impl Ppo {
         w.rng("rng.shuffle", &mut self.shuffle)
     }
 
-    /// One update: `epochs` passes of shuffled minibatches over the rollout, at learning rate `lr`.
-    /// `adv` and `ret` are the rollout's GAE advantages and λ-returns `[T·N]`. Each minibatch's
-    /// gradient is added up from `split`'s parts, shared with the other ranks when it says so.
-    #[allow(clippy::too_many_arguments)]
+    /// One update: `epochs` passes of shuffled minibatches of `minibatch` samples over `batch`
+    /// (the rollout with its GAE advantages and λ-returns), at learning rate `lr`. Each
+    /// minibatch's gradient is added up from `split`'s parts, shared with the other ranks when
+    /// it says so.
     pub(crate) fn update(
         &mut self,
         agent: &mut Agent,
-        r: &Rollout,
-        adv: &[f64],
-        ret: &[f64],
+        batch: Batch<'_>,
         lr: f64,
         minibatch: usize,
         split: Split<'_>,
     ) -> PpoStats {
         let c = self.cfg.clone();
-        let adam = AdamConfig {
-            eps: c.adam_eps,
-            ..AdamConfig::new(lr)
-        };
+        let optim = Optimiser::of_ppo(&c, lr);
+        let (r, ret) = (batch.rollout, batch.ret);
         let mut t = self.adam.t;
         let order = Arc::get_mut(&mut self.order).expect(LANE_HOLDS_ORDER);
         order.clear();
@@ -442,36 +174,19 @@ impl Ppo {
         let (shuffle, order) = (&mut self.shuffle, &mut self.order);
         let shards = split.shards();
         let (sums, epochs) = if agent.trunk.is_some() {
-            let mut steps = SharedSteps::new(agent, &mut self.adam, adam, &c, r, adv, ret, split);
+            let mut steps = SharedSteps::new(agent, &mut self.adam, &c, optim, batch, split);
             run_epochs(&c, shuffle, order, minibatch, &mut t, &mut steps)
         } else if split.shared() {
             // The ranks trade both networks' parts in one exchange per minibatch, from this
             // thread (the only one that talks to the other ranks).
-            let (policy, value) = sides(agent, &mut self.adam, adam, &c, r, ret, minibatch, 1);
-            let mut steps = RankSteps {
-                policy,
-                value,
-                split,
-                r,
-                adv,
-                c: &c,
-                mb: Minibatch::default(),
-                part: Minibatch::default(),
-            };
+            let (policy, value) = sides(agent, &mut self.adam);
+            let mut steps = RankSteps::new(policy, value, &c, optim, batch, split);
             run_epochs(&c, shuffle, order, minibatch, &mut t, &mut steps)
         } else {
-            let (policy, value) = sides(agent, &mut self.adam, adam, &c, r, ret, minibatch, shards);
+            let (policy, value) = sides(agent, &mut self.adam);
+            let value = ValueLane::new(value, &c, optim, batch, minibatch, shards);
             with_lane(self.threads >= 2, value, |value| {
-                let mut steps = SeparateSteps {
-                    policy,
-                    value,
-                    r,
-                    adv,
-                    c: &c,
-                    mb: Minibatch::default(),
-                    shards,
-                    part: Minibatch::default(),
-                };
+                let mut steps = SeparateSteps::new(policy, value, &c, optim, batch, shards);
                 run_epochs(&c, shuffle, order, minibatch, &mut t, &mut steps)
             })
         };
@@ -486,137 +201,36 @@ impl Ppo {
     }
 }
 
-/// The agent's parameters and Adam's moments split between the policy network (first) and the
-/// value network, for the two sides of an update; the value side adds its gradient from
-/// `shards` parts.
-#[allow(clippy::too_many_arguments)]
-fn sides<'a>(
-    agent: &'a mut Agent,
-    state: &'a mut AdamState,
-    adam: AdamConfig,
+/// The epochs of one update: each shuffles `order` (the samples `0..len`), walks it in
+/// minibatches of `minibatch` through `steps` with Adam steps numbered on from `*t` (`*t` is
+/// advanced), and the update stops early once an epoch's mean approx-KL passes `target_kl`.
+/// Returns the figures' sums and the epochs run.
+fn run_epochs(
     c: &PpoConfig,
-    r: &'a Rollout,
-    ret: &'a [f64],
+    shuffle: &mut Rng,
+    order: &mut Arc<Vec<usize>>,
     minibatch: usize,
-    shards: usize,
-) -> (PolicySide<'a>, ValueLane<'a>) {
-    let split = agent.value.param_range().start;
-    assert_eq!(
-        agent.policy_range(),
-        0..split,
-        "policy parameters come first"
-    );
-    let value_mlp = agent.value.standalone();
-    let (pp, vp) = agent.params.split_at_mut(split);
-    let (pm, vm) = state.m.split_at_mut(split);
-    let (pv, vv) = state.v.split_at_mut(split);
-    let policy = PolicySide {
-        grads: vec![0.0; pp.len()],
-        mlp: agent.policy.clone(),
-        log_std: agent.log_std.clone(),
-        params: pp,
-        m: pm,
-        v: pv,
-        adam,
-        max_norm: c.max_grad_norm,
-        ws: MlpWorkspace::new(),
-        loss: PolicyLoss::default(),
-    };
-    let value = ValueLane {
-        side: ValueSide::new(value_mlp, vp, vm, vv),
-        loss: ValueLoss::of_ppo(c),
-        adam,
-        max_norm: c.max_grad_norm,
-        r,
-        ret,
-        minibatch,
-        mb: Minibatch::default(),
-        shards,
-        part: Minibatch::default(),
-        sum_sq: 0.0,
-        order: None,
-        next: 0,
-    };
-    (policy, value)
-}
-
-impl PolicySide<'_> {
-    /// Gradient of `surrogate − ent_coef·entropy` over the minibatch `mb` (its advantages
-    /// already normalised if wanted), added up from `split`'s parts (`scratch` holds each part
-    /// in turn).
-    fn gradient(
-        &mut self,
-        mb: &Minibatch,
-        c: &PpoConfig,
-        split: Split<'_>,
-        scratch: &mut Minibatch,
-    ) -> PolicyOut {
-        let n = mb.len();
-        let s = if split.shards() == 1 && !split.shared() {
-            self.part(mb, c, n, true)
-        } else {
-            let p = self.grads.len();
-            let total = mb.sum_in_parts(split, p + 3, scratch, |part, first| {
-                let s = self.part(part, c, n, first);
-                [&self.grads[..], &[s.loss, s.approx_kl, s.clip_frac]].concat()
-            });
-            self.grads.copy_from_slice(&total[..p]);
-            Surrogate {
-                loss: total[p],
-                approx_kl: total[p + 1],
-                clip_frac: total[p + 2],
-                ..Surrogate::default()
-            }
-        };
-        PolicyOut {
-            sum_sq: adam::sum_of_squares(&self.grads),
-            loss: s.loss,
-            approx_kl: s.approx_kl,
-            clip_frac: s.clip_frac,
+    t: &mut u64,
+    steps: &mut impl Steps,
+) -> (Sums, usize) {
+    let (mut sums, mut epochs) = (Sums::default(), 0);
+    for _ in 0..c.epochs {
+        epochs += 1;
+        shuffle.shuffle(Arc::get_mut(order).expect(LANE_HOLDS_ORDER));
+        steps.epoch(order);
+        let (mut epoch_kl, mut batches) = (0.0, 0.0);
+        for idx in order.chunks_exact(minibatch) {
+            *t += 1;
+            let f = steps.step(idx, *t);
+            sums.add(f);
+            epoch_kl += f.approx_kl;
+            batches += 1.0;
+        }
+        if c.target_kl > 0.0 && epoch_kl / batches > c.target_kl {
+            break;
         }
     }
-
-    /// The gradient of the part `mb` of a minibatch of `total` samples into the side's buffer
-    /// (overwritten); the `first` part carries the entropy term. Returns the part's share of
-    /// the surrogate's figures.
-    fn part(&mut self, mb: &Minibatch, c: &PpoConfig, total: usize, first: bool) -> Surrogate {
-        let (od, n) = (self.mlp.n_in(), mb.len());
-        self.grads.fill(0.0);
-        let obs = MatRef::from_column_major_slice(&mb.obs, od, n);
-        let log_std = &self.params[self.log_std.clone()];
-        let mean = self.mlp.forward(self.params, obs, &mut self.ws);
-        // The log-std gradient goes straight into its (zeroed) segment of the gradient.
-        let d_log_std = &mut self.grads[self.log_std.clone()];
-        let sur = self
-            .loss
-            .gradient(mean, log_std, mb, c, d_log_std, total, first);
-        let d_mean = MatRef::from_column_major_slice(&self.loss.d_mean, self.mlp.n_out(), n);
-        self.mlp
-            .backward(self.params, &mut self.ws, d_mean, &mut self.grads);
-        sur
-    }
-
-    fn log_std(&self) -> &[f64] {
-        &self.params[self.log_std.clone()]
-    }
-
-    /// Adam step `t` with the gradient scaled for the global norm `norm`.
-    fn apply(&mut self, t: u64, norm: f64) {
-        let lr = self.adam.lr;
-        adam::scale_to_norm(&mut self.grads, norm, self.max_norm);
-        adam::step_part(&self.adam, t, self.params, &self.grads, self.m, self.v, lr);
-    }
-}
-
-/// One minibatch's figures, summed over an update for their means.
-#[derive(Clone, Copy, Default)]
-pub(super) struct Figures {
-    pub(super) policy_loss: f64,
-    pub(super) value_loss: f64,
-    pub(super) entropy: f64,
-    pub(super) approx_kl: f64,
-    pub(super) clip_frac: f64,
-    pub(super) grad_norm: f64,
+    (sums, epochs)
 }
 
 /// The update's running sums of [`Figures`].
@@ -706,6 +320,59 @@ impl Learner for Ppo {
     }
 }
 
+/// `[ppo]`'s side of the training loop: its sizes, the checks of its keys, and the learner.
+impl LearnerConfig for PpoConfig {
+    fn steps_per_env(&self) -> usize {
+        self.steps_per_env
+    }
+    fn gamma(&self) -> f64 {
+        self.gamma
+    }
+    fn normalize_reward(&self) -> bool {
+        self.normalize_reward
+    }
+    /// f32, what PyTorch (so SB3 and CleanRL) trains in: the update runs 1.5× faster.
+    fn default_precision(&self) -> Precision {
+        Precision::F32
+    }
+    fn check(&self, cx: &LearnerContext<'_>) -> Result<(), Invalid> {
+        positive("ppo.lr", self.lr)?;
+        positive("ppo.adam_eps", self.adam_eps)?;
+        positive("ppo.clip", self.clip)?;
+        unit("ppo.gamma", self.gamma)?;
+        unit("ppo.gae_lambda", self.gae_lambda)?;
+        for (key, v) in [
+            ("ppo.ent_coef", self.ent_coef),
+            ("ppo.vf_coef", self.vf_coef),
+            ("ppo.max_grad_norm", self.max_grad_norm),
+            ("ppo.target_kl", self.target_kl),
+        ] {
+            non_negative(key, v)?;
+        }
+        count("ppo.steps_per_env", self.steps_per_env as u64, 1_000_000)?;
+        count("ppo.epochs", self.epochs as u64, 1_000)?;
+        divides(
+            "ppo.minibatches",
+            self.minibatches,
+            cx.batch,
+            &format!(
+                "run.envs {} × ppo.steps_per_env {}",
+                cx.envs, self.steps_per_env
+            ),
+        )?;
+        let minibatch = cx.batch / self.minibatches;
+        shards_fit(cx.shards, minibatch, "a minibatch", "ppo.minibatches")
+    }
+    fn build(&self, setup: &Setup, n_params: usize) -> Box<dyn Learner> {
+        let minibatch = setup.batch / self.minibatches;
+        Box::new(
+            Ppo::new(self, n_params, setup.seed, setup.threads)
+                .with_minibatch(minibatch)
+                .with_shards(setup.shards),
+        )
+    }
+}
+
 #[cfg(test)]
 mod timing {
     use super::*;
@@ -744,7 +411,12 @@ mod timing {
                 let mut times: Vec<f64> = (0..30)
                     .map(|_| {
                         let start = std::time::Instant::now();
-                        ppo.update(&mut agent, &r, &adv, &ret, 3e-4, 64, Split::here(1));
+                        let batch = Batch {
+                            rollout: &r,
+                            adv: &adv,
+                            ret: &ret,
+                        };
+                        ppo.update(&mut agent, batch, 3e-4, 64, Split::here(1));
                         start.elapsed().as_secs_f64()
                     })
                     .collect();
@@ -755,97 +427,6 @@ mod timing {
                     times[0] * 1e3
                 );
             }
-        }
-    }
-}
-
-#[cfg(test)]
-mod parts_tests {
-    use super::*;
-    use crate::config::PolicyConfig;
-    use crate::nn::Precision;
-
-    fn close(a: &[f64], b: &[f64], what: &str) {
-        assert_eq!(a.len(), b.len());
-        for (i, (x, y)) in a.iter().zip(b).enumerate() {
-            assert!(
-                (x - y).abs() <= 1e-12 * (1.0 + x.abs()),
-                "{what}[{i}]: {x} vs {y}"
-            );
-        }
-    }
-
-    /// A minibatch's gradient added up from 2, 3 or 5 parts (`[run] shards`) is the whole
-    /// minibatch's, to rounding: each part's means divide by the whole minibatch's size, and
-    /// the entropy bonus is counted once.
-    #[test]
-    fn a_gradient_in_parts_is_the_whole_minibatch_gradient() {
-        let (t, n, od, ad) = (8, 2, 17, 6);
-        let mut rng = Rng::new(3, Stream::Init, 1);
-        let len = t * n;
-        let mut normals = |k: usize| (0..k).map(|_| rng.normal()).collect::<Vec<f64>>();
-        let (obs, actions, noise) = (normals(len * od), normals(len * ad), normals(len));
-        let (adv, ret, values) = (normals(len), normals(len), normals(len));
-        let cfg = PolicyConfig {
-            hidden: vec![8],
-            value_hidden: Some(vec![8]),
-            ..PolicyConfig::default()
-        };
-        let agent = Agent::new(&cfg, Precision::F64, od, ad, 0);
-        // The acting policy's log-probabilities, moved by noise so that some ratios clip.
-        let mut ws = MlpWorkspace::new();
-        let mean = agent.policy.forward(
-            &agent.params,
-            MatRef::from_column_major_slice(&obs, od, len),
-            &mut ws,
-        );
-        let logp = (0..len)
-            .map(|j| {
-                let m: Vec<f64> = (0..ad).map(|i| mean[(i, j)]).collect();
-                gaussian::log_prob_one(&m, agent.log_std(), &actions[j * ad..(j + 1) * ad])
-                    + 0.3 * noise[j]
-            })
-            .collect();
-        let r = Rollout {
-            steps: t,
-            envs: n,
-            obs,
-            actions,
-            logp,
-            values,
-            ..Rollout::default()
-        };
-        let c = PpoConfig {
-            ent_coef: 0.01,
-            ..PpoConfig::default()
-        };
-        // 13 samples: the parts are uneven.
-        let idx: Vec<usize> = (0..13).map(|j| (j * 5) % len).collect();
-        let gradient = |shards: usize| {
-            let mut agent = agent.clone();
-            let mut state = AdamState::new(agent.params.len());
-            let adam = AdamConfig::new(1e-3);
-            let (mut policy, mut value) =
-                sides(&mut agent, &mut state, adam, &c, &r, &ret, 13, shards);
-            let (mut mb, mut vmb, mut part) = Default::default();
-            Minibatch::gather_policy(&mut mb, &r, &idx, &adv);
-            normalize_advantages(&mut mb.adv);
-            Minibatch::gather_value(&mut vmb, &r, &idx, &ret);
-            let split = Split::here(shards);
-            let p = policy.gradient(&mb, &c, split, &mut part);
-            let v = value
-                .side
-                .gradient_in_parts(&vmb, value.loss, split, &mut part);
-            let figures = vec![p.loss, p.approx_kl, p.clip_frac, v.loss, p.sum_sq, v.sum_sq];
-            (policy.grads.clone(), value.side.grads().to_vec(), figures)
-        };
-        let (p1, v1, f1) = gradient(1);
-        assert!(f1[2] > 0.0 && f1[2] < 1.0, "some samples clip: {f1:?}");
-        for shards in [2, 3, 5] {
-            let (p, v, f) = gradient(shards);
-            close(&p1, &p, "policy gradient");
-            close(&v1, &v, "value gradient");
-            close(&f1, &f, "figures");
         }
     }
 }

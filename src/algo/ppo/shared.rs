@@ -17,13 +17,14 @@ use std::ops::Range;
 use faer::{MatMut, MatRef};
 
 use super::config::PpoConfig;
-use super::{Figures, PolicyLoss, Steps};
+use super::optim::{Optimiser, Segment};
+use super::policy::{PartOf, PolicyLoss};
+use super::steps::{Batch, Figures, Steps};
 use crate::algo::advantage::normalize_advantages;
 use crate::algo::agent::Agent;
 use crate::algo::minibatch::Minibatch;
-use crate::algo::rollout::Rollout;
 use crate::algo::value::ValueLoss;
-use crate::nn::{adam, gaussian, AdamConfig, AdamState, Mlp, MlpWorkspace};
+use crate::nn::{adam, gaussian, AdamState, Mlp, MlpWorkspace};
 use crate::sum::Split;
 
 /// What one combined gradient reports.
@@ -45,10 +46,8 @@ pub(crate) struct SharedSide<'a> {
     policy: Mlp,
     value: Mlp,
     log_std: Range<usize>,
-    params: &'a mut [f64],
-    m: &'a mut [f64],
-    v: &'a mut [f64],
-    grads: Vec<f64>,
+    /// The whole parameter vector, Adam's moments for it, and its gradient.
+    seg: Segment<'a>,
     ws_trunk: MlpWorkspace,
     ws_policy: MlpWorkspace,
     ws_value: MlpWorkspace,
@@ -74,10 +73,7 @@ impl<'a> SharedSide<'a> {
             policy: agent.policy.clone(),
             value: agent.value.clone(),
             log_std: agent.log_std.clone(),
-            grads: vec![0.0; agent.params.len()],
-            params: &mut agent.params,
-            m,
-            v,
+            seg: Segment::new(&mut agent.params, m, v),
             ws_trunk: MlpWorkspace::new(),
             ws_policy: MlpWorkspace::new(),
             ws_value: MlpWorkspace::new(),
@@ -92,9 +88,9 @@ impl<'a> SharedSide<'a> {
     /// The gradient of the combined loss over the minibatch `mb` (all its columns, advantages
     /// already normalised if wanted), into the side's gradient buffer.
     pub(crate) fn gradient(&mut self, mb: &Minibatch, c: &PpoConfig) -> SharedOut {
-        let out = self.part(mb, c, mb.len(), true);
+        let out = self.part(mb, c, PartOf::whole(mb.len()));
         SharedOut {
-            sum_sq: adam::sum_of_squares(&self.grads),
+            sum_sq: adam::sum_of_squares(&self.seg.grads),
             ..out
         }
     }
@@ -111,15 +107,15 @@ impl<'a> SharedSide<'a> {
         if split.shards() == 1 && !split.shared() {
             return self.gradient(mb, c);
         }
-        let (n, p) = (mb.len(), self.grads.len());
+        let (n, p) = (mb.len(), self.seg.grads.len());
         let total = mb.sum_in_parts(split, p + 4, scratch, |part, first| {
-            let o = self.part(part, c, n, first);
+            let o = self.part(part, c, PartOf { total: n, first });
             let figures = [o.policy_loss, o.value_loss, o.approx_kl, o.clip_frac];
-            [&self.grads[..], &figures].concat()
+            [&self.seg.grads[..], &figures].concat()
         });
-        self.grads.copy_from_slice(&total[..p]);
+        self.seg.grads.copy_from_slice(&total[..p]);
         SharedOut {
-            sum_sq: adam::sum_of_squares(&self.grads),
+            sum_sq: adam::sum_of_squares(&self.seg.grads),
             policy_loss: total[p],
             value_loss: total[p + 1],
             approx_kl: total[p + 2],
@@ -127,43 +123,45 @@ impl<'a> SharedSide<'a> {
         }
     }
 
-    /// The combined loss's gradient over the part `mb` of a minibatch of `total` samples into
-    /// the side's buffer (overwritten); the `first` part carries the entropy term. Its figures
-    /// are the part's shares (`sum_sq` is left 0).
-    fn part(&mut self, mb: &Minibatch, c: &PpoConfig, total: usize, first: bool) -> SharedOut {
+    /// The combined loss's gradient over the part `mb` of a minibatch (`of`) into the side's
+    /// buffer (overwritten); the first part carries the entropy term. Its figures are the
+    /// part's shares (`sum_sq` is left 0).
+    fn part(&mut self, mb: &Minibatch, c: &PpoConfig, of: PartOf) -> SharedOut {
         let (od, n) = (self.trunk.n_in(), mb.len());
         let (nf, ad) = (self.trunk.n_out(), self.policy.n_out());
-        self.grads.fill(0.0);
+        self.seg.grads.fill(0.0);
         let obs = MatRef::from_column_major_slice(&mb.obs, od, n);
-        let feat = self.trunk.forward(self.params, obs, &mut self.ws_trunk);
+        let feat = self.trunk.forward(self.seg.params, obs, &mut self.ws_trunk);
         // The policy's part, down to the features.
-        let log_std = &self.params[self.log_std.clone()];
-        let mean = self.policy.forward(self.params, feat, &mut self.ws_policy);
-        let d_log_std = &mut self.grads[self.log_std.clone()];
-        let sur = self
-            .loss
-            .gradient(mean, log_std, mb, c, d_log_std, total, first);
+        let log_std = &self.seg.params[self.log_std.clone()];
+        let mean = self
+            .policy
+            .forward(self.seg.params, feat, &mut self.ws_policy);
+        let d_log_std = &mut self.seg.grads[self.log_std.clone()];
+        let sur = self.loss.gradient(mean, log_std, mb, c, d_log_std, of);
         self.d_feat.resize(nf * n, 0.0);
         let d_mean = MatRef::from_column_major_slice(&self.loss.d_mean, ad, n);
         self.policy.backward_with_input(
-            self.params,
+            self.seg.params,
             &mut self.ws_policy,
             d_mean,
-            &mut self.grads,
+            &mut self.seg.grads,
             MatMut::from_column_major_slice_mut(&mut self.d_feat, nf, n),
         );
         // The value's part, vf_coef included, down to the features.
-        let pred = self.value.forward(self.params, feat, &mut self.ws_value);
+        let pred = self
+            .value
+            .forward(self.seg.params, feat, &mut self.ws_value);
         self.pred.clear();
         self.pred.extend((0..n).map(|j| pred[(0, j)]));
         self.d_pred.resize(n, 0.0);
-        let value_loss = ValueLoss::of_ppo(c).eval_part(&self.pred, mb, &mut self.d_pred, total);
+        let value_loss = ValueLoss::of_ppo(c).eval_part(&self.pred, mb, &mut self.d_pred, of.total);
         self.d_feat_value.resize(nf * n, 0.0);
         self.value.backward_with_input(
-            self.params,
+            self.seg.params,
             &mut self.ws_value,
             MatRef::from_column_major_slice(&self.d_pred, 1, n),
-            &mut self.grads,
+            &mut self.seg.grads,
             MatMut::from_column_major_slice_mut(&mut self.d_feat_value, nf, n),
         );
         // Both through the trunk.
@@ -171,10 +169,10 @@ impl<'a> SharedSide<'a> {
             *d += dv;
         }
         self.trunk.backward(
-            self.params,
+            self.seg.params,
             &mut self.ws_trunk,
             MatRef::from_column_major_slice(&self.d_feat, nf, n),
-            &mut self.grads,
+            &mut self.seg.grads,
         );
         SharedOut {
             sum_sq: 0.0,
@@ -185,50 +183,38 @@ impl<'a> SharedSide<'a> {
         }
     }
 
-    /// Scales the last gradient to at most `max_norm` given its `norm`, then takes Adam step
-    /// `t` of `cfg` over every parameter.
-    pub(crate) fn apply(&mut self, cfg: &AdamConfig, t: u64, norm: f64, max_norm: f64) {
-        adam::scale_to_norm(&mut self.grads, norm, max_norm);
-        adam::step_part(cfg, t, self.params, &self.grads, self.m, self.v, cfg.lr);
-    }
-
     fn log_std(&self) -> &[f64] {
-        &self.params[self.log_std.clone()]
+        &self.seg.params[self.log_std.clone()]
     }
 }
 
-/// The shared network's minibatch step for [`super::run_epochs`].
+/// The shared network's minibatch step: one gradient of the combined loss, added from
+/// `split`'s parts, and one optimiser step over the whole vector.
 pub(super) struct SharedSteps<'a, 't> {
     side: SharedSide<'a>,
-    adam: AdamConfig,
     c: &'a PpoConfig,
-    r: &'a Rollout,
-    adv: &'a [f64],
-    ret: &'a [f64],
+    optim: Optimiser,
+    batch: Batch<'a>,
     mb: Minibatch,
     split: Split<'t>,
     part: Minibatch,
 }
 
 impl<'a, 't> SharedSteps<'a, 't> {
-    #[allow(clippy::too_many_arguments)]
+    /// The shared `agent` with Adam's `state` over its whole vector.
     pub(super) fn new(
         agent: &'a mut Agent,
         state: &'a mut AdamState,
-        adam: AdamConfig,
         c: &'a PpoConfig,
-        r: &'a Rollout,
-        adv: &'a [f64],
-        ret: &'a [f64],
+        optim: Optimiser,
+        batch: Batch<'a>,
         split: Split<'t>,
     ) -> Self {
         SharedSteps {
             side: SharedSide::new(agent, &mut state.m, &mut state.v),
-            adam,
             c,
-            r,
-            adv,
-            ret,
+            optim,
+            batch,
             mb: Minibatch::default(),
             split,
             part: Minibatch::default(),
@@ -240,16 +226,15 @@ impl Steps for SharedSteps<'_, '_> {
     fn epoch(&mut self, _order: &std::sync::Arc<Vec<usize>>) {}
 
     fn step(&mut self, idx: &[usize], t: u64) -> Figures {
-        let mb = &mut self.mb;
-        mb.gather_all(self.r, idx, self.adv, self.ret);
+        let (mb, b) = (&mut self.mb, self.batch);
+        mb.gather_all(b.rollout, idx, b.adv, b.ret);
         if self.c.norm_adv {
             normalize_advantages(&mut mb.adv);
         }
         let out = self
             .side
             .gradient_in_parts(mb, self.c, self.split, &mut self.part);
-        let norm = out.sum_sq.sqrt();
-        self.side.apply(&self.adam, t, norm, self.c.max_grad_norm);
+        let norm = self.optim.step(t, &[out.sum_sq], &mut [&mut self.side.seg]);
         Figures {
             policy_loss: out.policy_loss,
             value_loss: out.value_loss,
@@ -266,6 +251,7 @@ mod tests {
     use super::*;
     use crate::algo::agent::{ActScratch, PolicyConfig};
     use crate::algo::ppo::loss::{clipped_surrogate, clipped_value_loss, value_loss};
+    use crate::algo::rollout::Rollout;
     use crate::nn::Precision;
     use crate::rng::{Rng, Stream};
 
@@ -375,7 +361,7 @@ mod tests {
             let mut side = SharedSide::new(&mut agent, &mut m, &mut v);
             let out = side.gradient(&mb, &c);
             assert!(out.clip_frac > 0.0 && out.clip_frac < 1.0, "both branches");
-            let grads = side.grads.clone();
+            let grads = side.seg.grads.clone();
             let loss = combined_loss(&snapshot, &params, &mb, &c);
             let want = out.policy_loss + c.vf_coef * out.value_loss
                 - c.ent_coef * gaussian::entropy(snapshot.log_std());
@@ -403,7 +389,7 @@ mod tests {
             let mut agent = snapshot.clone();
             let mut side = SharedSide::new(&mut agent, &mut m, &mut v);
             side.gradient(&mb, &PpoConfig { vf_coef: 0.0, ..c });
-            assert!(trunk.clone().any(|i| side.grads[i] != grads[i]));
+            assert!(trunk.clone().any(|i| side.seg.grads[i] != grads[i]));
             assert!(grads[trunk].iter().all(|g| g.is_finite()));
         }
     }
@@ -430,7 +416,7 @@ mod tests {
                 o.approx_kl,
                 o.clip_frac,
             ];
-            (side.grads.clone(), figures)
+            (side.seg.grads.clone(), figures)
         };
         let (whole, f1) = gradient(1);
         for shards in [2, 3] {
