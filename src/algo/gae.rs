@@ -5,21 +5,32 @@
 //! index `t * N + n`. Each column is an independent stream of transitions that may contain several
 //! episode ends; the recursion runs backwards in time within each column.
 
-/// Computes GAE(γ, λ) advantages and TD(λ) value targets for a `[T, N]` rollout.
+/// The transitions of a `[T, N]` rollout that GAE reads. Every slice has length `T * N`,
+/// time-major, index `t * envs + n`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Transitions<'a> {
+    /// `[T, N]` reward `r_t` of the transition `s_t → s_{t+1}`.
+    pub(crate) rewards: &'a [f64],
+    /// `[T, N]` value estimates `V(s_t)` of the observation the action was taken in.
+    pub(crate) values: &'a [f64],
+    /// `[T, N]` value estimates `V(s_{t+1})` of the TRUE next observation of the transition.
+    /// For a truncated step this is the final observation before the auto-reset (we bootstrap
+    /// on it); for a non-final step it equals `values[t + 1]`; in the last row it is `V` of the
+    /// observation the next rollout starts from. Ignored (may be anything, even NaN) where
+    /// `terminated` is set, because `V(terminal) = 0`.
+    pub(crate) next_values: &'a [f64],
+    /// `[T, N]` true where `s_{t+1}` is terminal (the walker fell): no bootstrap and the trace
+    /// is cut.
+    pub(crate) terminated: &'a [bool],
+    /// `[T, N]` true where the episode was cut by the time limit: the bootstrap on
+    /// `next_values` is kept but the trace is cut (the next row belongs to a new episode).
+    pub(crate) truncated: &'a [bool],
+    /// `N`, the number of env columns (`T = rewards.len() / N`).
+    pub(crate) envs: usize,
+}
+
+/// Computes GAE(γ, λ) advantages and TD(λ) value targets for the `[T, N]` transitions `steps`.
 ///
-/// Args (all slices have length `T * N`, time-major, index `t * n_envs + n`):
-/// * `rewards`: `[T, N]` reward `r_t` of the transition `s_t → s_{t+1}`.
-/// * `values`: `[T, N]` value estimates `V(s_t)` of the observation the action was taken in.
-/// * `next_values`: `[T, N]` value estimates `V(s_{t+1})` of the TRUE next observation of the
-///   transition. For a truncated step this is the final observation before the auto-reset (we
-///   bootstrap on it); for a non-final step it equals `values[t + 1]`; in the last row it is `V` of
-///   the observation the next rollout starts from. Ignored (may be anything, even NaN) where
-///   `terminated` is set, because `V(terminal) = 0`.
-/// * `terminated`: `[T, N]` true where `s_{t+1}` is terminal (the walker fell): no bootstrap and
-///   the trace is cut.
-/// * `truncated`: `[T, N]` true where the episode was cut by the time limit: the bootstrap on
-///   `next_values` is kept but the trace is cut (the next row belongs to a new episode).
-/// * `n_envs`: `N`, the number of env columns (`T = rewards.len() / N`).
 /// * `gamma`: discount γ; `lambda`: GAE λ (0 = one-step TD errors, 1 = Monte-Carlo returns).
 /// * `advantages_out`: `[T, N]` receives `A_t`; `returns_out`: `[T, N]` receives `A_t + V(s_t)`.
 ///
@@ -31,19 +42,21 @@
 /// This is eq. 16 of Schulman et al. 2016, `A_t = Σ_l (γλ)^l δ_{t+l}`, summed up to the episode
 /// end. Unlike Brax's `compute_gae`, which zeroes the TD error of truncated steps, truncated steps
 /// keep their bootstrapped TD error here.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn gae(
-    rewards: &[f64],
-    values: &[f64],
-    next_values: &[f64],
-    terminated: &[bool],
-    truncated: &[bool],
-    n_envs: usize,
+    steps: &Transitions<'_>,
     gamma: f64,
     lambda: f64,
     advantages_out: &mut [f64],
     returns_out: &mut [f64],
 ) {
+    let Transitions {
+        rewards,
+        values,
+        next_values,
+        terminated,
+        truncated,
+        envs: n_envs,
+    } = *steps;
     let len = rewards.len();
     assert!(n_envs > 0, "gae: n_envs must be positive");
     assert_eq!(len % n_envs, 0, "gae: length is not a multiple of n_envs");
@@ -87,29 +100,48 @@ pub(crate) fn gae(
 mod tests {
     use super::*;
 
-    /// Runs [`gae`] and returns `(advantages, returns)`.
-    #[allow(clippy::too_many_arguments)]
-    fn run(
-        r: &[f64],
-        v: &[f64],
-        nv: &[f64],
-        term: &[bool],
-        trunc: &[bool],
+    /// `[T, n]` transitions of rewards `r`, values `v`, next values `nv` and the episode ends.
+    fn steps<'a>(
+        r: &'a [f64],
+        v: &'a [f64],
+        nv: &'a [f64],
+        term: &'a [bool],
+        trunc: &'a [bool],
         n: usize,
-        gamma: f64,
-        lambda: f64,
-    ) -> (Vec<f64>, Vec<f64>) {
-        let mut a = vec![0.0; r.len()];
-        let mut ret = vec![0.0; r.len()];
-        gae(r, v, nv, term, trunc, n, gamma, lambda, &mut a, &mut ret);
+    ) -> Transitions<'a> {
+        Transitions {
+            rewards: r,
+            values: v,
+            next_values: nv,
+            terminated: term,
+            truncated: trunc,
+            envs: n,
+        }
+    }
+
+    /// Runs [`gae`] and returns `(advantages, returns)`.
+    fn run(steps: Transitions<'_>, gamma: f64, lambda: f64) -> (Vec<f64>, Vec<f64>) {
+        let mut a = vec![0.0; steps.rewards.len()];
+        let mut ret = vec![0.0; steps.rewards.len()];
+        gae(&steps, gamma, lambda, &mut a, &mut ret);
         (a, ret)
+    }
+
+    /// The hand case's columns: rewards, values, next values, episode ends, and the
+    /// advantages worked out by hand.
+    struct HandCase {
+        r: [f64; 5],
+        v: [f64; 5],
+        nv: [f64; 5],
+        term: [bool; 5],
+        trunc: [bool; 5],
+        adv: [f64; 5],
     }
 
     /// The hand case: five steps of one env, γ = λ = 0.5 (so γλ = 0.25).
     /// Step 1 terminates (its next value is NaN to prove it is ignored); step 3 is truncated with a
     /// true final observation worth 8; step 4 is the last row, bootstrapping on 4.
-    #[allow(clippy::type_complexity)]
-    fn hand_case() -> ([f64; 5], [f64; 5], [f64; 5], [bool; 5], [bool; 5], [f64; 5]) {
+    fn hand_case() -> HandCase {
         let r = [1.0, 3.0, 2.0, 2.0, 1.0];
         let v = [1.0, 2.0, 1.0, 2.0, 1.0];
         let nv = [2.0, f64::NAN, 2.0, 8.0, 4.0];
@@ -126,14 +158,28 @@ mod tests {
         // A_1 = δ_1 (trace cut)    = 1
         // A_0 = δ_0 + 0.25·A_1     = 1 + 0.25 = 1.25
         let adv = [1.25, 1.0, 3.0, 4.0, 2.0];
-        (r, v, nv, term, trunc, adv)
+        HandCase {
+            r,
+            v,
+            nv,
+            term,
+            trunc,
+            adv,
+        }
     }
 
     /// Tolerance 1e-12 on every advantage and return.
     #[test]
     fn hand_computed_five_steps_with_termination_and_truncation() {
-        let (r, v, nv, term, trunc, adv) = hand_case();
-        let (a, ret) = run(&r, &v, &nv, &term, &trunc, 1, 0.5, 0.5);
+        let HandCase {
+            r,
+            v,
+            nv,
+            term,
+            trunc,
+            adv,
+        } = hand_case();
+        let (a, ret) = run(steps(&r, &v, &nv, &term, &trunc, 1), 0.5, 0.5);
         // Returns = A + V = [2.25, 3, 4, 6, 3].
         let expected_ret = [2.25, 3.0, 4.0, 6.0, 3.0];
         for t in 0..5 {
@@ -155,7 +201,14 @@ mod tests {
     /// second column matches its own hand computation to 1e-12.
     #[test]
     fn two_env_columns_are_independent() {
-        let (r0, v0, nv0, term0, trunc0, adv0) = hand_case();
+        let HandCase {
+            r: r0,
+            v: v0,
+            nv: nv0,
+            term: term0,
+            trunc: trunc0,
+            adv: adv0,
+        } = hand_case();
         // Column 1, γ = λ = 0.5, no episode end, next_values[t] = values[t + 1], last bootstrap 4:
         // δ = r + 0.5·nv − v = [0 + 0.5 − 0, 1 + 0 − 1, 2 + 0.5 − 0, 1 + 1 − 1, 1 + 2 − 2]
         //   = [0.5, 0, 2.5, 1, 1]
@@ -172,18 +225,15 @@ mod tests {
         let interleave_b = |a: &[bool], b: &[bool]| -> Vec<bool> {
             a.iter().zip(b).flat_map(|(&x, &y)| [x, y]).collect()
         };
-        let (a, ret) = run(
-            &interleave(&r0, &r1),
-            &interleave(&v0, &v1),
-            &interleave(&nv0, &nv1),
-            &interleave_b(&term0, &no),
-            &interleave_b(&trunc0, &no),
-            2,
-            0.5,
-            0.5,
+        let (r, v, nv) = (
+            interleave(&r0, &r1),
+            interleave(&v0, &v1),
+            interleave(&nv0, &nv1),
         );
-        let (a0, ret0) = run(&r0, &v0, &nv0, &term0, &trunc0, 1, 0.5, 0.5);
-        let (a1, ret1) = run(&r1, &v1, &nv1, &no, &no, 1, 0.5, 0.5);
+        let (term, trunc) = (interleave_b(&term0, &no), interleave_b(&trunc0, &no));
+        let (a, ret) = run(steps(&r, &v, &nv, &term, &trunc, 2), 0.5, 0.5);
+        let (a0, ret0) = run(steps(&r0, &v0, &nv0, &term0, &trunc0, 1), 0.5, 0.5);
+        let (a1, ret1) = run(steps(&r1, &v1, &nv1, &no, &no, 1), 0.5, 0.5);
         for t in 0..5 {
             assert_eq!(a[2 * t], a0[t]);
             assert_eq!(a[2 * t + 1], a1[t]);
@@ -204,7 +254,7 @@ mod tests {
         // Within the episode next_values[t] = values[t + 1]; the last one is ignored (terminal).
         let nv = [v[1], v[2], v[3], 123.0];
         let term = [false, false, false, true];
-        let (a, ret) = run(&r, &v, &nv, &term, &[false; 4], 1, gamma, 1.0);
+        let (a, ret) = run(steps(&r, &v, &nv, &term, &[false; 4], 1), gamma, 1.0);
         let mut g = 0.0;
         for t in (0..4).rev() {
             g = r[t] + gamma * g;
@@ -224,7 +274,7 @@ mod tests {
         let (r, v, nv) = (gen(n * t_len), gen(n * t_len), gen(n * t_len));
         let term: Vec<bool> = (0..n * t_len).map(|i| i % 5 == 2).collect();
         let trunc: Vec<bool> = (0..n * t_len).map(|i| i % 7 == 4).collect();
-        let (a, _) = run(&r, &v, &nv, &term, &trunc, n, gamma, 0.0);
+        let (a, _) = run(steps(&r, &v, &nv, &term, &trunc, n), gamma, 0.0);
         for i in 0..n * t_len {
             let boot = if term[i] { 0.0 } else { gamma * nv[i] };
             assert!((a[i] - (r[i] + boot - v[i])).abs() < 1e-12, "i = {i}");

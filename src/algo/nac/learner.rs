@@ -37,7 +37,7 @@ use super::step::{fisher_norm_sq, StepRule};
 use super::NacError;
 use crate::algo::advantage::{explained_variance, normalize_advantages};
 use crate::algo::agent::Agent;
-use crate::algo::gae::gae;
+use crate::algo::gae::{gae, Transitions};
 use crate::algo::rollout::Rollout;
 use crate::algo::value::{fit, FitOptions, ValueLoss, ValueSide};
 use crate::algo::{Collect, Learner, LearnerConfig, LearnerContext, RolloutLearner, Update};
@@ -307,18 +307,15 @@ impl Nac {
             None => (&r.values[..], &r.next_values[..]),
         };
         let (mut adv, mut ret) = (vec![0.0; len], vec![0.0; len]);
-        gae(
+        let steps = Transitions {
             rewards,
             values,
             next_values,
-            &r.terminated,
-            &r.truncated,
-            r.envs,
-            gamma,
-            c.gae_lambda,
-            &mut adv,
-            &mut ret,
-        );
+            terminated: &r.terminated,
+            truncated: &r.truncated,
+            envs: r.envs,
+        };
+        gae(&steps, gamma, c.gae_lambda, &mut adv, &mut ret);
         stats.explained_variance = explained_variance(values, &ret);
         let mut a = adv.clone();
         if c.norm_adv {

@@ -36,7 +36,7 @@ use std::sync::Arc;
 
 use crate::algo::advantage::explained_variance;
 use crate::algo::agent::Agent;
-use crate::algo::gae::gae;
+use crate::algo::gae::{gae, Transitions};
 use crate::algo::rollout::Rollout;
 use crate::algo::{Collect, Learner, LearnerConfig, LearnerContext, RolloutLearner, Setup, Update};
 use crate::check::{count, divides, non_negative, positive, shards_fit, unit, Invalid};
@@ -118,13 +118,16 @@ impl Ppo {
         let (mut adv, mut ret) = (std::mem::take(&mut self.adv), std::mem::take(&mut self.ret));
         adv.resize(r.len(), 0.0);
         ret.resize(r.len(), 0.0);
-        gae(
+        let steps = Transitions {
             rewards,
-            &r.values,
-            &r.next_values,
-            &r.terminated,
-            &r.truncated,
-            r.envs,
+            values: &r.values,
+            next_values: &r.next_values,
+            terminated: &r.terminated,
+            truncated: &r.truncated,
+            envs: r.envs,
+        };
+        gae(
+            &steps,
             self.cfg.gamma,
             self.cfg.gae_lambda,
             &mut adv,
