@@ -29,9 +29,9 @@ use super::basis::{Basis, BasisConfig, BasisKind};
 use super::cg::conjugate_gradient;
 use super::config::{CriticKind, LstdUpdate, NacConfig, NacVariant};
 use super::episodic::EnacState;
-use super::lstd_variant::{env_rows, lstd_v, LstdqState};
+use super::lstd_variant::{env_rows, lstd_v, LstdqState, RowBlock};
 use super::lstdq::AngleTest;
-use super::policy::{Fisher, PolicyBatch};
+use super::policy::{Fisher, PolicyBatch, Samples};
 use super::segments::env_major;
 use super::step::{fisher_norm_sq, StepRule};
 use super::NacError;
@@ -153,6 +153,16 @@ impl Learner for Nac {
 struct Step {
     alpha: f64,
     kl: f64,
+}
+
+/// What the CG natural gradient is estimated from: the advantages `adv` `[T·N]` of the samples
+/// `all` of the rollout `r`, with the Fisher-vector products on the subsample `fvp` when there
+/// is one (`cg.fvp_subsample`).
+struct CgBatch<'a> {
+    r: &'a Rollout,
+    adv: &'a [f64],
+    all: &'a [usize],
+    fvp: Option<&'a [usize]>,
 }
 
 impl Nac {
@@ -360,16 +370,13 @@ impl Nac {
         let beside = two && fit_value && !split.shared();
         let mut policy_step = || {
             let parallel = two && !beside; // the policy's halves get the threads left
-            self.cg_policy_step(
-                &policy_mlp,
-                pp,
+            let batch = CgBatch {
                 r,
-                &a,
-                &all,
-                sub.as_deref(),
-                parallel,
-                split,
-            )
+                adv: &a,
+                all: &all,
+                fvp: sub.as_deref(),
+            };
+            self.cg_policy_step(&policy_mlp, pp, batch, parallel, split)
         };
         let fit_with = |split: Split<'_>| {
             fit_value.then(|| {
@@ -398,26 +405,30 @@ impl Nac {
         Ok(())
     }
 
-    /// The CG natural gradient and the actor step on the policy's parameters `pp`. Returns the
-    /// step, `‖ĝ‖`, the CG iterations, the predicted surrogate gain `α ĝᵀw` and `‖w‖`.
-    #[allow(clippy::too_many_arguments)]
+    /// The CG natural gradient from `batch` and the actor step on the policy's parameters `pp`.
+    /// Returns the step, `‖ĝ‖`, the CG iterations, the predicted surrogate gain `α ĝᵀw` and
+    /// `‖w‖`.
     fn cg_policy_step(
         &self,
         mlp: &Mlp,
         pp: &mut [f64],
-        r: &Rollout,
-        adv: &[f64],
-        all: &[usize],
-        sub: Option<&[usize]>,
+        batch: CgBatch<'_>,
         parallel: bool,
         split: Split<'_>,
     ) -> Result<(Step, f64, usize, f64, f64), NacError> {
+        let CgBatch {
+            r,
+            adv,
+            all,
+            fvp: sub,
+        } = batch;
         let c = &self.cfg.cg;
         let nm = mlp.param_range().end;
         let ad = mlp.n_out();
         let log_std = pp[nm..nm + ad].to_vec();
         let (obs, actions) = (&r.obs, &r.actions);
-        let mut full = PolicyBatch::new(mlp, pp, &log_std, obs, actions, all, parallel, split);
+        let on = |idx| Samples { obs, actions, idx };
+        let mut full = PolicyBatch::new(mlp, pp, &log_std, on(all), parallel, split);
         let inv_n = 1.0 / all.len() as f64;
         let g: Vec<f64> = full
             .weighted_score_sum(adv)
@@ -428,7 +439,7 @@ impl Nac {
         let kind = self.fisher();
         let (w, iters, wfw) = {
             let mut sub_batch =
-                sub.map(|s| PolicyBatch::new(mlp, pp, &log_std, obs, actions, s, parallel, split));
+                sub.map(|s| PolicyBatch::new(mlp, pp, &log_std, on(s), parallel, split));
             let fb = match &mut sub_batch {
                 Some(b) => b,
                 None => &mut full,
@@ -504,16 +515,12 @@ impl Nac {
         let n = nm + agent.act_dim();
         let idx = env_major(r.steps, r.envs);
         let log_std = agent.log_std().to_vec();
-        let mut pb = PolicyBatch::new(
-            &mlp,
-            &agent.params,
-            &log_std,
-            &r.obs,
-            &r.actions,
-            &idx,
-            parallel,
-            split,
-        );
+        let samples = Samples {
+            obs: &r.obs,
+            actions: &r.actions,
+            idx: &idx,
+        };
+        let mut pb = PolicyBatch::new(&mlp, &agent.params, &log_std, samples, parallel, split);
         let psi = pb.scores();
         let rows = env_rows(&basis, r, rewards, horizon, parallel);
         if self.lstdq.is_none() {
@@ -528,17 +535,13 @@ impl Nac {
         while t0 < r.steps {
             let t1 = (t0 + block).min(r.steps);
             let st = self.lstdq.as_mut().expect("built above");
-            st.accumulate(
-                &rows,
-                psi.as_ref(),
-                r.steps,
-                t0,
-                t1,
-                gamma,
-                l.trace_decay,
-                parallel,
-                split,
-            )?;
+            let block = RowBlock {
+                rows: &rows,
+                psi: psi.as_ref(),
+                steps: r.steps,
+                t: t0..t1,
+            };
+            st.accumulate(&block, gamma, l.trace_decay, parallel, split)?;
             t0 = t1;
             let (_, w) = st.acc.solve(l.ridge)?;
             let fire = match l.update {
@@ -590,16 +593,12 @@ impl Nac {
         let n = mlp.param_range().end + agent.act_dim();
         let idx = env_major(r.steps, r.envs);
         let log_std = agent.log_std().to_vec();
-        let mut pb = PolicyBatch::new(
-            &mlp,
-            &agent.params,
-            &log_std,
-            &r.obs,
-            &r.actions,
-            &idx,
-            parallel,
-            split,
-        );
+        let samples = Samples {
+            obs: &r.obs,
+            actions: &r.actions,
+            idx: &idx,
+        };
+        let mut pb = PolicyBatch::new(&mlp, &agent.params, &log_std, samples, parallel, split);
         let psi = pb.scores();
         let state = self
             .enac

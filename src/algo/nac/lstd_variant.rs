@@ -5,6 +5,8 @@
 //! more; one accumulator each, run on two threads when allowed and shared among MPI ranks),
 //! then added to the running statistics in group order.
 
+use std::ops::Range;
+
 use faer::MatRef;
 
 use crate::parallel::join;
@@ -27,6 +29,18 @@ pub(crate) struct LstdqState {
     pub since_update: u64,
 }
 
+/// A block of rows of every env of a rollout, which [`LstdqState::accumulate`] adds in one go.
+pub(crate) struct RowBlock<'a> {
+    /// `rows[e]`: env `e`'s features for the whole rollout (`T` rows).
+    pub(crate) rows: &'a [EnvRows],
+    /// The scores of the whole rollout in env-major order (`(envs·T) × n_θ`).
+    pub(crate) psi: MatRef<'a, f64>,
+    /// `T`, the rollout's steps.
+    pub(crate) steps: usize,
+    /// The block's rows `t0..t1`.
+    pub(crate) t: Range<usize>,
+}
+
 impl LstdqState {
     pub(crate) fn new(m: usize, n: usize, envs: usize, angle: AngleTest) -> LstdqState {
         LstdqState {
@@ -37,21 +51,18 @@ impl LstdqState {
         }
     }
 
-    /// Adds rows `t0..t1` of every env. `rows[e]` are env `e`'s features for the whole rollout
-    /// (`T` rows), `psi` its scores in env-major order (`(envs·T) × n_θ`).
-    #[allow(clippy::too_many_arguments)]
+    /// Adds the rows of `block` of every env, with discount `gamma` and the trace's decay
+    /// `trace_decay`; `parallel` and `split` say who adds which group of envs.
     pub(crate) fn accumulate(
         &mut self,
-        rows: &[EnvRows],
-        psi: MatRef<'_, f64>,
-        steps: usize,
-        t0: usize,
-        t1: usize,
+        block: &RowBlock<'_>,
         gamma: f64,
         trace_decay: f64,
         parallel: bool,
         split: Split<'_>,
     ) -> Result<(), NacError> {
+        let (rows, psi, steps) = (block.rows, block.psi, block.steps);
+        let (t0, t1) = (block.t.start, block.t.end);
         let (m, n) = self.acc.dims();
         let d = m + n;
         let envs = rows.len();

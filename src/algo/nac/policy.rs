@@ -69,6 +69,15 @@ struct Ctx<'a> {
     inv_var: &'a [f64],
 }
 
+/// The batch samples a policy is evaluated on: the columns `idx` of `obs` (`[obs_dim, ·]`,
+/// column-major) and of `actions` (`[A, ·]`, unclipped).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Samples<'a> {
+    pub(crate) obs: &'a [f64],
+    pub(crate) actions: &'a [f64],
+    pub(crate) idx: &'a [usize],
+}
+
 /// The policy on fixed batch samples, with the forward activations kept.
 pub(crate) struct PolicyBatch<'t> {
     mlp: Mlp,
@@ -86,21 +95,18 @@ pub(crate) struct PolicyBatch<'t> {
 
 impl<'t> PolicyBatch<'t> {
     /// The policy with mean network `mlp` (laid out from 0: its parameters are
-    /// `params[..n_μ]`) and log-std `log_std` (`[A]`), on the samples `idx` of `obs`
-    /// (`[obs_dim, ·]`, column-major) and `actions` (`[A, ·]`, unclipped). `parallel`: run the
+    /// `params[..n_μ]`) and log-std `log_std` (`[A]`), on `samples`. `parallel`: run the
     /// parts on two threads. `split`: the run's shards (at least two parts are used) and who
     /// adds which.
-    #[allow(clippy::too_many_arguments)]
     pub(crate) fn new(
         mlp: &Mlp,
         params: &[f64],
         log_std: &[f64],
-        obs: &[f64],
-        actions: &[f64],
-        idx: &[usize],
+        samples: Samples<'_>,
         parallel: bool,
         split: Split<'t>,
     ) -> PolicyBatch<'t> {
+        let Samples { obs, actions, idx } = samples;
         let (od, ad) = (mlp.n_in(), mlp.n_out());
         assert_eq!(
             mlp.param_range().start,
@@ -395,13 +401,16 @@ mod tests {
 
         fn batch_in(&self, parallel: bool, shards: usize) -> PolicyBatch<'static> {
             let idx: Vec<usize> = (0..self.n).collect();
+            let samples = Samples {
+                obs: &self.obs,
+                actions: &self.actions,
+                idx: &idx,
+            };
             PolicyBatch::new(
                 &self.mlp,
                 &self.params,
                 &self.log_std,
-                &self.obs,
-                &self.actions,
-                &idx,
+                samples,
                 parallel,
                 Split::here(shards),
             )
