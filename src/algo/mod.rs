@@ -21,7 +21,7 @@ pub(crate) mod value;
 pub(crate) use episode_step::{EpisodeLearner, TestPolicies};
 pub(crate) use learner::{Collect, Learner, LearnerConfig, LearnerContext, Setup};
 pub(crate) use nac::NacConfig;
-pub(crate) use ppo::PpoConfig;
+pub(crate) use ppo::config::PpoConfig;
 pub(crate) use rollout_step::RolloutLearner;
 pub(crate) use update::{Iteration, Update};
 

@@ -47,7 +47,7 @@ use crate::parallel::with_lane;
 use crate::rng::{Rng, Stream};
 use crate::sum::{Exchange, Split};
 
-pub(crate) use config::PpoConfig;
+use config::PpoConfig;
 use optim::Optimiser;
 use policy::sides;
 use rank::RankSteps;
