@@ -12,6 +12,7 @@ mod cli_train;
 mod compat;
 mod docs;
 mod hostile;
+mod layers;
 mod learning;
 mod mpi;
 mod support;
