@@ -4,25 +4,26 @@ use std::path::PathBuf;
 
 use crate::bench::BenchOptions;
 use crate::env::EnvSpec;
-use crate::error::UsageError;
 
 #[derive(Debug, clap::Args)]
 #[command(allow_negative_numbers = true)]
 pub struct Args {
-    /// Total time to spend measuring, in seconds.
-    #[arg(long, default_value_t = 10.0)]
+    /// Total time to spend measuring, in seconds. Thread counts that do not fit in it are left
+    /// out (and the report says so); the learning half does one PPO update, a short training
+    /// run and one NAC update however short the budget (--no-learning skips it).
+    #[arg(long, default_value_t = 10.0, allow_hyphen_values = true, value_parser = super::bounds::BENCH_SECONDS)]
     pub seconds: f64,
     /// Largest thread count to measure (default: the number of cores).
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::BENCH_THREADS)]
     pub threads: Option<usize>,
     /// Envs in the pool.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = super::bounds::BENCH_ENVS)]
     pub envs: usize,
     /// MJCF model to benchmark (default: the built-in walker).
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Seed of the random controls and reset noise.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = super::bounds::BENCH_SEED)]
     pub seed: u64,
     /// Print the report as JSON on stdout.
     #[arg(long)]
@@ -41,12 +42,6 @@ pub struct Args {
 }
 
 pub(crate) fn run(a: Args) -> anyhow::Result<()> {
-    if !(a.seconds > 0.0 && a.seconds.is_finite()) {
-        return Err(UsageError(format!("--seconds must be > 0, got {}", a.seconds)).into());
-    }
-    if a.envs == 0 {
-        return Err(UsageError("--envs must be at least 1".into()).into());
-    }
     if a.mpi {
         let team = crate::team::Team::join(crate::cmd::exit_code)?;
         let report = crate::bench::mpi::run(&team, a.seconds, a.threads);

@@ -21,20 +21,20 @@ pub struct Args {
     #[arg(long = "checkpoints")]
     pub every_checkpoint: bool,
     /// Episodes per checkpoint.
-    #[arg(long, short = 'n', default_value_t = 10)]
+    #[arg(long, short = 'n', default_value_t = 10, value_parser = super::bounds::EVAL_EPISODES)]
     pub episodes: usize,
     /// Sample actions from the policy instead of taking its mean.
     #[arg(long)]
     pub stochastic: bool,
     /// Seed of the evaluation episodes' reset noise (and actions with --stochastic), and of the
     /// bootstrap resamples.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = super::bounds::EVAL_SEED)]
     pub seed: u64,
     /// Groups: bootstrap resamples for the 95% intervals.
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = 2000, value_parser = super::bounds::EVAL_RESAMPLES)]
     pub resamples: usize,
     /// Groups: the return the optimality gap measures the shortfall from.
-    #[arg(long, default_value_t = 5000.0)]
+    #[arg(long, default_value_t = 5000.0, allow_hyphen_values = true, value_parser = super::bounds::EVAL_TARGET)]
     pub target: f64,
     /// Groups: where to write the performance profiles (default: eval-profile.svg).
     #[arg(long)]
@@ -43,7 +43,7 @@ pub struct Args {
     #[arg(long, conflicts_with = "json")]
     pub markdown: bool,
     /// Worker threads (default: one per core).
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::EVAL_THREADS)]
     pub threads: Option<usize>,
     /// Where to write the box plot of several checkpoints (default: eval-boxplot.svg).
     #[arg(long)]

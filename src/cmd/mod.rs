@@ -6,6 +6,7 @@
 //! command is a new file, its `mod` line and its variant in [`Command`].
 
 mod bench;
+mod bounds;
 mod completions;
 mod config;
 mod eval;
@@ -71,10 +72,11 @@ pub fn version() -> &'static str {
     })
 }
 
-/// The command line's definition, with [`version`] for `--version`.
+/// The command line's definition, with [`version`] for `--version` and every flag's range in
+/// its help ([`bounds::document`]).
 fn cli() -> clap::Command {
     use clap::CommandFactory;
-    Cli::command().version(version())
+    bounds::document(Cli::command().version(version()))
 }
 
 /// Parses the command line.

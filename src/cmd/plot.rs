@@ -28,6 +28,7 @@ pub enum Stat {
 }
 
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct Args {
     /// Run directories (each holding a metrics.csv), or groups of runs (`walker train
     /// --seeds`): then one line per group with a 95% bootstrap band.
@@ -50,10 +51,10 @@ pub struct Args {
     #[arg(long, value_enum, default_value_t = Stat::Iqm)]
     pub stat: Stat,
     /// Groups: bootstrap resamples for the bands.
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = 2000, value_parser = super::bounds::PLOT_RESAMPLES)]
     pub resamples: usize,
     /// Groups: seed of the bootstrap resamples.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = super::bounds::PLOT_SEED)]
     pub seed: u64,
 }
 

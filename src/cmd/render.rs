@@ -18,28 +18,28 @@ pub struct Args {
     #[arg(long, short)]
     pub out: PathBuf,
     /// Episodes per checkpoint, one after another.
-    #[arg(long, short = 'n', default_value_t = 1)]
+    #[arg(long, short = 'n', default_value_t = 1, value_parser = super::bounds::RENDER_EPISODES)]
     pub episodes: usize,
     /// Seed of the episodes' reset noise (and actions with --stochastic), as in `walker eval`.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = super::bounds::RENDER_SEED)]
     pub seed: u64,
     /// Sample actions from the policy instead of taking its mean.
     #[arg(long)]
     pub stochastic: bool,
     /// At most this many env steps per episode (default: until it ends; 1000 for Walker2d).
-    #[arg(long, conflicts_with = "seconds")]
+    #[arg(long, conflicts_with = "seconds", value_parser = super::bounds::RENDER_STEPS)]
     pub steps: Option<usize>,
     /// At most this many simulated seconds per episode (0.008 s per env step for Walker2d).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = super::bounds::RENDER_SECONDS)]
     pub seconds: Option<f64>,
     /// Width of one checkpoint's picture, in pixels.
-    #[arg(long, default_value_t = 480)]
+    #[arg(long, default_value_t = 480, value_parser = super::bounds::RENDER_WIDTH)]
     pub width: usize,
     /// Height of one checkpoint's picture, in pixels.
-    #[arg(long, default_value_t = 480)]
+    #[arg(long, default_value_t = 480, value_parser = super::bounds::RENDER_HEIGHT)]
     pub height: usize,
     /// Frames per second (default: real time; one frame per env step for MP4 and PNG, 25 for GIF).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = super::bounds::RENDER_FPS)]
     pub fps: Option<f64>,
     /// Camera: `track` follows the torso from the side; `wide` is a fixed view of the first 10 m.
     #[arg(long, value_enum, default_value_t = CameraArg::Track)]
@@ -96,9 +96,6 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     // own steps approximately, which is what a length limit needs.
     const WALKER_DT: f64 = 0.008;
     let max_steps = match a.seconds {
-        Some(s) if !(s > 0.0 && s.is_finite()) => {
-            return Err(UsageError(format!("--seconds must be > 0, got {s}")).into())
-        }
         Some(s) => Some(((s / WALKER_DT).round() as usize).max(1)),
         None => a.steps,
     };

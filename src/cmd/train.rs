@@ -42,7 +42,7 @@ pub struct Args {
     pub seeds: Option<String>,
     /// With --seeds: how many seeds train side by side, sharing the threads (default 1: one
     /// after another, each with every thread). Results do not depend on it.
-    #[arg(long, requires = "seeds", default_value_t = 1)]
+    #[arg(long, requires = "seeds", default_value_t = 1, value_parser = super::bounds::TRAIN_JOBS)]
     pub jobs: usize,
 }
 
