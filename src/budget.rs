@@ -7,6 +7,13 @@
 
 use crate::check::Invalid;
 
+/// A failed check of a command-line flag (its `key` is the flag, e.g. `--resamples`), as the
+/// one-line usage error a command returns: what, where, how to fix.
+pub(crate) fn flag_error(e: Invalid) -> crate::error::UsageError {
+    let hint = e.hint.map(|h| format!("; {h}")).unwrap_or_default();
+    crate::error::UsageError(format!("{}: {}{hint}", e.key, e.reason))
+}
+
 /// One part of a run's memory, charged to the key that sizes it.
 pub(crate) struct Need {
     pub(crate) key: &'static str,
@@ -15,7 +22,8 @@ pub(crate) struct Need {
 }
 
 /// The bytes of physical memory a run may use: 90% of the machine's (`MemTotal` of
-/// `/proc/meminfo`), or 16 GiB where that cannot be read.
+/// `/proc/meminfo`) or of the container's limit (cgroup v2 `memory.max`, v1
+/// `memory.limit_in_bytes`) if that is lower, or 16 GiB where neither can be read.
 pub(crate) fn machine_bytes() -> f64 {
     let total = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
         t.lines()
@@ -23,7 +31,15 @@ pub(crate) fn machine_bytes() -> f64 {
             .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
             .map(|kb| kb * 1024.0)
     });
-    0.9 * total.unwrap_or(16.0 * GIB)
+    // "max" (v2) or a huge number (v1) mean no limit: they do not parse, or are above the total.
+    let limit = [
+        "/sys/fs/cgroup/memory.max",
+        "/sys/fs/cgroup/memory/memory.limit_in_bytes",
+    ]
+    .iter()
+    .filter_map(|p| std::fs::read_to_string(p).ok()?.trim().parse::<f64>().ok())
+    .fold(f64::INFINITY, f64::min);
+    0.9 * total.unwrap_or(16.0 * GIB).min(limit)
 }
 
 const GIB: f64 = (1u64 << 30) as f64;
@@ -97,9 +113,125 @@ pub(crate) fn run_needs(
     ]
 }
 
+/// The most elementary steps (a score drawn, compared or summed) a bootstrap may take: some
+/// ten seconds to a minute of one core. More is refused, naming the flag, rather than left to
+/// run for hours.
+pub(crate) const MAX_BOOTSTRAP_WORK: f64 = 1e10;
+
+/// `Err` naming `flag` (`--resamples`) when `resamples` resamples of `work_per_resample` steps
+/// each (see [`MAX_BOOTSTRAP_WORK`]), or their draws kept in memory (`kept_per_resample`
+/// numbers each), are more than a machine should be asked for.
+pub(crate) fn bootstrap_fits(
+    flag: &'static str,
+    resamples: usize,
+    work_per_resample: f64,
+    kept_per_resample: f64,
+) -> Result<(), Invalid> {
+    let r = resamples as f64;
+    let work = r * work_per_resample;
+    if work > MAX_BOOTSTRAP_WORK {
+        let fit = (MAX_BOOTSTRAP_WORK / work_per_resample.max(1.0))
+            .floor()
+            .max(1.0);
+        return Err(Invalid::new(
+            flag,
+            format!(
+                "{resamples} bootstrap resamples of these scores would take about {work:.1e} \
+                 steps (hours of work), more than the {MAX_BOOTSTRAP_WORK:.0e} walker allows"
+            ),
+        )
+        .hint(format!(
+            "use at most {fit:.0} resamples (2000 give intervals to a few percent), or fewer \
+             runs, episodes or points"
+        )));
+    }
+    fits(
+        &[Need {
+            key: flag,
+            what: format!("the draws of {resamples} resamples"),
+            bytes: 8.0 * r * kept_per_resample,
+        }],
+        machine_bytes(),
+    )
+}
+
+/// The memory of `walker bench`: a pool of `envs` simulations of `data_bytes` each (made anew
+/// for each measurement, one at a time), and one simulation per measuring thread.
+pub(crate) fn bench_needs(envs: usize, data_bytes: u64, threads: usize) -> Vec<Need> {
+    let f = |x: usize| x as f64;
+    vec![
+        Need {
+            key: "--envs",
+            what: format!("{envs} simulations in the pool"),
+            bytes: f(envs) * (data_bytes as f64 + 8.0 * 64.0),
+        },
+        Need {
+            key: "--threads",
+            what: format!("a simulation for each of {threads} threads"),
+            bytes: f(threads) * data_bytes as f64,
+        },
+    ]
+}
+
+/// The memory of a render of frames `width` × `height` pixels: the RGB frames in flight between
+/// the drawing and the encoding thread (two queued, three spare, one being drawn, one being
+/// encoded), GL's offscreen buffers (colour and depth, multisampled four times at most) and
+/// the encoder's own copy (palette indices, or YUV planes).
+pub(crate) fn render_needs(width: usize, height: usize) -> Vec<Need> {
+    let px = width as f64 * height as f64;
+    vec![
+        Need {
+            key: "--width",
+            what: format!("frames of {width}×{height} pixels in flight"),
+            bytes: 7.0 * 3.0 * px,
+        },
+        Need {
+            key: "--width",
+            what: format!("offscreen GL buffers of {width}×{height}"),
+            bytes: 4.0 * 8.0 * px,
+        },
+        Need {
+            key: "--width",
+            what: "the encoder's copy of a frame".into(),
+            bytes: 2.0 * px,
+        },
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Issue 28: a policy search keeps no rollout, so a long horizon is not charged as one
+    /// (it was refused as "lower policy.hidden"), and its test policies, a parameter vector
+    /// each, are charged to `fd.directions`.
+    #[test]
+    fn issue_28_a_policy_search_is_charged_for_its_test_policies() {
+        use crate::config::{prepare, RunHome, Source, ARS_CONFIG};
+        let plan = |text: &str| {
+            let source = Source::text(text, "ars");
+            prepare(source.parse().unwrap(), &source, RunHome::Fresh).map(|_| ())
+        };
+        let long = ARS_CONFIG.replace("horizon = 1000 ", "horizon = 1000000 ");
+        assert!(long.contains("horizon = 1000000 "));
+        plan(&long).unwrap();
+        let wide = ARS_CONFIG
+            .replace("kind = \"linear\"", "kind = \"mlp\"")
+            .replace("hidden = [64, 64] ", "hidden = [4096, 4096] ")
+            .replace("directions = 40 ", "directions = 100000 ");
+        let e = plan(&wide).unwrap_err().to_string();
+        assert!(
+            e.contains("fd.directions") && e.contains("test policies"),
+            "{e}"
+        );
+        let need = crate::algo::fd::FdConfig {
+            directions: 100_000,
+            ..Default::default()
+        }
+        .test_policy_need(5_000);
+        // ARS: 2N test policies, a vector and a copy each, and N directions.
+        assert_eq!(need.bytes, 8.0 * 5000.0 * (2.0 * 200_000.0 + 100_000.0));
+    }
 
     /// The default run fits in a few MiB; a billion envs or a 10⁸-wide layer is refused,
     /// naming the key and the amount.

@@ -188,7 +188,11 @@ impl MetricsWriter {
     /// or when `force`, redraws the curve.
     pub(crate) fn push(&mut self, row: &MetricsRow, force_plot: bool) -> std::io::Result<()> {
         let mut f = std::fs::OpenOptions::new().append(true).open(&self.csv)?;
-        writeln!(f, "{}", row.to_csv())?;
+        // One write for the whole row, so a reader never sees a row without its line end
+        // unless the write itself was cut short.
+        let mut line = row.to_csv();
+        line.push('\n');
+        f.write_all(line.as_bytes())?;
         if row.return_mean.is_finite() {
             self.curve.push((row.env_steps as f64, row.return_mean));
         }
@@ -293,22 +297,84 @@ pub(crate) fn read_xy(run_dir: &Path, x: &str, y: &str) -> anyhow::Result<Vec<(f
         .collect())
 }
 
+/// The largest metrics.csv walker reads: a run of 10⁷ updates writes about 2 GB; 4 GiB is
+/// past any real run and below what a machine can hold as text.
+const MAX_METRICS_BYTES: u64 = 4 << 30;
+
 /// Reads the named columns of a run's `metrics.csv`, one `Vec` (in the order of `names`) per
-/// row.
+/// row. The whole file is checked ([`parse_columns`]), not only the columns asked for.
 pub(crate) fn read_columns(run_dir: &Path, names: &[&str]) -> anyhow::Result<Vec<Vec<f64>>> {
     let path = run_dir.join("metrics.csv");
-    let text = std::fs::read_to_string(&path).map_err(|e| {
+    let cannot = |e: &dyn std::fmt::Display| {
         anyhow::anyhow!(
             "cannot read {}: {e} (is it a walker run directory?)",
             path.display()
         )
-    })?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    };
+    let meta = std::fs::metadata(&path).map_err(|e| cannot(&e))?;
+    if !meta.is_file() {
+        return Err(crate::error::UsageError(format!(
+            "{}: not a regular file; a run's metrics.csv is a file its training wrote",
+            path.display()
+        ))
+        .into());
+    }
+    if meta.len() > MAX_METRICS_BYTES {
+        return Err(crate::error::UsageError(format!(
+            "{}: {} bytes is larger than any run's metrics ({MAX_METRICS_BYTES} at most)",
+            path.display(),
+            meta.len()
+        ))
+        .into());
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| cannot(&e))?;
+    parse_columns(&text, &path, names)
+}
+
+/// The named columns of a metrics.csv's `text` (read from `path`, for messages), checked
+/// whole as walker writes it: a header of distinct names holding `update` and `env_steps`,
+/// then rows of exactly as many numbers, `update` counting up and `env_steps` never down, each
+/// row ended by a newline. A row cut short (a truncated file, or a copy taken mid-write), a
+/// stray field or an edited value is refused with its line, not plotted.
+pub(crate) fn parse_columns(
+    text: &str,
+    path: &Path,
+    names: &[&str],
+) -> anyhow::Result<Vec<Vec<f64>>> {
+    let bad = |line: usize, why: String| -> anyhow::Error {
+        crate::error::UsageError(format!(
+            "{}, line {line}: {why}; a run writes whole rows, so the file is truncated or was \
+             edited (if its training is running, try again after its next update; else plot \
+             another run)",
+            path.display()
+        ))
+        .into()
+    };
+    let mut lines = text.split_inclusive('\n');
+    let first = lines.next().unwrap_or("");
+    let header: Vec<&str> = first.trim_end_matches(['\n', '\r']).split(',').collect();
+    if !first.ends_with('\n') || header.iter().any(|h| h.is_empty()) {
+        return Err(bad(1, "the header is empty or cut short".into()));
+    }
+    for (i, h) in header.iter().enumerate() {
+        if header[..i].contains(h) {
+            return Err(bad(1, format!("the header names `{h}` twice")));
+        }
+    }
+    let position = |name: &str| header.iter().position(|h| *h == name);
+    let (Some(update_col), Some(steps_col)) = (position("update"), position("env_steps")) else {
+        return Err(bad(
+            1,
+            format!(
+                "the header ({}) has no `update` and `env_steps` columns: not a walker metrics file",
+                short(&header.join(","))
+            ),
+        ));
+    };
     let cols = names
         .iter()
         .map(|name| {
-            header.iter().position(|h| h == name).ok_or_else(|| {
+            position(name).ok_or_else(|| {
                 anyhow::anyhow!(
                     "{}: no `{name}` column (its columns: {})",
                     path.display(),
@@ -318,16 +384,160 @@ pub(crate) fn read_columns(run_dir: &Path, names: &[&str]) -> anyhow::Result<Vec
         })
         .collect::<anyhow::Result<Vec<usize>>>()?;
     let mut rows = Vec::new();
-    for (i, line) in lines.enumerate() {
-        let fields: Vec<&str> = line.split(',').collect();
-        let row: Option<Vec<f64>> = cols
-            .iter()
-            .map(|&c| fields.get(c).and_then(|v| v.parse::<f64>().ok()))
-            .collect();
-        match row {
-            Some(r) => rows.push(r),
-            None => anyhow::bail!("{}, line {}: malformed row", path.display(), i + 2),
+    let mut last: Option<(u64, u64)> = None;
+    let mut values = Vec::with_capacity(header.len());
+    for (i, raw) in lines.enumerate() {
+        let n = i + 2;
+        if !raw.ends_with('\n') {
+            return Err(bad(
+                n,
+                format!(
+                    "the last row ({}) is cut short: it has no line end",
+                    short(raw)
+                ),
+            ));
         }
+        let line = raw.trim_end_matches(['\n', '\r']);
+        let fields: Vec<&str> = line.split(',').collect();
+        if fields.len() != header.len() {
+            return Err(bad(
+                n,
+                format!(
+                    "{} fields where the header has {}",
+                    fields.len(),
+                    header.len()
+                ),
+            ));
+        }
+        values.clear();
+        for (f, name) in fields.iter().zip(&header) {
+            let v: f64 = f
+                .parse()
+                .map_err(|_| bad(n, format!("`{name}` = {:?} is not a number", short(f))))?;
+            values.push(v);
+        }
+        let whole = |c: usize| fields[c].parse::<u64>().ok();
+        let (Some(update), Some(steps)) = (whole(update_col), whole(steps_col)) else {
+            return Err(bad(
+                n,
+                "`update` and `env_steps` must be whole numbers".into(),
+            ));
+        };
+        if let Some((u, s)) = last {
+            if update <= u || steps < s {
+                return Err(bad(
+                    n,
+                    format!(
+                        "update {update} at {steps} env steps follows update {u} at {s}: rows \
+                         must count up"
+                    ),
+                ));
+            }
+        }
+        last = Some((update, steps));
+        rows.push(cols.iter().map(|&c| values[c]).collect());
     }
     Ok(rows)
+}
+
+/// `s`, cut to 40 characters for a message.
+fn short(s: &str) -> String {
+    let s = s.trim_end_matches(['\n', '\r']);
+    match s.char_indices().nth(40) {
+        Some((i, _)) => format!("{}…", &s[..i]),
+        None => s.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = "update,env_steps,return_mean,approx_kl\n1,2048,3.5,0.01\n2,4096,NaN,0.02\n3,6144,-12.25,inf\n";
+
+    fn path() -> &'static Path {
+        Path::new("runs/r/metrics.csv")
+    }
+
+    /// Issue 28 (a regression from December): a file cut anywhere but at a line end is
+    /// refused naming the file and the line; cut at a line end, it is the rows before the cut.
+    #[test]
+    fn issue_28_a_row_cut_mid_number_is_refused() {
+        for cut in 0..GOOD.len() {
+            let t = &GOOD[..cut];
+            match parse_columns(t, path(), &["env_steps", "return_mean"]) {
+                Ok(rows) => {
+                    assert!(t.ends_with('\n'), "{cut}: {t:?} was read");
+                    assert_eq!(rows.len(), t.lines().count() - 1);
+                }
+                Err(e) => {
+                    let e = e.to_string();
+                    assert!(
+                        e.contains("runs/r/metrics.csv, line") && e.contains("truncated"),
+                        "{e}"
+                    );
+                    let at_row_end = t.ends_with('\n') && t.lines().count() > 1;
+                    assert!(!at_row_end, "{cut}: refused {t:?}: {e}");
+                }
+            }
+        }
+        let rows = parse_columns(GOOD, path(), &["return_mean"]).unwrap();
+        assert_eq!(rows.len(), 3);
+        assert!(rows[1][0].is_nan());
+        for (text, words) in [
+            ("update,env_steps\n1,2\n1,3\n", "count up"),
+            ("update,env_steps\n2,20\n3,10\n", "count up"),
+            ("update,env_steps\n1,2,3\n", "3 fields"),
+            ("update,env_steps\n1\n", "1 fields"),
+            ("update,env_steps\n1,2.5\n", "whole numbers"),
+            ("update,env_steps\n1,x\n", "not a number"),
+            ("update,env_steps\n\n", "1 fields"),
+            ("update,update\n1,2\n", "twice"),
+            ("a,b\n1,2\n", "not a walker metrics file"),
+            ("", "header"),
+        ] {
+            let e = parse_columns(text, path(), &[]).unwrap_err().to_string();
+            assert!(e.contains(words), "{text:?}: {e}");
+            assert!(e.contains("metrics.csv"), "{e}");
+        }
+    }
+
+    /// Property: random edits of a real file (bytes replaced by digits, separators, letters
+    /// or line ends; bytes dropped or doubled) never panic; every file read has only
+    /// complete rows of the header's width, and every refusal names the file.
+    #[test]
+    fn the_reader_reads_whole_rows_or_refuses() {
+        use crate::rng::{Rng, Stream};
+        let mut rng = Rng::new(28, Stream::Eval, 1);
+        let alphabet = b"0123456789,.\n-eNa ";
+        for _ in 0..3000 {
+            let mut bytes = GOOD.as_bytes().to_vec();
+            for _ in 0..=rng.below(3) {
+                let i = rng.below(bytes.len() as u64) as usize;
+                match rng.below(3) {
+                    0 => bytes[i] = alphabet[rng.below(alphabet.len() as u64) as usize],
+                    1 => {
+                        bytes.remove(i);
+                    }
+                    _ => bytes.insert(i, bytes[i]),
+                }
+                if bytes.is_empty() {
+                    break;
+                }
+            }
+            let text = String::from_utf8_lossy(&bytes).into_owned();
+            match parse_columns(&text, path(), &["env_steps", "return_mean"]) {
+                Ok(rows) => {
+                    assert!(text.ends_with('\n'), "{text:?}");
+                    let width = text.lines().next().unwrap().split(',').count();
+                    assert!(
+                        text.lines().all(|l| l.split(',').count() == width),
+                        "{text:?}"
+                    );
+                    assert_eq!(rows.len(), text.lines().count() - 1);
+                }
+                Err(e) => assert!(e.to_string().contains("runs/r/metrics.csv"), "{e}"),
+            }
+        }
+    }
 }

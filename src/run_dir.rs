@@ -15,7 +15,7 @@ pub(crate) fn fresh(dir: &Path) -> PathBuf {
 }
 
 /// The file that marks a directory as a run walker created: resume writes only into those.
-pub(crate) const MARKER: &str = ".walker-run";
+pub(crate) const MARKER: &str = crate::checkpoint::RUN_MARKER;
 
 /// Creates a new run directory `dir` (which must not exist yet) and marks it as walker's.
 pub(crate) fn create(dir: &Path) -> anyhow::Result<()> {

@@ -85,6 +85,9 @@ impl TrainState {
             "a {} checkpoint of this config",
             plan.config.algo_name()
         ))?;
+        if let Some((steps, budget)) = plan.counters {
+            crate::checkpoint::check_counters(bag, steps, budget)?;
+        }
         Ok((st, envs))
     }
 

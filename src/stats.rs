@@ -188,17 +188,49 @@ impl Bootstrap {
     pub(crate) fn profile(&self, scores: &Scores, thresholds: &[f64]) -> Vec<Estimate> {
         let above =
             |xs: &[f64], t: f64| xs.iter().filter(|&&x| x > t).count() as f64 / xs.len() as f64;
-        let resamples: Vec<Scores> = (0..self.resamples)
-            .map(|r| scores.resample(&mut self.rng(r)))
-            .collect();
+        // One resample at a time, every threshold's draw taken from it: the memory is a draw
+        // per threshold and resample, not a copy of the scores per resample.
+        let mut draws = vec![Vec::with_capacity(self.resamples); thresholds.len()];
+        for r in 0..self.resamples {
+            let s = scores.resample(&mut self.rng(r));
+            for (d, &t) in draws.iter_mut().zip(thresholds) {
+                d.push(above(s.all(), t));
+            }
+        }
         thresholds
             .iter()
-            .map(|&t| {
-                let draws = resamples.iter().map(|s| above(s.all(), t)).collect();
-                estimate(above(scores.all(), t), draws)
-            })
+            .zip(draws)
+            .map(|(&t, d)| estimate(above(scores.all(), t), d))
             .collect()
     }
+}
+
+/// What one resample of `walker eval`'s comparison costs, for groups of `runs[g]` runs of
+/// `strata` scores each: (elementary steps, numbers kept). Each group's four figures (a sort
+/// each) and its performance profile of about 100 thresholds go over its scores; P(improvement)
+/// compares every pair of runs of every ordered pair of groups.
+pub(crate) fn report_cost(runs: &[usize], strata: usize) -> (f64, f64) {
+    let f = |x: usize| x as f64;
+    let mut work = 0.0;
+    for (i, &x) in runs.iter().enumerate() {
+        let n = f(x) * f(strata);
+        work += n * (4.0 * (2.0 + n.max(2.0).log2()) + 101.0);
+        for (j, &y) in runs.iter().enumerate() {
+            if i != j {
+                work += f(x) * f(y) * f(strata);
+            }
+        }
+    }
+    let kept = f(runs.len()) * (4.0 + 101.0) + f(runs.len() * runs.len());
+    (work, kept)
+}
+
+/// What one resample of a plot's band costs for `curves` (one per run): the aggregate over
+/// the runs at every point of the longest, a sort each. (Elementary steps, numbers kept.)
+pub(crate) fn curve_cost(curves: &[Vec<(f64, f64)>]) -> (f64, f64) {
+    let points = curves.iter().map(Vec::len).max().unwrap_or(0) as f64;
+    let runs = curves.len().max(2) as f64;
+    (points * runs * (2.0 + runs.log2()), points)
 }
 
 /// A point value with the 2.5th and 97.5th percentiles of its bootstrap draws (the value

@@ -54,7 +54,7 @@ pub(crate) struct PolicyConfig {
     pub shared: bool,
     /// Hidden activation: "tanh" (default) or "relu".
     pub activation: Activation,
-    /// Initial log standard deviation of the Gaussian policy. Default 0.0.
+    /// Initial log standard deviation of the Gaussian policy, in [-20, 5]. Default 0.0.
     pub log_std_init: f64,
     /// Running mean/std observation normalisation (clipped to ±10), saved with the policy.
     /// Default true.
@@ -217,9 +217,30 @@ impl PolicyConfig {
             }
         }
         finite("policy.log_std_init", self.log_std_init)
-            .map_err(|e| Invalid::new(e.key, "must be finite"))
+            .map_err(|e| Invalid::new(e.key, "must be finite"))?;
+        // Finite is not enough: e^1e300 is infinite at the first action (issue 28).
+        if !(LOG_STD_INIT.0..=LOG_STD_INIT.1).contains(&self.log_std_init) {
+            return Err(Invalid::new(
+                "policy.log_std_init",
+                format!(
+                    "must be in [{}, {}] (a standard deviation of e^{} to e^{} ≈ 148 action \
+                     units), got {:?}",
+                    LOG_STD_INIT.0,
+                    LOG_STD_INIT.1,
+                    LOG_STD_INIT.0,
+                    LOG_STD_INIT.1,
+                    self.log_std_init
+                ),
+            )
+            .hint("0.0 (a standard deviation of 1) is the usual start"));
+        }
+        Ok(())
     }
 }
+
+/// The range of `[policy] log_std_init`: wider than any policy needs, and every standard
+/// deviation in it, its square and its inverse finite.
+const LOG_STD_INIT: (f64, f64) = (-20.0, 5.0);
 
 /// The most hidden layers a network may have.
 const MAX_LAYERS: usize = 16;

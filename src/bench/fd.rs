@@ -29,6 +29,10 @@ pub(crate) struct FdRate {
     pub mean_episode_length: f64,
 }
 
+/// The most directions the measurement uses: an iteration runs 2 × directions whole
+/// episodes, at least once whatever the budget, so a larger `--envs` is capped here.
+pub(super) const MAX_DIRECTIONS: usize = 64;
+
 /// Runs ARS iterations on `envs` envs and `threads` threads for about `budget`.
 pub(super) fn run(
     envs: usize,

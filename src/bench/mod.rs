@@ -70,6 +70,9 @@ pub(crate) struct BenchReport {
     pub learning: Option<LearningReport>,
     /// ARS iterations against the pool (with `learning`).
     pub fd: Option<FdRate>,
+    /// Thread counts left unmeasured because `--seconds` was spent (none if every count up
+    /// to `--threads` was measured).
+    pub threads_skipped: Option<String>,
 }
 
 /// The pool stepped by a checkpoint's policy, measured alternately with random controls.
@@ -114,6 +117,13 @@ fn checked_policy(path: &Path, model: &Model, spec: &EnvSpec) -> anyhow::Result<
     Ok(p)
 }
 
+/// `Err` naming `--envs` when the pool's simulations (and the policy search's test policies)
+/// would need more memory than the machine has, before any is made.
+fn memory_fits(o: &BenchOptions, model: &Model) -> Result<(), crate::error::UsageError> {
+    let needs = crate::budget::bench_needs(o.envs, model.data_bytes(), o.threads);
+    crate::budget::fits(&needs, crate::budget::machine_bytes()).map_err(crate::budget::flag_error)
+}
+
 /// Microseconds per reset: the median of three timed runs, each given `dur / 3`.
 fn reset_cost_us(model: &Model, spec: &EnvSpec, seed: u64, dur: Duration) -> f64 {
     let rates: Vec<f64> = (0..3)
@@ -125,6 +135,7 @@ fn reset_cost_us(model: &Model, spec: &EnvSpec, seed: u64, dur: Duration) -> f64
 /// Runs every measurement. `progress` hears the name of each one as it starts.
 pub(crate) fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::Result<BenchReport> {
     let model = load_model(&o.spec)?;
+    memory_fits(o, &model)?;
     let policy = match &o.policy {
         Some(path) => Some((path, checked_policy(path, &model, &o.spec)?)),
         None => None,
@@ -142,7 +153,24 @@ pub(crate) fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::R
     let mut rows = Vec::new();
     let mut raw1 = 0.0;
     let mut env_steps = 0.0;
+    let sim_start = std::time::Instant::now();
+    let mut threads_skipped = None;
     for t in 1..=threads {
+        // A thread count costs about as much as the last one again: stop once the simulation
+        // half's budget would be overrun by much (a loaded machine overruns it a little; an
+        // oversubscribed one by a square of the thread count), so --seconds bounds the run
+        // whatever --threads is.
+        let spent = sim_start.elapsed();
+        let slack = sim_budget * 2 + Duration::from_secs(1);
+        if t > 1 && spent + spent / (t as u32 - 1) > slack {
+            threads_skipped = Some(format!(
+                "{t} to {threads} threads not measured: --seconds {} was spent on 1 to {}; \
+                 give more --seconds to measure them",
+                o.seconds,
+                t - 1
+            ));
+            break;
+        }
         progress(&format!("raw mj_step and the pool, {t} thread(s)"));
         // Alternate the two so that a noisy neighbour slows both alike; median of three each.
         let (mut raw, mut pool, mut env) = (Vec::new(), Vec::new(), Vec::new());
@@ -166,6 +194,8 @@ pub(crate) fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::R
             pool_ratio: pool * o.spec.frame_skip as f64 / raw,
         });
     }
+    // What follows runs at the largest thread count measured.
+    let threads = rows.last().map_or(1, |r| r.threads);
     let policy_pool = match policy {
         Some((path, p)) => {
             progress(&format!(
@@ -213,7 +243,12 @@ pub(crate) fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::R
     let fd = if o.learning {
         progress("policy search: ARS iterations of whole episodes");
         let pool_rate = rows.last().map_or(1.0, |r| r.pool_env_steps_per_s);
-        Some(fd::run(o.envs, threads, slot, pool_rate)?)
+        Some(fd::run(
+            o.envs.min(fd::MAX_DIRECTIONS),
+            threads,
+            slot,
+            pool_rate,
+        )?)
     } else {
         None
     };
@@ -225,6 +260,7 @@ pub(crate) fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::R
         envs: o.envs,
         cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
         threads: rows,
+        threads_skipped,
         env_steps_per_s: env_steps,
         env_ratio: env_steps * o.spec.frame_skip as f64 / raw1,
         reset_us,
@@ -258,6 +294,9 @@ impl std::fmt::Display for BenchReport {
                 r.pool_env_steps_per_s,
                 r.pool_ratio
             )?;
+        }
+        if let Some(note) = &self.threads_skipped {
+            writeln!(f, "({note})")?;
         }
         writeln!(f)?;
         writeln!(

@@ -12,7 +12,11 @@ use std::path::{Path, PathBuf};
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 
+mod counters;
+mod guard;
 mod walk;
+pub(crate) use counters::{check_counters, Steps};
+pub(crate) use guard::{refuse_clobber, RUN_MARKER};
 pub(crate) use walk::{Dim, Walk};
 
 /// The `format` metadata value that marks a walker checkpoint.
@@ -218,6 +222,34 @@ impl TensorBag {
             ))
         })?;
         let header = u64::from_le_bytes(head);
+        if (header > MAX_HEADER_BYTES || header > size - 8) && is_text(&head) {
+            // A config, a CSV or a log passed as a checkpoint: say so (issue 27, #7).
+            let mut start = head.to_vec();
+            let mut more = [0u8; 56];
+            let n = std::io::Read::read(&mut f, &mut more).unwrap_or(0);
+            start.extend_from_slice(&more[..n]);
+            let text = String::from_utf8_lossy(&start);
+            let first = text.lines().next().unwrap_or("").trim();
+            let config = path.extension().is_some_and(|e| e == "toml")
+                || first.starts_with('[')
+                || first.starts_with('#')
+                || first.contains(" = ");
+            let fix = if config {
+                format!(
+                    "it looks like a config: train it with `walker train --config {}`, then \
+                     pass one of the run's checkpoints",
+                    path.display()
+                )
+            } else {
+                "pass a .safetensors file from a run's checkpoints/ directory".to_string()
+            };
+            return Err(err(format!(
+                "not a safetensors checkpoint: it begins with the text {first:?}, where a \
+                 checkpoint begins with its header's length (read so, its header claims \
+                 {header} bytes of the file's {size}: not a checkpoint, or truncated or \
+                 corrupt); {fix}"
+            )));
+        }
         if header > MAX_HEADER_BYTES || header > size - 8 {
             return Err(err(format!(
                 "its header claims {header} bytes but the file has {size} (a header has at \
@@ -241,6 +273,13 @@ impl TensorBag {
             reason: format!("cannot write it: {e}"),
         })
     }
+}
+
+/// Whether a file's first bytes are text (printable ASCII or white space): no safetensors
+/// header length below [`MAX_HEADER_BYTES`] is.
+fn is_text(head: &[u8]) -> bool {
+    head.iter()
+        .all(|&b| b.is_ascii_graphic() || matches!(b, b' ' | b'\t' | b'\n' | b'\r'))
 }
 
 /// The 8-byte little-endian words of a tensor's data.
@@ -392,6 +431,16 @@ mod tests {
         let e = TensorBag::load(&cut).unwrap_err().to_string();
         assert!(
             e.contains("cut.safetensors") && e.contains("truncated or corrupt"),
+            "{e}"
+        );
+        // Issue 27 #7: a config passed as a checkpoint is named as such, with the fix.
+        let toml = dir.path().join("good.toml");
+        std::fs::write(&toml, "algo = \"ppo\"\n[run]\nname = \"x\"\n").unwrap();
+        let e = TensorBag::load(&toml).unwrap_err().to_string();
+        assert!(
+            e.contains("not a safetensors checkpoint")
+                && e.contains("algo = \\\"ppo\\\"")
+                && e.contains("walker train --config"),
             "{e}"
         );
         let junk = dir.path().join("junk.safetensors");

@@ -67,6 +67,13 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         ))
         .into());
     }
+    // Outputs never overwrite inputs (issue 28).
+    let inputs: Vec<&std::path::Path> = a.checkpoints.iter().map(PathBuf::as_path).collect();
+    for (flag, out) in [("--plot", &a.plot), ("--profile", &a.profile)] {
+        if let Some(out) = out {
+            crate::checkpoint::refuse_clobber(out, flag, &inputs)?;
+        }
+    }
     let threads = crate::parallel::threads_or_cores(a.threads);
     let mut targets = Vec::new();
     for p in &a.checkpoints {
@@ -161,6 +168,17 @@ fn run_groups(a: &Args, targets: Vec<Target>, threads: usize) -> anyhow::Result<
         )
         .into());
     }
+    // The bootstrap's work and memory, checked before any episode is run (issue 28).
+    let runs: Vec<usize> = targets
+        .iter()
+        .map(|t| match t {
+            Target::Checkpoints(c) => c.len(),
+            Target::Group { finals, .. } => finals.len(),
+        })
+        .collect();
+    let (work, kept) = crate::stats::report_cost(&runs, a.episodes);
+    crate::budget::bootstrap_fits("--resamples", a.resamples, work, kept)
+        .map_err(crate::budget::flag_error)?;
     let mut groups = Vec::new();
     for (t, path) in targets.into_iter().zip(&a.checkpoints) {
         let (dir, checkpoints) = match t {

@@ -23,6 +23,9 @@ pub struct Args {
 }
 
 pub(crate) fn run(a: Args) -> anyhow::Result<()> {
+    let mut inputs = vec![a.checkpoint.as_path()];
+    inputs.extend(a.mean_actions.as_deref());
+    crate::checkpoint::refuse_clobber(&a.output, "--output", &inputs)?;
     let ext = a.output.extension().and_then(|e| e.to_str()).unwrap_or("");
     if let Some(obs_path) = &a.mean_actions {
         let bytes = std::fs::read(obs_path)

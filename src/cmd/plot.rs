@@ -75,6 +75,10 @@ impl XAxis {
 }
 
 pub(crate) fn run(a: Args) -> anyhow::Result<()> {
+    // Outputs never overwrite inputs (issue 28).
+    let inputs: Vec<PathBuf> = a.runs.iter().map(|r| r.join("metrics.csv")).collect();
+    let inputs: Vec<&std::path::Path> = inputs.iter().map(PathBuf::as_path).collect();
+    crate::checkpoint::refuse_clobber(&a.out, "--out", &inputs)?;
     let mut members = Vec::new();
     for p in &a.runs {
         members.push(group::runs_of(p)?);
@@ -141,6 +145,9 @@ fn groups_svg(a: &Args, members: Vec<Option<Vec<PathBuf>>>) -> anyhow::Result<St
         for r in &runs {
             curves.push(read_xy(r, a.x.column(), &a.y)?);
         }
+        let (work, kept) = stats::curve_cost(&curves);
+        crate::budget::bootstrap_fits("--resamples", a.resamples, work, kept)
+            .map_err(crate::budget::flag_error)?;
         let points = aggregate(&curves, stat, boot);
         let n = runs.len();
         let mut name = format!(

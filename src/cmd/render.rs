@@ -118,6 +118,9 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
             QualityArg::Full => Quality::Full,
         },
         gl: gl_backend(a.gl)?,
+        out_flag: "--out",
+        // Ctrl-C stops the render and removes its partial output (exit 130).
+        stop: Some(super::interrupt::flag()),
     };
     let report = render(&job)?;
     print_report(&report);
@@ -127,6 +130,13 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
 /// The summary `walker render` prints.
 pub(super) fn print_report(r: &RenderReport) {
     let t = &r.timing;
+    if r.replaced_frames > 0 {
+        println!(
+            "replaced the {} frames of an earlier render in {}",
+            r.replaced_frames,
+            r.out.display()
+        );
+    }
     println!(
         "wrote {}: {} frames of {}×{} at {} fps ({:.2} s of video), rendered with {}",
         r.out.display(),
@@ -195,6 +205,8 @@ pub(super) fn eval_video(
         camera: CameraKind::Track,
         quality: Quality::Fast,
         gl: gl_backend(None)?,
+        out_flag: "--video",
+        stop: None,
     };
     Ok(render(&job)?.out)
 }

@@ -15,7 +15,7 @@ use serde::ser::SerializeStruct;
 use serde::{Deserialize, Serialize};
 
 use crate::algo::{Learner, LearnerConfig, LearnerContext, Setup};
-use crate::checkpoint::TensorBag;
+use crate::checkpoint::{Steps, TensorBag};
 use crate::env::{EnvConfig, EnvSpec, ModelText};
 use crate::mujoco::Model;
 use crate::nn::Precision;
@@ -329,6 +329,10 @@ pub(crate) struct Plan {
     /// Lines the user should read before the run starts (threads capped, a model file that
     /// changed since a checkpoint was written).
     pub notes: Vec<String>,
+    /// For a plan read from a checkpoint: how its env steps follow from its updates and the
+    /// steps its run stops at, which its counters are checked against when it is loaded
+    /// (issue 28).
+    pub counters: Option<(Steps, u64)>,
 }
 
 impl Config {
@@ -446,14 +450,21 @@ impl Config {
             .get_or_insert(learner.default_precision());
         self.policy.resolve();
         let (params, widths) = self.policy.agent_size(obs_dim, act_dim);
-        let needs = crate::budget::run_needs(
+        // A policy search keeps no rollout (its episodes are scored as they run) but a copy
+        // of the agent per test policy; the others keep a batch of `batch` steps.
+        let search = match &self.algo {
+            AlgoConfig::Fd(fd) => Some(fd),
+            _ => None,
+        };
+        let mut needs = crate::budget::run_needs(
             r.envs,
             model.data_bytes(),
-            batch,
+            if search.is_some() { r.envs } else { batch },
             (obs_dim, act_dim),
             params,
             widths,
         );
+        needs.extend(search.map(|fd| fd.test_policy_need(params)));
         crate::budget::fits(&needs, crate::budget::machine_bytes()).map_err(fail)?;
         // The resolved config records every key of the task, presets expanded.
         self.env = EnvConfig::from(&env);
@@ -478,6 +489,7 @@ impl Config {
             obs_dim,
             act_dim,
             notes,
+            counters: None,
             config: self,
         })
     }
@@ -540,6 +552,7 @@ pub(crate) fn from_checkpoint(
     home: RunHome,
 ) -> anyhow::Result<(Plan, Model)> {
     let (config, source) = embedded(bag)?;
+    let written_total = config.run.total_steps;
     let config = config.with(overrides);
     let env = EnvSpec::resolve(&config.env).map_err(|e| source.error(e))?;
     let mut notes = Vec::new();
@@ -574,6 +587,18 @@ pub(crate) fn from_checkpoint(
     };
     let model = text.compile()?;
     let mut plan = config.plan(&source, env, (text, &model), home)?;
+    // The counters must be ones this run could have written (issue 28): checked with the
+    // rest of the state, once its sizes are known to be this plan's.
+    let steps = match &plan.config.algo {
+        AlgoConfig::Fd(fd) => Steps::AtMost(fd.most_steps_per_iteration()),
+        _ => Steps::Every(plan.batch as u64),
+    };
+    let budget = plan
+        .config
+        .algo
+        .learner()
+        .step_budget(written_total, plan.batch);
+    plan.counters = Some((steps, budget));
     plan.notes.splice(0..0, notes);
     Ok((plan, model))
 }

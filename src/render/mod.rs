@@ -54,7 +54,19 @@ pub(crate) struct RenderJob {
     pub quality: Quality,
     /// The GL backend (default: EGL, then OSMesa).
     pub gl: Option<GlBackend>,
+    /// The flag that named `out`, for messages (`--out`, `--video`).
+    pub out_flag: &'static str,
+    /// Set (by Ctrl-C) to stop: the partial output is removed and the render fails with
+    /// [`crate::error::Interrupted`].
+    pub stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
+
+/// The most checkpoints one video shows side by side.
+pub(crate) const MAX_TILES: usize = 100;
+/// The most frames one video may have: over an hour at 125 frames per second.
+pub(crate) const MAX_FRAMES: f64 = 500_000.0;
+/// The largest frame side GL's offscreen buffers hold on common drivers.
+pub(crate) const MAX_FRAME_SIDE: usize = 16_384;
 
 /// One checkpoint's episodes as rendered.
 #[derive(Clone, Debug)]
@@ -85,6 +97,8 @@ pub(crate) struct Timing {
 #[derive(Clone, Debug)]
 pub(crate) struct RenderReport {
     pub out: PathBuf,
+    /// Frames of an earlier render that were in the PNG directory and have been replaced.
+    pub replaced_frames: usize,
     pub backend: GlBackend,
     pub width: usize,
     pub height: usize,
@@ -134,6 +148,16 @@ pub(crate) fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
     if job.checkpoints.is_empty() {
         return Err(UsageError("give at least one checkpoint to render".into()).into());
     }
+    if job.checkpoints.len() > MAX_TILES {
+        return Err(UsageError(format!(
+            "{} checkpoints: one video shows at most {MAX_TILES} side by side; render them in \
+             several videos",
+            job.checkpoints.len()
+        ))
+        .into());
+    }
+    let inputs: Vec<&Path> = job.checkpoints.iter().map(PathBuf::as_path).collect();
+    crate::checkpoint::refuse_clobber(&job.out, job.out_flag, &inputs)?;
     if job.episodes == 0 {
         return Err(UsageError("--episodes must be at least 1".into()).into());
     }
@@ -170,6 +194,11 @@ pub(crate) fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
     let layout = Layout::for_tiles(policies.len(), job.width, job.height);
     let (fw, fh) = layout.frame_size();
     format.check(fw, fh, fps)?;
+    check_size(job, (fw, fh), fps, dt, specs[0].max_episode_steps)?;
+    let replaced_frames = match format {
+        Format::PngDir => encode::clear_frames(&job.out, job.out_flag)?,
+        _ => 0,
+    };
     let labels: Vec<String> = job
         .checkpoints
         .iter()
@@ -203,7 +232,8 @@ pub(crate) fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
     let (out, encode_seconds) = std::thread::scope(|s| -> anyhow::Result<(PathBuf, f64)> {
         let (frame_tx, frame_rx) = sync_channel::<Frame>(2);
         let (spare_tx, spare_rx) = sync_channel::<Vec<u8>>(3);
-        let encoding = s.spawn(move || encode_all(encoder, frame_rx, spare_tx));
+        let out_path = job.out.clone();
+        let encoding = s.spawn(move || encode_all(encoder, frame_rx, spare_tx, &out_path));
         // Draws every tile, reads the frame back and sends it; false if the encoder has
         // stopped (its error is collected when it is joined).
         let mut emit = |eps: &mut [Episode<'_, '_>], e: usize, timing: &mut Timing| {
@@ -231,6 +261,19 @@ pub(crate) fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
                 }
                 let (mut k, mut j, mut shown) = (0usize, 0usize, 0usize);
                 loop {
+                    if job
+                        .stop
+                        .as_ref()
+                        .is_some_and(|s| s.load(std::sync::atomic::Ordering::SeqCst))
+                    {
+                        return Err(crate::error::Interrupted(format!(
+                            "stopped at episode {} of {}; the partial {} was removed",
+                            e + 1,
+                            job.episodes,
+                            job.out.display()
+                        ))
+                        .into());
+                    }
                     let running = eps.iter().any(|ep| ep.end().is_none());
                     if !running || job.max_steps.is_some_and(|m| k >= m) {
                         break;
@@ -271,6 +314,7 @@ pub(crate) fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
     timing.wall = t_wall.elapsed().as_secs_f64();
     Ok(RenderReport {
         out,
+        replaced_frames,
         backend: gl.backend(),
         width: fw,
         height: fh,
@@ -279,6 +323,43 @@ pub(crate) fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
         tiles,
         timing,
     })
+}
+
+/// Checks what the job's sizes imply together, before anything is drawn: the frame's sides,
+/// the memory of the frames in flight, and the number of frames (`fps` frames per second of
+/// episodes of `dt`-second steps, each at most `--steps` or the env's `max_episode_steps`).
+fn check_size(
+    job: &RenderJob,
+    (fw, fh): (usize, usize),
+    fps: f64,
+    dt: f64,
+    max_episode_steps: usize,
+) -> Result<(), UsageError> {
+    if fw > MAX_FRAME_SIDE || fh > MAX_FRAME_SIDE {
+        return Err(UsageError(format!(
+            "a frame of {fw}×{fh} ({} checkpoints of {}×{}) is larger than GL's offscreen \
+             buffers hold ({MAX_FRAME_SIDE} on a side); use a smaller --width/--height or fewer \
+             checkpoints",
+            job.checkpoints.len(),
+            job.width,
+            job.height
+        )));
+    }
+    crate::budget::fits(
+        &crate::budget::render_needs(fw, fh),
+        crate::budget::machine_bytes(),
+    )
+    .map_err(crate::budget::flag_error)?;
+    let steps = job.max_steps.unwrap_or(max_episode_steps) as f64;
+    let frames = job.episodes as f64 * ((steps * fps * dt).ceil() + 1.0);
+    if frames > MAX_FRAMES {
+        return Err(UsageError(format!(
+            "--episodes {} of up to {steps} steps at --fps {fps} make up to {frames:.0} frames, \
+             more than the {MAX_FRAMES} one video may have; lower --episodes, --steps or --fps",
+            job.episodes
+        )));
+    }
+    Ok(())
 }
 
 /// What the frame loop sends the encoder thread.
@@ -294,6 +375,7 @@ fn encode_all(
     mut encoder: Box<dyn encode::Encoder>,
     frames: Receiver<Frame>,
     spare: SyncSender<Vec<u8>>,
+    out: &Path,
 ) -> anyhow::Result<(PathBuf, f64)> {
     let mut busy = 0.0;
     for frame in frames {
@@ -309,8 +391,9 @@ fn encode_all(
             }
             Frame::End => {
                 let t = Instant::now();
-                let out = encoder.finish()?;
-                return Ok((out, busy + t.elapsed().as_secs_f64()));
+                // A file that cannot be completed leaves no `.part` behind either.
+                let done = encoder.finish().inspect_err(|_| encode::remove_part(out))?;
+                return Ok((done, busy + t.elapsed().as_secs_f64()));
             }
         }
     }

@@ -107,6 +107,22 @@ impl FdConfig {
     fn longest_horizon(&self) -> usize {
         self.horizon.max(self.warmup_horizon)
     }
+
+    /// The memory of an iteration's test policies for an agent of `params` parameters: each a
+    /// full parameter vector and a copy of the agent, and the directions they are made from.
+    pub(crate) fn test_policy_need(&self, params: usize) -> crate::budget::Need {
+        let n = self.policies();
+        crate::budget::Need {
+            key: "fd.directions",
+            what: format!("{n} test policies of {params} parameters each"),
+            bytes: 8.0 * params as f64 * (2.0 * n as f64 + self.directions as f64),
+        }
+    }
+
+    /// The most env steps one iteration can take: every test episode to the longest horizon.
+    pub(crate) fn most_steps_per_iteration(&self) -> u64 {
+        (self.episodes() as u64).saturating_mul(self.longest_horizon() as u64)
+    }
 }
 
 impl LearnerConfig for FdConfig {

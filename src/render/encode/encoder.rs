@@ -9,7 +9,7 @@ pub(crate) trait Encoder: Send {
     fn push(&mut self, rgb: &[u8]) -> anyhow::Result<()>;
     /// Completes the file (or directory) and returns where it is.
     fn finish(self: Box<Self>) -> anyhow::Result<PathBuf>;
-    /// Gives up: removes a partial file (a PNG directory keeps the frames it has).
+    /// Gives up: removes a partial file (a PNG directory's frames written so far).
     fn abort(self: Box<Self>) {}
 }
 
@@ -18,6 +18,11 @@ pub(super) fn part_path(path: &Path) -> PathBuf {
     let mut name = path.file_name().unwrap_or_default().to_os_string();
     name.push(".part");
     path.with_file_name(name)
+}
+
+/// Removes `path`'s `.part` file, if there is one.
+pub(crate) fn remove_part(path: &Path) {
+    let _ = std::fs::remove_file(part_path(path));
 }
 
 /// Creates `path`'s `.part` file, with an error that names the path.

@@ -7,7 +7,9 @@
 //! - any other path without an extension: a directory of numbered PNGs (`png` crate).
 //!
 //! MP4 and GIF are written to `OUT.part` and renamed into place when finished, so a failed
-//! render never leaves a truncated video under the asked-for name.
+//! render never leaves a truncated video under the asked-for name; the `.part` is removed on
+//! every failure (at the start, a frame, the finish, or Ctrl-C). A PNG render that fails
+//! removes the frames it wrote.
 
 mod encoder;
 mod gif;
@@ -17,7 +19,7 @@ mod png;
 use std::path::Path;
 
 use crate::error::UsageError;
-pub(crate) use encoder::Encoder;
+pub(crate) use encoder::{remove_part, Encoder};
 
 /// The kind of output a path asks for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -94,9 +96,54 @@ pub(crate) fn open(
     fps: f64,
 ) -> anyhow::Result<Box<dyn Encoder>> {
     format.check(width, height, fps)?;
-    Ok(match format {
-        Format::Mp4 => Box::new(mp4::Mp4Encoder::create(path, width, height, fps)?),
-        Format::Gif => Box::new(gif::GifEncoder::create(path, width, height, fps)?),
-        Format::PngDir => Box::new(png::PngDirEncoder::create(path, width, height)?),
+    let opened: anyhow::Result<Box<dyn Encoder>> = match format {
+        Format::Mp4 => mp4::Mp4Encoder::create(path, width, height, fps).map(|e| Box::new(e) as _),
+        Format::Gif => gif::GifEncoder::create(path, width, height, fps).map(|e| Box::new(e) as _),
+        Format::PngDir => png::PngDirEncoder::create(path, width, height).map(|e| Box::new(e) as _),
+    };
+    // An encoder that fails to start after making its `.part` leaves none.
+    opened.inspect_err(|_| {
+        if format != Format::PngDir {
+            remove_part(path)
+        }
     })
+}
+
+/// Whether `name` is a frame walker writes into a PNG directory: `frame-NNNNNN.png`.
+fn is_frame(name: &str) -> bool {
+    name.strip_prefix("frame-")
+        .and_then(|n| n.strip_suffix(".png"))
+        .is_some_and(|n| n.len() == 6 && n.bytes().all(|b| b.is_ascii_digit()))
+}
+
+/// Readies `dir` for a PNG render: a new or empty directory is used as it is; one holding
+/// only walker's frames has them removed, and their count returned, so that old frames never
+/// mix with new ones; one holding anything else is refused, naming `flag` (issue 27, #3).
+pub(crate) fn clear_frames(dir: &Path, flag: &str) -> Result<usize, UsageError> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(0);
+    };
+    let mut frames = Vec::new();
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !is_frame(&name) || !e.file_type().is_ok_and(|t| t.is_file()) {
+            return Err(UsageError(format!(
+                "{flag} {}: the folder holds {name:?}, which is not a frame walker wrote; \
+                 render PNG frames into a new or empty folder, or one holding only an earlier \
+                 render's frame-NNNNNN.png (they are then replaced)",
+                dir.display()
+            )));
+        }
+        frames.push(e.path());
+    }
+    for f in &frames {
+        std::fs::remove_file(f).map_err(|e| {
+            UsageError(format!(
+                "{flag} {}: cannot replace {}: {e}",
+                dir.display(),
+                f.display()
+            ))
+        })?;
+    }
+    Ok(frames.len())
 }

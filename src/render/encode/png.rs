@@ -10,10 +10,13 @@ pub(super) struct PngDirEncoder {
     width: u32,
     height: u32,
     next: usize,
+    /// Whether this encoder made the directory (an abort then removes it too).
+    created: bool,
 }
 
 impl PngDirEncoder {
     pub(super) fn create(dir: &Path, width: usize, height: usize) -> anyhow::Result<Self> {
+        let created = !dir.exists();
         std::fs::create_dir_all(dir)
             .map_err(|e| anyhow::anyhow!("cannot create directory {}: {e}", dir.display()))?;
         Ok(PngDirEncoder {
@@ -21,6 +24,7 @@ impl PngDirEncoder {
             width: width as u32,
             height: height as u32,
             next: 0,
+            created,
         })
     }
 }
@@ -44,5 +48,16 @@ impl Encoder for PngDirEncoder {
 
     fn finish(self: Box<Self>) -> anyhow::Result<PathBuf> {
         Ok(self.dir)
+    }
+
+    /// Removes the frames written so far (a partial clip is no output), and the directory if
+    /// this render made it.
+    fn abort(self: Box<Self>) {
+        for i in 0..=self.next {
+            let _ = std::fs::remove_file(self.dir.join(format!("frame-{i:06}.png")));
+        }
+        if self.created {
+            let _ = std::fs::remove_dir(&self.dir);
+        }
     }
 }
