@@ -10,26 +10,29 @@ use std::time::{Duration, Instant};
 use crate::support::{Walker, TINY};
 
 /// One hostile input: files to place, the arguments, the exit code, the words.
-struct Case {
-    name: String,
-    files: Vec<(String, Vec<u8>)>,
-    args: Vec<String>,
-    code: i32,
-    words: Vec<String>,
+pub(crate) struct Case {
+    pub(crate) name: String,
+    pub(crate) files: Vec<(String, Vec<u8>)>,
+    pub(crate) args: Vec<String>,
+    pub(crate) code: i32,
+    pub(crate) words: Vec<String>,
+    /// Symlinks to make: (link, target), relative to the temp dir.
+    pub(crate) links: Vec<(String, String)>,
 }
 
-fn case(name: &str, args: &[&str], code: i32, words: &[&str]) -> Case {
+pub(crate) fn case(name: &str, args: &[&str], code: i32, words: &[&str]) -> Case {
     Case {
         name: name.into(),
         files: Vec::new(),
         args: args.iter().map(|s| s.to_string()).collect(),
         code,
         words: words.iter().map(|s| s.to_string()).collect(),
+        links: Vec::new(),
     }
 }
 
 impl Case {
-    fn with(mut self, file: &str, bytes: impl Into<Vec<u8>>) -> Case {
+    pub(crate) fn with(mut self, file: &str, bytes: impl Into<Vec<u8>>) -> Case {
         self.files.push((file.into(), bytes.into()));
         self
     }
@@ -468,7 +471,7 @@ fn model_cases() -> Vec<Case> {
 }
 
 /// A real tiny run's final checkpoint, read once.
-fn good_checkpoint() -> (walker::checkpoint::TensorBag, Vec<u8>) {
+pub(crate) fn good_checkpoint() -> (walker::checkpoint::TensorBag, Vec<u8>) {
     let (w, _, _) = Walker::new(&["train", "--config", "c.toml"])
         .file("c.toml", TINY)
         .status(0);
@@ -765,12 +768,15 @@ fn listing(dir: &Path) -> BTreeSet<String> {
     out
 }
 
-fn run(c: &Case) -> Result<(), String> {
+pub(crate) fn run(c: &Case) -> Result<(), String> {
     let w = Walker::new(&c.args.iter().map(String::as_str).collect::<Vec<_>>());
     for (name, bytes) in &c.files {
         let p = w.path(name);
         std::fs::create_dir_all(p.parent().unwrap()).unwrap();
         std::fs::write(&p, bytes).unwrap();
+    }
+    for (link, target) in &c.links {
+        std::os::unix::fs::symlink(w.path(target), w.path(link)).unwrap();
     }
     let before = listing(w.dir.path());
     let mut child = w
@@ -838,7 +844,19 @@ fn hostile_inputs_are_refused_cleanly() {
     );
     let cases: Vec<Case> = parts.into_iter().flatten().collect();
     assert!(cases.len() >= 150, "only {} cases", cases.len());
-    let failures: Vec<String> = std::thread::scope(|s| {
+    let failures = run_all(&cases);
+    assert!(
+        failures.is_empty(),
+        "{} of {} hostile inputs were mishandled:\n{}",
+        failures.len(),
+        cases.len(),
+        failures.join("\n---\n")
+    );
+}
+
+/// Runs `cases` on four threads; the failures, all together.
+pub(crate) fn run_all(cases: &[Case]) -> Vec<String> {
+    std::thread::scope(|s| {
         let chunks: Vec<_> = cases.chunks(cases.len().div_ceil(4)).collect();
         let handles: Vec<_> = chunks
             .into_iter()
@@ -855,14 +873,7 @@ fn hostile_inputs_are_refused_cleanly() {
             .into_iter()
             .flat_map(|h| h.join().unwrap())
             .collect()
-    });
-    assert!(
-        failures.is_empty(),
-        "{} of {} hostile inputs were mishandled:\n{}",
-        failures.len(),
-        cases.len(),
-        failures.join("\n---\n")
-    );
+    })
 }
 
 /// Crash safety by injection: a writer killed after its temp write, after the fsync, or just

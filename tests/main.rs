@@ -12,6 +12,7 @@ mod cli_train;
 mod compat;
 mod docs;
 mod hostile;
+mod hostile_commands;
 mod layers;
 mod learning;
 mod mpi;
