@@ -451,6 +451,23 @@ fn plan_cases(bag: &walker::checkpoint::TensorBag, ckpt: &[u8]) -> Vec<Case> {
     let long: String = std::iter::once("update,env_steps,wall_seconds,return_mean\n".to_string())
         .chain((1..=100_000).map(|i| format!("{i},{},0.1,1.5\n", i * 128)))
         .collect();
+    v.push(
+        case(
+            "resume to fewer steps than done",
+            &[
+                "train",
+                "--resume",
+                "runs/x/checkpoints/final.safetensors",
+                "--steps",
+                "256",
+            ],
+            2,
+            &["--steps 256", "512 env steps"],
+        )
+        .with("runs/x/checkpoints/final.safetensors", ckpt.to_vec())
+        .with("runs/x/.walker-run", "a run directory written by walker\n")
+        .with("runs/x/metrics.csv", METRICS),
+    );
     v.push(with_group(
         case(
             "eval: bootstrap of hours",

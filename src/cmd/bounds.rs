@@ -124,14 +124,14 @@ impl<T: Number> TypedValueParser for Bound<T> {
 
     fn parse_ref(
         &self,
-        cmd: &clap::Command,
+        _cmd: &clap::Command,
         _arg: Option<&clap::Arg>,
         value: &OsStr,
     ) -> Result<T, clap::Error> {
         let text = value.to_string_lossy();
+        // One line, as walker's own errors: the message says what to give.
         self.parse(&text).map_err(|why| {
-            let mut cmd = cmd.clone();
-            cmd.error(clap::error::ErrorKind::ValueValidation, why)
+            clap::Error::raw(clap::error::ErrorKind::ValueValidation, format!("{why}\n"))
         })
     }
 }

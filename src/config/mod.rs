@@ -553,6 +553,19 @@ pub(crate) fn from_checkpoint(
 ) -> anyhow::Result<(Plan, Model)> {
     let (config, source) = embedded(bag)?;
     let written_total = config.run.total_steps;
+    // A total below what the run has done would train nothing and rewrite its checkpoints
+    // with a total their counters are past (issue 28).
+    if let Some(total) = overrides.total_steps {
+        let done: u64 = bag.meta_num("env_steps")?;
+        if total < done {
+            return Err(crate::error::UsageError(format!(
+                "--steps {total} is fewer than the {done} env steps {} has already taken; give \
+                 the larger total to train to, or evaluate it with `walker eval`",
+                bag.origin.display()
+            ))
+            .into());
+        }
+    }
     let config = config.with(overrides);
     let env = EnvSpec::resolve(&config.env).map_err(|e| source.error(e))?;
     let mut notes = Vec::new();
