@@ -7,7 +7,7 @@ const BAD_CONFIGS: &[(&str, i32, &[&str])] = &[
     (
         "[run]\nseeed = 3\n",
         2,
-        &["line 2", "unknown field `seeed`"],
+        &["line 2", "unknown key `seeed` in [run]"],
     ),
     ("[ppo]\nlr = -0.1\n", 2, &["line 2", "ppo.lr", "> 0"]),
     ("[ppo]\nlr = 0\n", 2, &["ppo.lr"]),

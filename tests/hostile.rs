@@ -107,7 +107,11 @@ fn config_cases() -> Vec<Case> {
         ("[run]", "name = \"tab\\there\"", &["run.name"]),
         ("[run]", "name = \"nl\\nhere\"", &["run.name"]),
         ("[run]", "name = 5", &["name"]),
-        ("[run]", "colour = \"red\"", &["unknown field `colour`"]),
+        (
+            "[run]",
+            "colour = \"red\"",
+            &["unknown key `colour` in [run]"],
+        ),
         ("[env]", "frame_skip = 0", &["env.frame_skip"]),
         (
             "[env]",
@@ -220,7 +224,7 @@ fn config_cases() -> Vec<Case> {
         (
             "[ppo]",
             "optimizer = \"sgd\"",
-            &["unknown field `optimizer`"],
+            &["unknown key `optimizer` in [ppo]"],
         ),
     ];
     for (i, (section, line, words)) in bad.iter().enumerate() {

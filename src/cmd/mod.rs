@@ -16,6 +16,7 @@ mod man;
 mod plot;
 mod progress;
 mod render;
+mod steps;
 mod train;
 mod train_group;
 

@@ -23,8 +23,9 @@ pub struct Args {
     /// Override `run.threads` (0 = one per core).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Override `run.total_steps` (with --resume: the new total to train to).
-    #[arg(long)]
+    /// Override `run.total_steps` (with --resume: the new total to train to), e.g. 1000000,
+    /// 1_000_000 or 1e6.
+    #[arg(long, value_parser = super::steps::parse_steps)]
     pub steps: Option<u64>,
     /// Override `run.out`, the directory that holds run directories.
     #[arg(long)]
@@ -44,6 +45,10 @@ pub struct Args {
     /// after another, each with every thread). Results do not depend on it.
     #[arg(long, requires = "seeds", default_value_t = 1)]
     pub jobs: usize,
+    /// Set any config key, e.g. `--set ppo.lr=1e-4 --set run.envs=16` (repeatable; VALUE is a
+    /// TOML value), checked as the file is; the run's config.toml records the result.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 pub(crate) fn run(a: Args) -> anyhow::Result<()> {
@@ -54,6 +59,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
             jobs: a.jobs,
             threads: a.threads,
             config: a.config.clone(),
+            sets: a.set.clone(),
             overrides: config::Overrides {
                 total_steps: a.steps,
                 out: a.out.clone(),
@@ -153,7 +159,12 @@ fn prepare(a: &Args) -> anyhow::Result<Prepared> {
     };
     let (plan, model, resume) = match &a.resume {
         Some(ckpt) => {
-            if a.seed.is_some() || a.out.is_some() || a.name.is_some() || a.model.is_some() {
+            if a.seed.is_some()
+                || a.out.is_some()
+                || a.name.is_some()
+                || a.model.is_some()
+                || !a.set.is_empty()
+            {
                 return Err(UsageError(
                     "--resume continues the checkpoint's own run: only --steps and --threads may change".into(),
                 )
@@ -166,7 +177,10 @@ fn prepare(a: &Args) -> anyhow::Result<Prepared> {
             (plan, model, Some(bag))
         }
         None => {
-            let source = super::config::source(a.config.as_deref())?;
+            // `--set` is applied as the text is parsed; errors about a key a flag set blame it.
+            let source = super::config::source(a.config.as_deref())?
+                .with_sets(&a.set)?
+                .overridden(&overrides);
             let cfg = source.parse()?.with(&overrides);
             let (plan, model) = config::prepare(cfg, &source, config::RunHome::Fresh)?;
             (plan, model, None)

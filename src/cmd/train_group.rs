@@ -48,6 +48,8 @@ pub(super) struct Request {
     pub(super) threads: Option<usize>,
     /// `--config`, else the built-in default.
     pub(super) config: Option<PathBuf>,
+    /// `--set KEY=VALUE`s, applied to the config of every new seed.
+    pub(super) sets: Vec<String>,
     /// What the other flags override in every seed's config (`run.seed` aside).
     pub(super) overrides: Overrides,
 }
@@ -66,7 +68,9 @@ fn plan_group(a: &Request, cores: Option<usize>) -> anyhow::Result<Group> {
     if a.jobs == 0 {
         return Err(UsageError("--jobs must be at least 1".into()).into());
     }
-    let source = super::config::source(a.config.as_deref())?;
+    let source = super::config::source(a.config.as_deref())?
+        .with_sets(&a.sets)?
+        .overridden(&a.overrides);
     let base = source.parse()?.with(&a.overrides);
     let group_dir = base.run.out.join(&base.run.name);
     let algo = base.algo_name();
@@ -106,6 +110,7 @@ fn plan_group(a: &Request, cores: Option<usize>) -> anyhow::Result<Group> {
                     total_steps: a.overrides.total_steps,
                     ..Overrides::default()
                 };
+                let src = src.overridden(&o);
                 let (plan, model) = config::prepare(cfg.with(&o), &src, RunHome::Existing(dir))?;
                 eprintln!("seed {seed}: resuming from {}", ckpt.display());
                 todo.push(Job {

@@ -6,6 +6,8 @@ use crate::check::Invalid;
 /// A config that cannot be used: which file, which line, which key, why, and what to do.
 #[derive(Debug, thiserror::Error)]
 pub(crate) struct ConfigError {
+    /// Where the value came from: the config's path or name, or, when [`Self::by_flag`], the
+    /// command-line flag that set it (`--steps 0`, `--set ppo.lr=2`).
     pub file: String,
     pub line: Option<usize>,
     /// The key path, e.g. `nac.cg.iters`.
@@ -13,16 +15,26 @@ pub(crate) struct ConfigError {
     pub reason: String,
     /// How to fix it, when the reason alone does not say.
     pub hint: Option<String>,
+    /// `file` is a command-line flag: the error is the flag's, and it has no line.
+    pub by_flag: bool,
 }
 
 impl std::fmt::Display for ConfigError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "config {}", self.file)?;
-        if let Some(l) = self.line {
-            write!(f, ", line {l}")?;
-        }
-        if let Some(k) = &self.key {
-            write!(f, ", key `{k}`")?;
+        let flag = &self.file;
+        match (self.by_flag, &self.key) {
+            // `--set KEY=…` shows its key; a dedicated flag says which key it sets.
+            (true, Some(k)) if !flag.starts_with("--set") => write!(f, "{flag} (`{k}`)")?,
+            (true, _) => write!(f, "{flag}")?,
+            (false, _) => {
+                write!(f, "config {}", self.file)?;
+                if let Some(l) = self.line {
+                    write!(f, ", line {l}")?;
+                }
+                if let Some(k) = &self.key {
+                    write!(f, ", key `{k}`")?;
+                }
+            }
         }
         write!(f, ": {}", self.reason)?;
         if let Some(h) = &self.hint {
@@ -43,7 +55,99 @@ pub(crate) fn locate(e: Invalid, text: &str, file: &str) -> ConfigError {
         key: Some(e.key.clone()),
         reason: e.reason,
         hint: e.hint,
+        by_flag: false,
     }
+}
+
+/// serde's words for a value that does not fit, in a config writer's: `unknown field `lrr`,
+/// expected one of …` becomes `unknown key `lrr` in [ppo]` with the hint `did you mean `lr`?`,
+/// and `invalid type: string "ten", expected usize` becomes `expected a whole number, got the
+/// string "ten"`. `key` is the key path the error is about, when known. Anything else is kept.
+pub(crate) fn humanize(message: &str, key: Option<&str>) -> (String, Option<String>) {
+    let message = message.trim();
+    if let Some(rest) = message.strip_prefix("unknown field `") {
+        if let Some((field, expected)) = rest.split_once('`') {
+            // The section is the part of the key path before the unknown key.
+            let segments: Vec<&str> = key.map_or(Vec::new(), |k| k.split('.').collect());
+            let at = segments.iter().rposition(|s| *s == field);
+            let section = match at {
+                Some(i) => segments[..i].join("."),
+                None => segments[..segments.len().saturating_sub(1)].join("."),
+            };
+            let known = quoted(expected);
+            let reason = if section.is_empty() {
+                format!("unknown key `{field}` at the top level")
+            } else {
+                format!("unknown key `{field}` in [{section}]")
+            };
+            let hint = match closest(field, &known) {
+                Some(near) => format!("did you mean `{near}`?"),
+                None if known.is_empty() => "this section has no keys".to_string(),
+                None => format!("its keys are {}", known.join(", ")),
+            };
+            return (reason, Some(hint));
+        }
+    }
+    if let Some(rest) = message.strip_prefix("invalid type: ") {
+        if let Some((got, want)) = rest.split_once(", expected ") {
+            return (format!("expected {}, got {}", type_words(want), got), None);
+        }
+    }
+    if let Some(rest) = message.strip_prefix("invalid value: ") {
+        if let Some((got, want)) = rest.split_once(", expected ") {
+            return (format!("expected {}, got {}", type_words(want), got), None);
+        }
+    }
+    (message.to_string(), None)
+}
+
+/// The backquoted names in serde's `expected one of `a`, `b`` (or `expected `a` or `b``).
+fn quoted(text: &str) -> Vec<String> {
+    text.split('`')
+        .skip(1)
+        .step_by(2)
+        .map(str::to_string)
+        .collect()
+}
+
+/// serde's type names as a config writer reads them.
+fn type_words(want: &str) -> String {
+    match want.trim() {
+        "usize" | "u64" | "u32" | "u16" | "u8" => "a whole number ≥ 0".into(),
+        "i64" | "i32" | "isize" => "a whole number".into(),
+        "f64" | "f32" => "a number".into(),
+        "a boolean" | "bool" => "true or false".into(),
+        w => w.to_string(),
+    }
+}
+
+/// The name in `known` nearest to `typo`, if it is near enough to be a slip: one edit, or two
+/// in a name of five characters or more.
+fn closest<'a>(typo: &str, known: &'a [String]) -> Option<&'a str> {
+    known
+        .iter()
+        .map(|k| (edit_distance(typo, k), k))
+        .filter(|(d, k)| *d == 1 || (*d == 2 && k.chars().count() >= 5))
+        .min_by_key(|(d, _)| *d)
+        .map(|(_, k)| k.as_str())
+}
+
+/// Levenshtein distance, by characters.
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut row: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut diag = row[0];
+        row[0] = i + 1;
+        for (j, cb) in b.iter().enumerate() {
+            let next = (diag + usize::from(ca != *cb))
+                .min(row[j] + 1)
+                .min(row[j + 1] + 1);
+            diag = row[j + 1];
+            row[j + 1] = next;
+        }
+    }
+    row[b.len()]
 }
 
 /// The line of the first header of `[section]` or of one of its subsections (`[section.sub]`),
@@ -155,5 +259,25 @@ mod tests {
             "config x, key `ppo.minibatches`: must divide the batch of 30 steps (3 × 10); \
              try a divisor such as 6"
         );
+    }
+
+    /// Issue 27 #15: a typo is answered with the nearest key, a wrong type in plain words.
+    #[test]
+    fn issue_27_15_config_errors_in_a_users_words() {
+        let (reason, hint) = humanize(
+            "unknown field `lrr`, expected one of `lr`, `gamma`, `lam`",
+            Some("ppo.lrr"),
+        );
+        assert_eq!(reason, "unknown key `lrr` in [ppo]");
+        assert_eq!(hint.as_deref(), Some("did you mean `lr`?"));
+        let (_, hint) = humanize(
+            "unknown field `zzzzzz`, expected `lr` or `gamma`",
+            Some("ppo.zzzzzz"),
+        );
+        assert_eq!(hint.as_deref(), Some("its keys are lr, gamma"));
+        let (reason, hint) = humanize("invalid type: string \"ten\", expected usize", None);
+        assert_eq!(reason, "expected a whole number ≥ 0, got string \"ten\"");
+        assert_eq!(hint, None);
+        assert_eq!(edit_distance("kitten", "sitting"), 3);
     }
 }

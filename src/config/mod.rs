@@ -130,6 +130,7 @@ macro_rules! learners {
                         Config::name_of(own)
                     ),
                     hint: Some(format!("set algo = \"{key}\" or remove the section")),
+                    by_flag: false,
                 };
                 if own != Algo::$first && self.$first_key.is_some() {
                     return Err(stray(stringify!($first_key)));
@@ -243,20 +244,141 @@ pub(crate) struct Overrides {
     pub model: Option<PathBuf>,
 }
 
-/// Config text and the name it goes by in messages (a path, or a built-in's name).
+impl Overrides {
+    /// The key each override sets and the flag as written, for errors about that key.
+    fn flags(&self) -> Vec<Flag> {
+        let flag = |key: &str, text: String| Flag {
+            key: key.to_string(),
+            text,
+            value: None,
+        };
+        let mut v = Vec::new();
+        if let Some(s) = self.seed {
+            v.push(flag("run.seed", format!("--seed {s}")));
+        }
+        if let Some(t) = self.threads {
+            v.push(flag("run.threads", format!("--threads {t}")));
+        }
+        if let Some(n) = self.total_steps {
+            v.push(flag("run.total_steps", format!("--steps {n}")));
+        }
+        if let Some(o) = &self.out {
+            v.push(flag("run.out", format!("--out {}", o.display())));
+        }
+        if let Some(n) = &self.name {
+            v.push(flag("run.name", format!("--name {n}")));
+        }
+        if let Some(m) = &self.model {
+            v.push(flag("env.model", format!("--model {}", m.display())));
+        }
+        v
+    }
+}
+
+/// A key set on the command line: by `--set KEY=VALUE` (inserted into the file's table before
+/// it is deserialised, so it is checked exactly as the file is), or by a dedicated flag such as
+/// `--steps` (applied by [`Config::with`]). An error about its key names the flag.
+#[derive(Clone, Debug)]
+pub(crate) struct Flag {
+    /// The key path, e.g. `ppo.lr`.
+    key: String,
+    /// The flag as the user wrote it, e.g. `--set ppo.lr=1e-4` or `--steps 0`.
+    text: String,
+    /// `--set`'s value; `None` for a flag that [`Config::with`] applies.
+    value: Option<toml::Value>,
+}
+
+impl Flag {
+    /// `--set KEY=VALUE`: VALUE is a TOML value (`1e-4`, `true`, `[64, 64]`, `"text"`); one that
+    /// is not TOML is taken as a string, so `--set run.name=ppo-big` needs no quotes.
+    pub(crate) fn set(spec: &str) -> Result<Flag, crate::error::UsageError> {
+        let text = format!("--set {spec}");
+        let fail = |why: &str| {
+            crate::error::UsageError(format!(
+                "{text}: {why}; write --set KEY=VALUE with a dotted key, e.g. --set ppo.lr=1e-4"
+            ))
+        };
+        let (key, value) = spec.split_once('=').ok_or_else(|| fail("no `=`"))?;
+        let key = key.trim();
+        let bare = |s: &str| {
+            !s.is_empty()
+                && s.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        };
+        if !key.split('.').all(bare) {
+            return Err(fail(&format!("`{key}` is not a key path")));
+        }
+        let value = value.trim();
+        let value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_string()));
+        Ok(Flag {
+            key: key.to_string(),
+            text,
+            value: Some(value),
+        })
+    }
+
+    /// Whether an error about `key` is this flag's: the same key, or one inside or around it.
+    fn covers(&self, key: &str) -> bool {
+        self.key == key
+            || key.starts_with(&format!("{}.", self.key))
+            || self.key.starts_with(&format!("{key}."))
+    }
+
+    /// Inserts the value at the key path into `table`, making sections as needed.
+    fn insert(&self, table: &mut toml::Table) -> Result<(), ConfigError> {
+        let Some(value) = &self.value else {
+            return Ok(());
+        };
+        let mut here = table;
+        let mut path: Vec<&str> = self.key.split('.').collect();
+        let last = path.pop().expect("a key path has a key");
+        for (i, section) in path.iter().enumerate() {
+            let entry = here
+                .entry(section.to_string())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            here = match entry {
+                toml::Value::Table(t) => t,
+                _ => {
+                    return Err(self.error(
+                        format!("`{}` is a value, not a section", path[..=i].join(".")),
+                        None,
+                    ))
+                }
+            };
+        }
+        here.insert(last.to_string(), value.clone());
+        Ok(())
+    }
+
+    fn error(&self, reason: String, hint: Option<String>) -> ConfigError {
+        ConfigError {
+            file: self.text.clone(),
+            line: None,
+            key: Some(self.key.clone()),
+            reason,
+            hint,
+            by_flag: true,
+        }
+    }
+}
+
+/// Config text, the name it goes by in messages (a path, or a built-in's name), and the keys
+/// the command line sets.
 #[derive(Clone, Debug)]
 pub(crate) struct Source {
     pub text: String,
     pub name: String,
+    /// `--set` and the other overriding flags, in command-line order (a later one wins).
+    flags: Vec<Flag>,
 }
 
 impl Source {
     /// The built-in default config (`configs/ppo.toml`).
     pub(crate) fn default_config() -> Source {
-        Source {
-            text: DEFAULT_CONFIG.to_string(),
-            name: DEFAULT_CONFIG_NAME.to_string(),
-        }
+        Source::text(DEFAULT_CONFIG, DEFAULT_CONFIG_NAME)
     }
 
     /// In-memory text named `name`.
@@ -264,26 +386,75 @@ impl Source {
         Source {
             text: text.to_string(),
             name: name.to_string(),
+            flags: Vec::new(),
         }
     }
 
-    /// Parses the text.
+    /// The same text with `--set` flags applied when it is parsed.
+    pub(crate) fn with_sets(mut self, sets: &[String]) -> Result<Source, crate::error::UsageError> {
+        for s in sets {
+            self.flags.push(Flag::set(s)?);
+        }
+        Ok(self)
+    }
+
+    /// The same source, told which keys `overrides` sets, so that their errors blame the flag
+    /// and not the file (issue 27 #5: `--steps 0` was blamed on line 11 of the built-in config).
+    pub(crate) fn overridden(mut self, overrides: &Overrides) -> Source {
+        self.flags.extend(overrides.flags());
+        self
+    }
+
+    /// Parses the text, then applies the `--set` flags one by one, each checked as the file is.
     pub(crate) fn parse(&self) -> Result<Config, ConfigError> {
-        let file: ConfigFile = toml::from_str(&self.text).map_err(|e| {
+        let mut file: ConfigFile = toml::from_str(&self.text).map_err(|e| {
             let line = e.span().map(|s| line_of(&self.text, s.start));
+            let key = line.and_then(|l| error::key_on_line(&self.text, l));
+            let (reason, hint) = error::humanize(e.message(), key.as_deref());
             ConfigError {
                 file: self.name.clone(),
                 line,
-                key: line.and_then(|l| error::key_on_line(&self.text, l)),
-                reason: e.message().trim().to_string(),
-                hint: None,
+                key,
+                reason,
+                hint,
+                by_flag: false,
             }
         })?;
+        let sets: Vec<&Flag> = self.flags.iter().filter(|f| f.value.is_some()).collect();
+        if !sets.is_empty() {
+            let mut table: toml::Table =
+                toml::from_str(&self.text).expect("the text parsed as a config just now");
+            for f in sets {
+                f.insert(&mut table)?;
+                file = ConfigFile::deserialize(toml::Value::Table(table.clone())).map_err(|e| {
+                    let (reason, hint) = error::humanize(e.message(), Some(&f.key));
+                    f.error(reason, hint)
+                })?;
+            }
+        }
         file.select(&self.text, &self.name)
+            .map_err(|e| self.blame(e))
     }
 
     fn error(&self, e: Invalid) -> ConfigError {
-        error::locate(e, &self.text, &self.name)
+        self.blame(error::locate(e, &self.text, &self.name))
+    }
+
+    /// `e` as the error of the last flag that set its key, if one did.
+    fn blame(&self, e: ConfigError) -> ConfigError {
+        let flag = e
+            .key
+            .as_deref()
+            .and_then(|k| self.flags.iter().rev().find(|f| f.covers(k)));
+        match flag {
+            Some(f) => ConfigError {
+                file: f.text.clone(),
+                line: None,
+                by_flag: true,
+                ..e
+            },
+            None => e,
+        }
     }
 }
 
@@ -540,6 +711,7 @@ pub(crate) fn from_checkpoint(
     home: RunHome,
 ) -> anyhow::Result<(Plan, Model)> {
     let (config, source) = embedded(bag)?;
+    let source = source.overridden(overrides);
     let config = config.with(overrides);
     let env = EnvSpec::resolve(&config.env).map_err(|e| source.error(e))?;
     let mut notes = Vec::new();
