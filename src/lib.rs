@@ -22,6 +22,7 @@ pub mod error;
 mod eval;
 mod experiment;
 mod export;
+mod figure;
 #[cfg(test)]
 mod hostile_props;
 mod metrics;

@@ -3,8 +3,6 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use plotters::prelude::*;
-
 /// The columns a learner writes after the shared ones: a struct of f64 fields, each a
 /// `metrics.csv` column of the same name. Declare one with [`learner_columns!`].
 pub(crate) trait Columns {
@@ -201,14 +199,16 @@ impl MetricsWriter {
     /// Draws `curve.svg`: recent mean return against env steps.
     pub(crate) fn plot(&self) -> std::io::Result<()> {
         let series = [(self.title.as_str(), self.curve.as_slice())];
-        let svg = line_plot_svg(
-            &series,
-            "env steps",
-            "mean return (recent episodes)",
-            "training return",
-        )
-        .map_err(std::io::Error::other)?;
-        crate::checkpoint::write_atomic(&self.svg, svg.as_bytes())
+        let lines = crate::figure::Lines {
+            series: &series,
+            x: "env steps",
+            y: "mean return (recent episodes)",
+            caption: "training return",
+            x_format: steps_label,
+        };
+        let svg = crate::figure::encode(&lines, crate::figure::Format::Svg)
+            .map_err(std::io::Error::other)?;
+        crate::checkpoint::write_atomic(&self.svg, &svg)
     }
 }
 
@@ -221,66 +221,6 @@ pub(crate) fn steps_label(x: f64) -> String {
     } else {
         format!("{x:.0}")
     }
-}
-
-/// An SVG line plot of one or more named series of (x, y) points.
-pub(crate) fn line_plot_svg(
-    series: &[(&str, &[(f64, f64)])],
-    x_label: &str,
-    y_label: &str,
-    caption: &str,
-) -> Result<String, String> {
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (800, 500)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| e.to_string())?;
-        let pts = series.iter().flat_map(|s| s.1.iter());
-        let (mut x0, mut x1, mut y0, mut y1) = (0.0f64, 1.0f64, f64::INFINITY, f64::NEG_INFINITY);
-        for &(x, y) in pts {
-            x0 = x0.min(x);
-            x1 = x1.max(x);
-            y0 = y0.min(y);
-            y1 = y1.max(y);
-        }
-        if !y0.is_finite() {
-            (y0, y1) = (0.0, 1.0);
-        }
-        let pad = ((y1 - y0) * 0.05).max(1e-3);
-        // Whole numbers for returns; two decimals for speeds, losses and fractions.
-        let decimals = if y1 - y0 > 10.0 { 0 } else { 2 };
-        let mut chart = ChartBuilder::on(&root)
-            .caption(caption, ("sans-serif", 20))
-            .margin(15)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d(x0..x1.max(x0 + 1.0), (y0 - pad)..(y1 + pad))
-            .map_err(|e| e.to_string())?;
-        chart
-            .configure_mesh()
-            .x_label_formatter(&|x| steps_label(*x))
-            .y_label_formatter(&|y| format!("{y:.decimals$}"))
-            .x_desc(x_label)
-            .y_desc(y_label)
-            .draw()
-            .map_err(|e| e.to_string())?;
-        for (i, (name, pts)) in series.iter().enumerate() {
-            let color = Palette99::pick(i).to_rgba();
-            chart
-                .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))
-                .map_err(|e| e.to_string())?
-                .label(*name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-        }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| e.to_string())?;
-        root.present().map_err(|e| e.to_string())?;
-    }
-    Ok(svg)
 }
 
 /// Reads two columns of a run's `metrics.csv` as (x, y) points, skipping rows whose y is not

@@ -7,7 +7,10 @@ fn train_writes_a_complete_run_directory() {
     let (w, _, stderr) = Walker::new(&["train", "--config", "tiny.toml"])
         .file("tiny.toml", TINY)
         .status(0);
-    assert!(stderr.contains("final checkpoint"), "{stderr}");
+    assert!(
+        stderr.contains("walker eval runs/tiny/checkpoints/final.safetensors"),
+        "{stderr}"
+    );
     let run = w.path("runs/tiny");
     for f in [
         "config.toml",
@@ -54,6 +57,8 @@ fn eval_reports_returns_and_draws_a_box_plot_for_several_checkpoints() {
             "3",
             "--json",
             "--stochastic",
+            "--plot",
+            "boxes.svg",
         ])
         .status(0);
     let v: serde_json::Value = serde_json::from_str(&out).expect("json");
@@ -61,7 +66,7 @@ fn eval_reports_returns_and_draws_a_box_plot_for_several_checkpoints() {
     assert_eq!(runs.len(), 2);
     assert_eq!(runs[0]["returns"].as_array().unwrap().len(), 3);
     assert_eq!(runs[0]["env_steps"], 256);
-    let svg = std::fs::read_to_string(w.path("eval-boxplot.svg")).unwrap();
+    let svg = std::fs::read_to_string(w.path("boxes.svg")).unwrap();
     assert!(svg.starts_with("<svg") || svg.contains("<svg"));
 }
 
@@ -147,6 +152,12 @@ fn ctrl_c_writes_a_checkpoint_and_exits_130() {
         stderr.contains("interrupted") && stderr.contains("--resume"),
         "{stderr}"
     );
+    // A stop the user asked for is not an error (issue 27 #18).
+    assert!(
+        stderr.contains("stopped by Ctrl-C: checkpoint written to"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("error:"), "{stderr}");
     let ckpt = w.path("runs/tiny/checkpoints/interrupted.safetensors");
     assert!(!tensors(&ckpt).is_empty());
     // And it resumes.
@@ -186,12 +197,13 @@ fn plot_draws_several_runs_and_rejects_a_non_run() {
         kl.contains("approx_kl") && !kl.contains("mean return"),
         "{kl}"
     );
-    let (w, _, stderr) = w.again(&["plot", "runs/tiny", "--y", "speed"]).status(1);
+    // Bad input exits 2, as everywhere (issue 27 #14).
+    let (w, _, stderr) = w.again(&["plot", "runs/tiny", "--y", "speed"]).status(2);
     assert!(
         stderr.contains("no `speed` column") && stderr.contains("approx_kl"),
         "{stderr}"
     );
-    let (_, _, stderr) = w.again(&["plot", "nowhere"]).status(1);
+    let (_, _, stderr) = w.again(&["plot", "nowhere"]).status(2);
     assert!(stderr.contains("nowhere/metrics.csv"), "{stderr}");
 }
 

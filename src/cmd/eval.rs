@@ -4,8 +4,9 @@
 use std::path::PathBuf;
 
 use crate::error::UsageError;
-use crate::eval::{box_plot_svg, evaluate};
+use crate::eval::{evaluate, EvalResult};
 use crate::experiment::group::{self, Target};
+use crate::experiment::plot::{BoxData, Boxes};
 use crate::experiment::report::{self, Group};
 use crate::stats::Bootstrap;
 
@@ -36,8 +37,8 @@ pub struct Args {
     /// Groups: the return the optimality gap measures the shortfall from.
     #[arg(long, default_value_t = 5000.0)]
     pub target: f64,
-    /// Groups: where to write the performance profiles (default: eval-profile.svg).
-    #[arg(long)]
+    /// Groups: draw the performance profiles to this SVG file.
+    #[arg(long, value_name = "FILE")]
     pub profile: Option<PathBuf>,
     /// Groups: print the tables as Markdown.
     #[arg(long, conflicts_with = "json")]
@@ -45,8 +46,8 @@ pub struct Args {
     /// Worker threads (default: one per core).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Where to write the box plot of several checkpoints (default: eval-boxplot.svg).
-    #[arg(long)]
+    /// Draw a box plot of the checkpoints' returns to this SVG or PNG file.
+    #[arg(long, value_name = "FILE")]
     pub plot: Option<PathBuf>,
     /// Print the results as JSON on stdout.
     #[arg(long)]
@@ -82,26 +83,32 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
             Target::Group { finals, .. } => finals,
         })
         .collect();
+    if let Some(p) = &a.plot {
+        // Before the episodes run, so a bad name fails at once.
+        crate::figure::Format::of(p).map_err(UsageError)?;
+    }
     let mut results = Vec::new();
     for c in &checkpoints {
         results.push(evaluate(c, a.episodes, a.stochastic, a.seed, threads)?);
     }
-    let plot = if results.len() > 1 {
-        let path = a
-            .plot
-            .clone()
-            .unwrap_or_else(|| PathBuf::from("eval-boxplot.svg"));
-        let svg = box_plot_svg(&results).map_err(anyhow::Error::msg)?;
-        crate::checkpoint::write_atomic(&path, svg.as_bytes())
-            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
-        Some(path)
-    } else {
-        None
-    };
+    // One checkpoint draws one box (issue 27 #2: --plot was silently ignored).
+    if let Some(path) = &a.plot {
+        let (caption, boxes) = box_labels(&results);
+        let figure = Boxes {
+            boxes: &boxes,
+            caption: &caption,
+            x: "checkpoint (env steps)",
+        };
+        crate::figure::write(&figure, path)?;
+    }
     if let Some(dir) = &a.video {
         for c in &checkpoints {
             let out = super::render::eval_video(c, dir, a.seed, a.stochastic)?;
-            eprintln!("video: {}", out.display());
+            eprintln!(
+                "wrote {}: the first episode of {}",
+                out.display(),
+                c.display()
+            );
         }
     }
     if a.json {
@@ -140,10 +147,63 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
             r.mean_length
         );
     }
-    if let Some(p) = plot {
-        println!("box plot: {}", p.display());
+    if let Some(p) = &a.plot {
+        let n = results.len();
+        println!(
+            "wrote {}: box plot of {n} checkpoint{}",
+            p.display(),
+            if n == 1 { "" } else { "s" }
+        );
     }
     Ok(())
+}
+
+/// The box plot's caption and its boxes, each labelled by its checkpoint (`final (100k)`,
+/// `40k`) and, when the checkpoints come from several runs, by its run (issue 27 #1: the boxes
+/// were labelled by raw step counts alone).
+fn box_labels(results: &[EvalResult]) -> (String, Vec<BoxData>) {
+    let run_of = |r: &EvalResult| {
+        let dir = r.checkpoint.parent().unwrap_or(std::path::Path::new(""));
+        let run = if dir.file_name().is_some_and(|n| n == "checkpoints") {
+            dir.parent().unwrap_or(dir)
+        } else {
+            dir
+        };
+        group::label(run)
+    };
+    let runs: Vec<String> = results.iter().map(run_of).collect();
+    let one_run = runs.windows(2).all(|w| w[0] == w[1]);
+    let boxes = results
+        .iter()
+        .zip(&runs)
+        .map(|(r, run)| {
+            let steps = crate::metrics::steps_label(r.env_steps as f64);
+            let stem = r
+                .checkpoint
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let checkpoint = if stem.starts_with("step-") {
+                steps
+            } else {
+                format!("{stem} ({steps})")
+            };
+            BoxData {
+                label: if one_run {
+                    checkpoint
+                } else {
+                    format!("{run} · {checkpoint}")
+                },
+                returns: r.returns.clone(),
+                mean: r.mean,
+            }
+        })
+        .collect();
+    let caption = match (one_run, runs.first()) {
+        (true, Some(run)) if !run.is_empty() => format!("evaluation return of {run}"),
+        _ => "evaluation return per checkpoint".to_string(),
+    };
+    (caption, boxes)
 }
 
 /// Several groups (a lone run or checkpoint is a group of one): every run evaluated on the
@@ -158,6 +218,14 @@ fn run_groups(a: &Args, targets: Vec<Target>, threads: usize) -> anyhow::Result<
     if a.video.is_some() {
         return Err(UsageError(
             "--video renders checkpoints, not groups: pass a run's checkpoint".into(),
+        )
+        .into());
+    }
+    if a.plot.is_some() {
+        return Err(UsageError(
+            "--plot draws a box per checkpoint, not per group: for groups, --profile FILE.svg \
+             draws the performance profiles"
+                .into(),
         )
         .into());
     }
@@ -191,13 +259,18 @@ fn run_groups(a: &Args, targets: Vec<Target>, threads: usize) -> anyhow::Result<
         seed: a.seed,
     };
     let r = report::compare(&groups, boot, a.target).map_err(anyhow::Error::msg)?;
-    let path = a
-        .profile
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("eval-profile.svg"));
-    let svg = r.profile_svg().map_err(anyhow::Error::msg)?;
-    crate::checkpoint::write_atomic(&path, svg.as_bytes())
-        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+    if let Some(path) = &a.profile {
+        if crate::figure::Format::of(path).map_err(UsageError)? != crate::figure::Format::Svg {
+            return Err(UsageError(format!(
+                "{}: performance profiles are drawn as SVG; name the file e.g. profile.svg",
+                path.display()
+            ))
+            .into());
+        }
+        let svg = r.profile_svg().map_err(anyhow::Error::msg)?;
+        crate::checkpoint::write_atomic(path, svg.as_bytes())
+            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else if a.markdown {
@@ -210,7 +283,10 @@ fn run_groups(a: &Args, targets: Vec<Target>, threads: usize) -> anyhow::Result<
         };
         println!("{mode} actions");
         print!("{}", r.text());
-        println!("performance profile: {}", path.display());
+        match &a.profile {
+            Some(p) => println!("wrote {}: performance profiles", p.display()),
+            None => println!("(--profile FILE.svg draws the performance profiles)"),
+        }
     }
     Ok(())
 }

@@ -1,28 +1,26 @@
-//! `walker plot`: several runs' reward curves in one SVG, or groups' curves across seeds with
-//! 95% bootstrap bands.
+//! `walker plot`: several runs' reward curves in one SVG or PNG, or groups' curves across seeds
+//! with 95% bootstrap bands.
 
 use std::path::PathBuf;
 
 use crate::error::UsageError;
 use crate::experiment::curves::{aggregate, coverage};
 use crate::experiment::group;
-use crate::experiment::plot::{band_plot_svg, Axes, Band};
-use crate::metrics::{line_plot_svg, read_xy, steps_label};
+use crate::experiment::plot::{Axes, Band, Bands};
+use crate::figure::{self, Format, Lines};
+use crate::metrics::steps_label;
 use crate::stats::{self, Bootstrap};
 
 /// What the x axis shows.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum XAxis {
-    /// Env steps.
     Steps,
-    /// Wall-clock seconds of training.
     Time,
 }
 
 /// The aggregate over a group's runs at each point.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Stat {
-    /// Interquartile mean.
     Iqm,
     Mean,
 }
@@ -33,20 +31,26 @@ pub struct Args {
     /// --seeds`): then one line per group with a 95% bootstrap band.
     #[arg(required = true)]
     pub runs: Vec<PathBuf>,
-    /// Output SVG file.
-    #[arg(long, short, default_value = "curves.svg")]
+    /// Output file, SVG or PNG by its extension.
+    #[arg(
+        long = "output",
+        short,
+        alias = "out",
+        value_name = "FILE",
+        default_value = "curves.svg"
+    )]
     pub out: PathBuf,
     /// Plot title.
     #[arg(long, default_value = "training return")]
     pub title: String,
-    /// Against env steps or wall time.
+    /// Against env steps or wall-clock seconds of training.
     #[arg(long, value_enum, default_value_t = XAxis::Steps)]
     pub x: XAxis,
     /// The metrics.csv column to draw: the training return by default, or any other, such as
     /// `speed_mean` (policy search), `approx_kl` (PPO) or `comm_seconds` (MPI).
     #[arg(long, default_value = "return_mean")]
     pub y: String,
-    /// Groups: the aggregate over seeds.
+    /// Groups: the aggregate over seeds, interquartile mean or mean.
     #[arg(long, value_enum, default_value_t = Stat::Iqm)]
     pub stat: Stat,
     /// Groups: bootstrap resamples for the bands.
@@ -74,6 +78,7 @@ impl XAxis {
 }
 
 pub(crate) fn run(a: Args) -> anyhow::Result<()> {
+    Format::of(&a.out).map_err(UsageError)?;
     let mut members = Vec::new();
     for p in &a.runs {
         members.push(group::runs_of(p)?);
@@ -82,19 +87,22 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         m.as_ref()
             .is_some_and(|runs| runs != std::slice::from_ref(p))
     });
-    let svg = if grouped {
-        groups_svg(&a, members)?
+    let what = if grouped {
+        groups_plot(&a, members)?
     } else {
-        runs_svg(&a)?
+        runs_plot(&a)?
     };
-    crate::checkpoint::write_atomic(&a.out, svg.as_bytes())
-        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", a.out.display()))?;
-    println!("wrote {}", a.out.display());
+    println!("wrote {}: {what}", a.out.display());
     Ok(())
 }
 
-/// One line per run.
-fn runs_svg(a: &Args) -> anyhow::Result<String> {
+/// A run's `x` and `y` columns. A run that cannot be read is bad input (exit 2, issue 27 #14).
+fn read_xy(run: &std::path::Path, x: &str, y: &str) -> anyhow::Result<Vec<(f64, f64)>> {
+    crate::metrics::read_xy(run, x, y).map_err(|e| UsageError(format!("{e:#}")).into())
+}
+
+/// One line per run; says what it drew.
+fn runs_plot(a: &Args) -> anyhow::Result<String> {
     let mut named = Vec::new();
     for run in &a.runs {
         named.push((group::label(run), read_xy(run, a.x.column(), &a.y)?));
@@ -108,11 +116,27 @@ fn runs_svg(a: &Args) -> anyhow::Result<String> {
     } else {
         &a.y
     };
-    line_plot_svg(&series, a.x.label(), y, &a.title).map_err(anyhow::Error::msg)
+    let x_format: fn(f64) -> String = match a.x {
+        XAxis::Steps => steps_label,
+        XAxis::Time => |x| format!("{x:.0}"),
+    };
+    let lines = Lines {
+        series: &series,
+        x: a.x.label(),
+        y,
+        caption: &a.title,
+        x_format,
+    };
+    figure::write(&lines, &a.out)?;
+    let n = series.len();
+    Ok(format!(
+        "curves of {n} run{}",
+        if n == 1 { "" } else { "s" }
+    ))
 }
 
-/// One line per group: the aggregate over its runs and its band.
-fn groups_svg(a: &Args, members: Vec<Option<Vec<PathBuf>>>) -> anyhow::Result<String> {
+/// One line per group: the aggregate over its runs and its band; says what it drew.
+fn groups_plot(a: &Args, members: Vec<Option<Vec<PathBuf>>>) -> anyhow::Result<String> {
     if a.resamples == 0 {
         return Err(UsageError("--resamples must be at least 1".into()).into());
     }
@@ -142,11 +166,12 @@ fn groups_svg(a: &Args, members: Vec<Option<Vec<PathBuf>>>) -> anyhow::Result<St
         }
         let points = aggregate(&curves, stat, boot);
         let n = runs.len();
-        let mut name = format!(
-            "{}: {stat_name} of {n} run{}",
-            group::label(path),
-            if n == 1 { "" } else { "s" }
-        );
+        // Issue 27 #19: a lone run beside groups read "IQM of 1 run".
+        let mut name = if n == 1 {
+            format!("{}: one run (no band)", group::label(path))
+        } else {
+            format!("{}: {stat_name} of {n} runs", group::label(path))
+        };
         match coverage(&points, n) {
             None => {}
             Some(Some((from, to))) => {
@@ -172,14 +197,22 @@ fn groups_svg(a: &Args, members: Vec<Option<Vec<PathBuf>>>) -> anyhow::Result<St
         &a.y
     };
     let y = format!("{stat_name} of {what} over seeds (95% band)");
-    band_plot_svg(
-        &bands,
-        &Axes {
-            x: a.x.label(),
-            y: &y,
-            caption: &a.title,
-            x_format: format,
+    let axes = Axes {
+        x: a.x.label(),
+        y: &y,
+        caption: &a.title,
+        x_format: format,
+    };
+    figure::write(
+        &Bands {
+            bands: &bands,
+            axes: &axes,
         },
-    )
-    .map_err(anyhow::Error::msg)
+        &a.out,
+    )?;
+    let n = bands.len();
+    Ok(format!(
+        "{stat_name} curves of {n} group{} with 95% bands",
+        if n == 1 { "" } else { "s" }
+    ))
 }
