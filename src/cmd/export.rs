@@ -13,7 +13,7 @@ pub struct Args {
     pub checkpoint: PathBuf,
     /// The output: `.safetensors` (weights, normaliser, action bounds, metadata) or `.onnx`
     /// (float32 `obs` [N, obs_dim] -> `action` [N, act_dim], clipped to the control range).
-    #[arg(long, short)]
+    #[arg(long, short, alias = "out")]
     pub output: PathBuf,
     /// Instead of exporting, write to OUTPUT (.npy) walker's own deterministic actions for the
     /// raw observations in this .npy ([N, obs_dim]): normaliser, mean action and control range,

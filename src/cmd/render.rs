@@ -15,7 +15,7 @@ pub struct Args {
     #[arg(required = true)]
     pub checkpoints: Vec<PathBuf>,
     /// Output: OUT.mp4 (H.264), OUT.gif, or a directory for numbered PNGs.
-    #[arg(long, short)]
+    #[arg(long = "output", short, alias = "out", value_name = "OUT")]
     pub out: PathBuf,
     /// Episodes per checkpoint, one after another.
     #[arg(long, short = 'n', default_value_t = 1)]
