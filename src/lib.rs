@@ -1,4 +1,5 @@
-//! walker: teach a simulated biped to walk with MuJoCo, PPO and the Natural Actor-Critic.
+//! walker: teach a simulated biped to walk with MuJoCo: PPO, the Natural Actor-Critic and
+//! finite-difference policy search.
 //!
 //! The crate is the `walker` binary's library. `run` runs a parsed command line (the commands
 //! live in [`cmd`]); the other modules know nothing of the command line.

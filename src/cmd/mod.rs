@@ -24,7 +24,8 @@ use clap::{Parser, Subcommand};
 
 pub use exit::exit_code;
 
-/// Teach a simulated biped to walk: MuJoCo physics, PPO and the Natural Actor-Critic.
+/// Teach a simulated biped to walk: MuJoCo physics; PPO, the Natural Actor-Critic and
+/// finite-difference policy search (ARS, Kohl & Stone).
 #[derive(Debug, Parser)]
 #[command(name = "walker", version, about, propagate_version = true)]
 pub struct Cli {
