@@ -1,5 +1,6 @@
-//! The terminal progress bar for training: steps, steps/s, recent return, ETA.
-//! It draws only when stderr is a terminal.
+//! The terminal progress bar for training: steps, steps/s, recent return, ETA, and the lines
+//! that open and close a run. The bar draws only when stderr is a terminal, and fits its width
+//! (the bar itself takes what the numbers leave).
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 
@@ -25,6 +26,102 @@ fn rate(per_sec: f64) -> String {
     }
 }
 
+/// The bar's template: the numbers take about 55 columns, so the bar keeps 25 of an 80-column
+/// terminal, and shrinks to fit when a group's seed and divergences take more (issue 27 #10:
+/// the line was ~101 characters and wrapped).
+fn template(plain: bool) -> &'static str {
+    if plain {
+        "{prefix}{spinner} {wide_bar} {steps}  {rate}  {msg}  ETA {eta}"
+    } else {
+        "{prefix}{spinner:.green} {wide_bar:.cyan/blue} {steps}  {rate}  {msg}  ETA {eta}"
+    }
+}
+
+/// Steps done of all, short: `51k/1M` (the rate beside it says they are steps).
+fn steps(pos: u64, len: u64) -> String {
+    use crate::metrics::steps_label;
+    format!("{}/{}", steps_label(pos as f64), steps_label(len as f64))
+}
+
+/// `1 thread`, `4 threads`.
+fn threads(n: usize) -> String {
+    format!("{n} thread{}", if n == 1 { "" } else { "s" })
+}
+
+/// The lines that open a run: what it trains, for how long, how wide and where, with a note
+/// when `total_steps` was rounded up to whole updates (issue 27 #12: ARS claimed fixed-size
+/// updates, a resume counted the updates already done, NAC's rounding went unsaid).
+/// `ranks` is the MPI job's size (1 alone).
+pub(super) fn start_lines(plan: &Plan, start_steps: u64, ranks: usize) -> Vec<String> {
+    let run = &plan.config.run;
+    let budget = plan.step_budget;
+    let batch = plan.batch as u64;
+    let whole_episodes = plan.config.algo.algo() == crate::config::Algo::Fd;
+    let length = if whole_episodes {
+        format!("to {budget} env steps in iterations of whole episodes (up to {batch} steps each)")
+    } else {
+        let left = budget.saturating_sub(start_steps).div_ceil(batch);
+        format!(
+            "for {left} update{} of {batch} steps",
+            if left == 1 { "" } else { "s" }
+        )
+    };
+    let from = if start_steps > 0 {
+        format!(", from {start_steps} to {budget} env steps")
+    } else {
+        String::new()
+    };
+    let width = if ranks > 1 {
+        format!(
+            "{} envs, {ranks} ranks, {} each",
+            run.envs,
+            threads(plan.threads)
+        )
+    } else {
+        format!("{} envs, {}", run.envs, threads(plan.threads))
+    };
+    let mut lines = vec![format!(
+        "training {} {length}{from} ({width}) into {}",
+        plan.config.algo_name(),
+        plan.run_dir.display()
+    )];
+    if !whole_episodes && budget > run.total_steps {
+        lines.push(format!(
+            "note: total_steps {} rounded up to {budget}, a whole number of updates of {batch} \
+             steps",
+            run.total_steps
+        ));
+    }
+    lines
+}
+
+/// The lines that close a run: what it reached, and how to evaluate it (issue 27 #10: one
+/// line of ~150 characters that wrapped even at 120 columns).
+pub(super) fn done_lines(summary: &crate::train::TrainSummary) -> Vec<String> {
+    let last = summary.rows.last();
+    let diverged = last.map_or(0, |r| r.diverged);
+    let mut done = format!(
+        "done: {} env steps, recent return {:.1}",
+        last.map_or(0, |r| r.env_steps),
+        last.map_or(f64::NAN, |r| r.return_mean),
+    );
+    if diverged > 0 {
+        done += &format!(
+            ", {diverged} of {} episodes diverged",
+            last.map_or(0, |r| r.episodes)
+        );
+    }
+    let mut lines = vec![done];
+    if let Some(line) = &summary.learner_summary {
+        lines.push(format!("note: {line}"));
+    }
+    lines.push(format!(
+        "evaluate it with: walker eval {}",
+        summary.final_checkpoint.display()
+    ));
+    lines
+}
+
 pub(super) struct ProgressReporter {
     bar: ProgressBar,
     /// When the bar cannot draw (stderr is a pipe, as under `mpirun`), a plain status line at
@@ -37,16 +134,14 @@ impl ProgressReporter {
     pub(super) fn new(plan: &Plan, start_steps: u64) -> ProgressReporter {
         let total = plan.step_budget;
         let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
-        let template = if no_color() {
-            "{spinner} [{elapsed_precise}] {bar:30} {pos:>9}/{len} steps  {rate:>14}  {msg}  ETA {eta}"
-        } else {
-            "{spinner:.green} [{elapsed_precise}] {bar:30.cyan/blue} {pos:>9}/{len} steps  {rate:>14}  {msg}  ETA {eta}"
-        };
         bar.set_style(
-            ProgressStyle::with_template(template)
+            ProgressStyle::with_template(template(no_color()))
                 .expect("valid template")
                 .with_key("rate", |s: &ProgressState, w: &mut dyn std::fmt::Write| {
                     let _ = w.write_str(&rate(s.per_sec()));
+                })
+                .with_key("steps", |s: &ProgressState, w: &mut dyn std::fmt::Write| {
+                    let _ = w.write_str(&steps(s.pos(), s.len().unwrap_or(0)));
                 }),
         );
         bar.set_position(start_steps);
@@ -56,6 +151,12 @@ impl ProgressReporter {
             lines: None,
             last_line: None,
         }
+    }
+
+    /// The same bar, saying which seed of a group it shows (issue 27 #4).
+    pub(super) fn with_prefix(self, seed: u64) -> ProgressReporter {
+        self.bar.set_prefix(format!("seed {seed} "));
+        self
     }
 
     /// The same reporter, printing a status line every `every` when the bar is hidden.
@@ -81,7 +182,7 @@ impl Reporter for ProgressReporter {
         };
         if row.return_mean.is_finite() {
             self.bar
-                .set_message(format!("return {:8.1}{diverged}", row.return_mean));
+                .set_message(format!("return {:.1}{diverged}", row.return_mean));
         }
         let due = |every| self.last_line.is_none_or(|t| t.elapsed() >= every);
         if self.lines.is_some_and(|e| self.bar.is_hidden() && due(e)) {
@@ -118,5 +219,28 @@ mod tests {
         assert_eq!(rate(950.2), "950 steps/s");
         assert_eq!(rate(1_254_000.0), "1.25M steps/s");
         assert_eq!(rate(f64::NAN), "- steps/s");
+    }
+
+    /// Issue 27 #10: the numbers leave the bar 25 columns of an 80-column terminal, and still
+    /// fit at their widest (seed 10 of a group, a four-digit negative return, divergences).
+    #[test]
+    fn issue_27_10_the_bar_fits_80_columns() {
+        let line = |prefix: &str, msg: &str| {
+            template(true)
+                .replace("{prefix}", prefix)
+                .replace("{spinner}", "⠁")
+                .replace("{wide_bar}", "")
+                .replace("{steps}", &steps(1_250_000, 1_250_000))
+                .replace("{rate}", &rate(1_254_000.0))
+                .replace("{msg}", msg)
+                .replace("{eta}", "59m")
+        };
+        let typical = line("", "return 1234.5");
+        assert!(typical.chars().count() <= 55, "{typical}");
+        let widest = line("seed 10 ", "return -1234.5  12 diverged");
+        assert!(widest.chars().count() <= 78, "{widest}");
+        assert!(template(true).contains("{wide_bar}"));
+        assert!(!template(false).contains("elapsed_precise"));
+        assert_eq!(threads(1), "1 thread");
     }
 }

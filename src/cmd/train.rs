@@ -207,7 +207,9 @@ fn train(
     for note in &plan.notes {
         eprintln!("{note}");
     }
-    eprintln!("{}", start_line(plan, team));
+    for line in super::progress::start_lines(plan, start, team.size()) {
+        eprintln!("{line}");
+    }
     let mut bar = ProgressReporter::new(plan, start);
     if team.size() > 1 {
         // mpirun hands rank 0's stderr on through a pipe, where no bar draws.
@@ -219,42 +221,10 @@ fn train(
     let result = crate::train::run(plan, model, resume, &mut bar, &stop, team);
     bar.finish();
     let summary = result?;
-    let last = summary.rows.last();
-    eprintln!(
-        "done: {} env steps, recent return {:.1}, {} of {} episodes diverged; final checkpoint {}",
-        last.map_or(0, |r| r.env_steps),
-        last.map_or(f64::NAN, |r| r.return_mean),
-        last.map_or(0, |r| r.diverged),
-        last.map_or(0, |r| r.episodes),
-        summary.final_checkpoint.display()
-    );
-    if let Some(line) = &summary.learner_summary {
-        eprintln!("note: {line}");
+    for line in super::progress::done_lines(&summary) {
+        eprintln!("{line}");
     }
-    eprintln!(
-        "evaluate it with: walker eval {}",
-        summary.final_checkpoint.display()
-    );
     Ok(())
-}
-
-/// `training PPO for 489 updates of 2048 steps (8 envs, 2 threads) into runs/walker-ppo`.
-fn start_line(plan: &config::Plan, team: &Team) -> String {
-    let ranks = if team.size() > 1 {
-        format!("{} ranks, ", team.size())
-    } else {
-        String::new()
-    };
-    format!(
-        "training {} for {} updates of {} steps ({} envs, {ranks}{} threads{}) into {}",
-        plan.config.algo_name(),
-        plan.updates,
-        plan.batch,
-        plan.config.run.envs,
-        plan.threads,
-        if team.size() > 1 { " each" } else { "" },
-        plan.run_dir.display()
-    )
 }
 
 /// Under MPI, how the ranks take the update: each the whole of it, or its sums in parts.

@@ -184,7 +184,7 @@ pub(super) fn run(a: Request, team: &Team) -> anyhow::Result<()> {
             String::new()
         };
         eprintln!(
-            "training {} seed{} of {} ({} updates of {} steps each, {} at a time{ranks_note}, {} threads each) into {}",
+            "training {} seed{} of {} ({} updates of {} steps each, {} at a time{ranks_note}, {} thread{} each) into {}",
             total,
             if total == 1 { "" } else { "s" },
             j.plan.config.algo_name(),
@@ -192,6 +192,7 @@ pub(super) fn run(a: Request, team: &Team) -> anyhow::Result<()> {
             j.plan.batch,
             jobs,
             j.plan.threads,
+            if j.plan.threads == 1 { "" } else { "s" },
             group_dir.display()
         );
     }
@@ -199,7 +200,7 @@ pub(super) fn run(a: Request, team: &Team) -> anyhow::Result<()> {
     let results = if jobs == 1 && ranks == 1 {
         one_after_another(todo, &stop)
     } else {
-        side_by_side(todo, jobs, &stop)
+        side_by_side(todo, jobs, &stop, ranks == 1)
     };
     if ranks > 1 {
         return settle_ranks(team, results, &group_dir, algo);
@@ -216,16 +217,12 @@ fn settle_alone(
 ) -> anyhow::Result<()> {
     let mut stopped = Vec::new();
     let mut failed = None;
+    // Each seed's outcome was said as it ended (`say_outcome`).
     for (seed, result) in results {
         match result {
-            Ok(s) => eprintln!(
-                "seed {seed}: done, recent return {:.1}; final checkpoint {}",
-                s.rows.last().map_or(f64::NAN, |r| r.return_mean),
-                s.final_checkpoint.display()
-            ),
+            Ok(_) => {}
             Err(e) if e.downcast_ref::<Interrupted>().is_some() => stopped.push(seed),
             Err(e) => {
-                eprintln!("seed {seed}: failed: {e:#}");
                 failed.get_or_insert(e);
             }
         }
@@ -346,6 +343,20 @@ fn check_same_experiment(plan: &Plan, existing: &[PathBuf]) -> anyhow::Result<()
 
 type SeedResult = (u64, anyhow::Result<TrainSummary>);
 
+/// Says how a seed ended, as it ends (issue 27 #4: "seed 1: done" came after seed 2 had
+/// ended). A stopped seed is said with the group's resume line.
+fn say_outcome(seed: u64, r: &anyhow::Result<TrainSummary>) {
+    match r {
+        Ok(s) => eprintln!(
+            "seed {seed}: done, recent return {:.1}; final checkpoint {}",
+            s.rows.last().map_or(f64::NAN, |r| r.return_mean),
+            s.final_checkpoint.display()
+        ),
+        Err(e) if e.downcast_ref::<Interrupted>().is_some() => {}
+        Err(e) => eprintln!("seed {seed}: failed: {e:#}"),
+    }
+}
+
 /// Each seed with every thread and a progress bar; a Ctrl-C stops the running one and starts
 /// no other.
 fn one_after_another(todo: Vec<Job>, stop: &AtomicBool) -> Vec<SeedResult> {
@@ -364,7 +375,7 @@ fn one_after_another(todo: Vec<Job>, stop: &AtomicBool) -> Vec<SeedResult> {
             .as_ref()
             .and_then(|b| b.meta_num::<u64>("env_steps").ok())
             .unwrap_or(0);
-        let mut bar = ProgressReporter::new(&job.plan, start);
+        let mut bar = ProgressReporter::new(&job.plan, start).with_prefix(job.seed);
         let solo = Team::solo();
         let r = crate::train::run(
             &job.plan,
@@ -375,6 +386,7 @@ fn one_after_another(todo: Vec<Job>, stop: &AtomicBool) -> Vec<SeedResult> {
             &solo,
         );
         bar.finish();
+        say_outcome(job.seed, &r);
         let failed = r.is_err();
         results.push((job.seed, r));
         if failed {
@@ -384,8 +396,9 @@ fn one_after_another(todo: Vec<Job>, stop: &AtomicBool) -> Vec<SeedResult> {
     results
 }
 
-/// `jobs` seeds at a time, each on its own thread with its share of the cores.
-fn side_by_side(todo: Vec<Job>, jobs: usize, stop: &AtomicBool) -> Vec<SeedResult> {
+/// `jobs` seeds at a time, each on its own thread with its share of the cores; `say` each
+/// seed's outcome as it ends (not under MPI, where rank 0 says them all).
+fn side_by_side(todo: Vec<Job>, jobs: usize, stop: &AtomicBool, say: bool) -> Vec<SeedResult> {
     let queue = Mutex::new(VecDeque::from(todo));
     let results = Mutex::new(Vec::new());
     std::thread::scope(|s| {
@@ -411,6 +424,9 @@ fn side_by_side(todo: Vec<Job>, jobs: usize, stop: &AtomicBool) -> Vec<SeedResul
                     stop,
                     &Team::solo(),
                 );
+                if say {
+                    say_outcome(job.seed, &r);
+                }
                 results.lock().expect("results lock").push((job.seed, r));
             });
         }
