@@ -55,4 +55,41 @@ mod tests {
             prepare(source.parse().unwrap(), &source, RunHome::Fresh).unwrap();
         }
     }
+
+    /// Issue 27 #18: a config that says every key is listed lists every key its run's
+    /// config.toml holds (`[policy] kind` was missing), set or in a comment.
+    #[test]
+    fn issue_27_18_every_key_listed_is_listed() {
+        for (name, text) in BUILTIN {
+            if !text.contains("Every key is listed") {
+                continue;
+            }
+            use crate::config::{prepare, RunHome, Source};
+            let source = Source::text(text, &label(name));
+            let plan = prepare(source.parse().unwrap(), &source, RunHome::Fresh)
+                .unwrap()
+                .0;
+            let resolved: toml::Table = toml::from_str(&plan.config.to_toml()).unwrap();
+            let mut missing = Vec::new();
+            let mut walk = vec![(String::new(), &resolved)];
+            while let Some((path, table)) = walk.pop() {
+                for (k, v) in table {
+                    match v {
+                        toml::Value::Table(t) => walk.push((format!("{path}{k}."), t)),
+                        _ => {
+                            let listed = text.lines().any(|l| {
+                                let l = l.trim_start_matches(['#', ' ']);
+                                l.strip_prefix(k.as_str())
+                                    .is_some_and(|r| r.trim_start().starts_with('='))
+                            });
+                            if !listed {
+                                missing.push(format!("{path}{k}"));
+                            }
+                        }
+                    }
+                }
+            }
+            assert!(missing.is_empty(), "{name} does not list {missing:?}");
+        }
+    }
 }

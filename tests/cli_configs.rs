@@ -49,8 +49,10 @@ fn issue_14_builtin_config_by_name_and_its_shown_text_train_alike() {
 #[test]
 fn config_list_names_every_builtin_and_show_rejects_others() {
     let (w, out, _) = Walker::new(&["config", "list"]).status(0);
+    // Long descriptions continue on indented lines.
     let names: Vec<&str> = out
         .lines()
+        .filter(|l| !l.starts_with(' '))
         .filter_map(|l| l.split_whitespace().next())
         .collect();
     assert_eq!(

@@ -28,14 +28,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     match a.action {
         Action::List => {
             for (name, text) in BUILTIN {
-                // Each config's first comment line says what it is.
-                let about = text
-                    .lines()
-                    .find_map(|l| l.strip_prefix('#'))
-                    .unwrap_or("")
-                    .trim()
-                    .trim_start_matches("walker: ");
-                println!("{name:<12} {about}");
+                println!("{}", list_line(name, text, 100));
             }
         }
         Action::Show { name } => {
@@ -46,6 +39,51 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A config's line in `walker config list`: its name and the first sentence of its opening
+/// comment, capitalised and wrapped at `width` under a hanging indent (issue 27 #11: the first
+/// comment line was cut mid-sentence).
+fn list_line(name: &str, text: &str, width: usize) -> String {
+    let comment: Vec<&str> = text
+        .lines()
+        .map_while(|l| l.strip_prefix('#'))
+        .map(str::trim)
+        .collect();
+    let joined = comment.join(" ");
+    let joined = joined.trim_start_matches("walker: ");
+    // The first ". " that ends a sentence, not an abbreviation such as "et al.".
+    let end = joined.match_indices(". ").map(|(i, _)| i).find(|&i| {
+        let word = joined[..i].rsplit(' ').next().unwrap_or("");
+        !matches!(word, "al" | "e.g" | "i.e" | "cf" | "vs" | "Fig" | "Eq")
+    });
+    let sentence = match end {
+        Some(i) => &joined[..=i],
+        None => joined,
+    };
+    let mut about = String::new();
+    let mut chars = sentence.chars();
+    if let Some(first) = chars.next() {
+        about.extend(first.to_uppercase());
+        about.push_str(chars.as_str());
+    }
+    let indent = 13;
+    let mut out = format!("{name:<12} ");
+    let mut col = indent;
+    for word in about.split_whitespace() {
+        let len = word.chars().count();
+        if col > indent && col + 1 + len > width {
+            out.push('\n');
+            out.push_str(&" ".repeat(indent));
+            col = indent;
+        } else if col > indent {
+            out.push(' ');
+            col += 1;
+        }
+        out.push_str(word);
+        col += len;
+    }
+    out
+}
+
 fn unknown(name: &str) -> UsageError {
     UsageError(format!(
         "no built-in config `{name}`; the built-in configs are {}",
@@ -53,8 +91,6 @@ fn unknown(name: &str) -> UsageError {
     ))
 }
 
-/// The text of `--config PATH` and its name for messages: the file if it exists, else the
-/// built-in config of that name (saying so on stderr).
 /// The largest config file walker reads (its own are 3 KB).
 const MAX_CONFIG_BYTES: u64 = 1 << 20;
 
@@ -69,6 +105,8 @@ pub(super) fn source(path: Option<&Path>) -> anyhow::Result<crate::config::Sourc
     })
 }
 
+/// The text of `--config PATH` and its name for messages: the file if it exists, else the
+/// built-in config of that name (saying so on stderr).
 pub(crate) fn read(path: &Path) -> anyhow::Result<(String, String)> {
     if path.exists() {
         let fail = |why: String| UsageError(format!("config {}: {why}", path.display()));
@@ -95,4 +133,33 @@ pub(crate) fn read(path: &Path) -> anyhow::Result<(String, String)> {
     })?;
     eprintln!("{arg} is not a file here: using the built-in config `{name}` (see `walker config show {name}`)");
     Ok((text.to_string(), builtin_configs::label(name)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 27 #11: each config's whole first sentence, capitalised, wrapped under its name.
+    #[test]
+    fn issue_27_11_config_list_gives_whole_sentences() {
+        for (name, text) in BUILTIN {
+            let line = list_line(name, text, 100);
+            assert!(line.trim_end().ends_with(['.', ')']), "{name}: {line}");
+            let about = line[13..].trim_start();
+            assert!(about.starts_with(char::is_uppercase), "{name}: {line}");
+            assert!(line.lines().all(|l| l.chars().count() <= 100), "{line}");
+        }
+        let nac_linear = list_line(
+            "nac-linear",
+            include_str!("../../configs/nac-linear.toml"),
+            100,
+        );
+        assert!(!nac_linear.trim_end().ends_with("et al."), "{nac_linear}");
+        let ars = list_line("ars", crate::config::ARS_CONFIG, 100);
+        let words: Vec<&str> = ars.split_whitespace().collect();
+        assert!(
+            words.join(" ").contains("linear policy, on Walker2d."),
+            "{ars}"
+        );
+    }
 }
