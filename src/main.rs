@@ -5,7 +5,10 @@ fn main() -> ExitCode {
     match walker::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            if e.downcast_ref::<walker::error::Quiet>().is_none() {
+            if let Some(walker::error::Interrupted(what)) = e.downcast_ref() {
+                // A stop the user asked for is no error (issue 27 #18).
+                eprintln!("stopped by Ctrl-C: {what}");
+            } else if e.downcast_ref::<walker::error::Quiet>().is_none() {
                 walker::error::print_error(format_args!("{e:#}"));
             }
             ExitCode::from(walker::cmd::exit_code(&e))

@@ -148,12 +148,20 @@ pub(crate) fn schedule(run_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 /// Reads a path of `walker eval`'s command line: a checkpoint file, a run directory (its
 /// final checkpoint, or with `every_checkpoint` its whole [`schedule`]) or a group.
 pub(crate) fn resolve(path: &Path, every_checkpoint: bool) -> anyhow::Result<Target> {
-    let unfinished = |run: &Path| {
-        UsageError(format!(
-            "{} has no final checkpoint (training has not finished): resume it, or evaluate              one of its checkpoints in {}",
+    // Issue 27 #6: the hint was torn by a run of spaces and pointed at a folder of none.
+    let unfinished = |run: &Path| match progress(run) {
+        Ok(Progress::Stopped(latest)) => UsageError(format!(
+            "{} has no final checkpoint (training has not finished): resume it with \
+             `walker train --resume {}`, or evaluate that checkpoint",
+            run.display(),
+            latest.display()
+        )),
+        _ => UsageError(format!(
+            "{} has no checkpoints (nothing in {}): a run writes them as it trains; \
+             train it (again) to evaluate it",
             run.display(),
             checkpoint_dir(run).display()
-        ))
+        )),
     };
     // Anything but a directory is a checkpoint file, which its loader checks (an absent or
     // corrupt file gets the checkpoint's own message).
