@@ -12,6 +12,22 @@
 //! - `Summary { repeated Value value = 1; }`, `Value { string tag = 1; float simple_value = 2; }`;
 //! - `SessionLog { SessionStatus status = 1; }` with `START = 1`.
 //!
+//! Each session's file then holds the run's resolved `config.toml` twice over, so runs can be
+//! compared by their keys (issue 27):
+//!
+//! - as text, tag `config`: a `Value { tag = 1; SummaryMetadata metadata = 9; TensorProto
+//!   tensor = 8; }` whose metadata's `PluginData { plugin_name = 1: "text" }` and whose tensor is
+//!   a scalar `DT_STRING` (`dtype = 1: 7`, `string_val = 8`), the TOML indented as a Markdown
+//!   code block;
+//! - as the HParams plugin's session record, tag `_hparams_/session_start_info`: plugin
+//!   `"hparams"`, content `HParamsPluginData { int32 version = 1: 0; SessionStartInfo
+//!   session_start_info = 3; }` with `SessionStartInfo { map<string, google.protobuf.Value>
+//!   hparams = 1; double start_time_secs = 5; }`, one entry per key path (`ppo.lr`), numbers as
+//!   `number_value = 2`, strings `string_value = 3`, booleans `bool_value = 4` and arrays as
+//!   their TOML text; its tensor is the plugin's null one, a scalar `DT_FLOAT` 0
+//!   (`dtype = 1: 1`, packed `float_val = 5`). The plugin infers the experiment from the
+//!   sessions' keys and the scalar tags.
+//!
 //! Every metrics row becomes one `Event` at `step = env_steps` whose summary holds every finite
 //! column of `metrics.csv` as a scalar (NaN marks a value the update did not compute, and is left
 //! out), tagged by [`tag`]. A file starts with `file_version = "brain.Event:2"`. A resumed
@@ -123,6 +139,14 @@ impl EventWriter {
         if let Some(s) = resumed_at {
             w.record(&event(wall_time(), s + 1, Body::SessionStart))?;
         }
+        // The run's resolved config, written before the session starts.
+        if let Ok(config) = std::fs::read_to_string(run_dir.join("config.toml")) {
+            if let Ok(table) = config.parse::<toml::Table>() {
+                let step = resumed_at.map_or(0, |s| s + 1);
+                w.record(&summary_event(step, config_text(&config)))?;
+                w.record(&summary_event(step, hparams(&table, wall_time())))?;
+            }
+        }
         w.file.flush()?;
         Ok(w)
     }
@@ -174,6 +198,83 @@ fn event(wall_time: f64, step: u64, body: Body<'_>) -> Vec<u8> {
         }
     };
     e.into_bytes()
+}
+
+/// An `Event` at `step` whose summary holds the one `value`.
+fn summary_event(step: u64, value: Proto) -> Vec<u8> {
+    let mut e = Proto::new();
+    e.double(1, wall_time()).int(2, step as i64);
+    e.message(5, Proto::new().message(1, &value));
+    e.into_bytes()
+}
+
+/// A summary `Value` of a plugin's data: tag, metadata naming the plugin with its content,
+/// and a tensor.
+fn plugin_value(tag: &str, plugin: &str, content: &[u8], tensor: &Proto) -> Proto {
+    let mut data = Proto::new();
+    data.str(1, plugin).bytes(2, content);
+    let mut meta = Proto::new();
+    meta.message(1, &data);
+    let mut v = Proto::new();
+    v.str(1, tag).message(9, &meta).message(8, tensor);
+    v
+}
+
+/// The config as the text plugin's `config`: a scalar string tensor of Markdown.
+fn config_text(config: &str) -> Proto {
+    let markdown: String = config.lines().map(|l| format!("    {l}\n")).collect();
+    let mut tensor = Proto::new();
+    tensor
+        .int(1, 7)
+        .message(2, &Proto::new())
+        .bytes(8, markdown.as_bytes());
+    plugin_value("config", "text", &[], &tensor)
+}
+
+/// The HParams plugin's session start record: every key of the config by its dotted path.
+fn hparams(config: &toml::Table, start: f64) -> Proto {
+    let mut info = Proto::new();
+    let mut flat = Vec::new();
+    flatten("", config, &mut flat);
+    for (key, value) in &flat {
+        let mut v = Proto::new();
+        match value {
+            toml::Value::Integer(i) => v.double(2, *i as f64),
+            toml::Value::Float(f) => v.double(2, *f),
+            toml::Value::Boolean(b) => v.int(4, i64::from(*b)),
+            toml::Value::String(s) => v.str(3, s),
+            other => v.str(3, &other.to_string()),
+        };
+        info.message(1, Proto::new().str(1, key).message(2, &v));
+    }
+    info.double(5, start);
+    let mut data = Proto::new();
+    data.int(1, 0).message(3, &info);
+    let mut null = Proto::new();
+    null.int(1, 1)
+        .message(2, &Proto::new())
+        .bytes(5, &0f32.to_le_bytes());
+    plugin_value(
+        "_hparams_/session_start_info",
+        "hparams",
+        &data.into_bytes(),
+        &null,
+    )
+}
+
+/// Every leaf of `table` as (`section.key`, value), in the table's order.
+fn flatten(prefix: &str, table: &toml::Table, out: &mut Vec<(String, toml::Value)>) {
+    for (k, v) in table {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Table(t) => flatten(&key, t, out),
+            v => out.push((key, v.clone())),
+        }
+    }
 }
 
 /// `data` framed as one TFRecord.
@@ -241,6 +342,19 @@ mod tests {
         want.extend_from_slice(&0.5f64.to_le_bytes());
         want.extend_from_slice(&[0x10, 0xac, 0x02, 0x1a, 0x01, b'v']);
         assert_eq!(e, want);
+    }
+
+    /// The config's keys flatten to dotted paths, leaves only.
+    #[test]
+    fn config_flattens_to_key_paths() {
+        let t: toml::Table = "algo = \"ppo\"\n[ppo]\nlr = 0.5\n[nac.cg]\niters = 3\n"
+            .parse()
+            .unwrap();
+        let mut flat = Vec::new();
+        flatten("", &t, &mut flat);
+        let mut keys: Vec<&str> = flat.iter().map(|(k, _)| k.as_str()).collect();
+        keys.sort_unstable();
+        assert_eq!(keys, ["algo", "nac.cg.iters", "ppo.lr"]);
     }
 
     #[test]

@@ -70,3 +70,60 @@ def test_resumed_run_continues_with_monotonic_steps(tmp_path):
     acc = check_scalars(run)
     steps = [e.step for e in acc.Scalars("loss/value")]
     assert steps == [128, 256, 384, 512, 640, 768]
+
+
+def test_config_is_text_and_hparams_session(tiny_run):
+    """Issue 27: the resolved config as the text plugin's `config`, and the HParams plugin's
+    session record with every key, as TensorBoard's own parsers read them."""
+    import tomllib
+
+    from tensorboard.plugins.hparams import metadata as hp_metadata
+
+    acc = EventAccumulator(str(tiny_run), size_guidance={"tensors": 0})
+    acc.Reload()
+    config = tomllib.loads((tiny_run / "config.toml").read_text())
+    text = acc.Tensors("config")[0].tensor_proto.string_val[0].decode()
+    assert tomllib.loads("\n".join(l[4:] for l in text.splitlines())) == config
+    assert "config" in acc.PluginTagToContent("text")
+    content = acc.PluginTagToContent("hparams")["_hparams_/session_start_info"]
+    info = hp_metadata.parse_session_start_info_plugin_data(content)
+    hp = info.hparams
+    assert hp["algo"].string_value == "ppo"
+    assert hp["ppo.lr"].number_value == config["ppo"]["lr"]
+    assert hp["run.envs"].number_value == 2
+    assert hp["ppo.norm_adv"].bool_value == config["ppo"]["norm_adv"]
+    assert hp["policy.hidden"].string_value == "[16, 16]"
+
+    def leaves(t, prefix=""):
+        for k, v in t.items():
+            if isinstance(v, dict):
+                yield from leaves(v, f"{prefix}{k}.")
+            else:
+                yield f"{prefix}{k}"
+
+    assert set(hp.keys()) == set(leaves(config))
+    assert info.start_time_secs > 0
+
+
+def test_hparams_plugin_lists_the_session(tiny_run):
+    """The HParams plugin's backend builds its experiment from walker's session record: the
+    run is a session group whose hparams are the config's keys."""
+    from tensorboard.backend.event_processing import plugin_event_multiplexer as em
+    from tensorboard.plugins.hparams import backend_context
+
+    mux = em.EventMultiplexer()
+    mux.AddRunsFromDirectory(str(tiny_run.parent))
+    mux.Reload()
+    infos = backend_context.Context(_FakeTbContext(mux))._compute_hparam_infos(
+        mux.PluginRunToTagToContent("hparams"))
+    names = {i.name for i in infos}
+    assert {"ppo.lr", "run.envs", "algo"} <= names, names
+
+
+class _FakeTbContext:
+    """Just what the HParams backend context reads of TensorBoard's context."""
+
+    def __init__(self, mux):
+        self.multiplexer = mux
+        self.data_provider = None
+        self.flags = None
