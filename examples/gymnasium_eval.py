@@ -3,8 +3,10 @@
 
     python examples/gymnasium_eval.py runs/<run>/checkpoints/final.safetensors [-n 20] [--seed 0]
     python examples/gymnasium_eval.py policy.safetensors      # from `walker export -o policy.safetensors`
+    python examples/gymnasium_eval.py policy.onnx             # from `walker export -o policy.onnx`
 
-Needs only NumPy and `gymnasium[mujoco]`: the safetensors file is parsed here (an 8-byte header
+Needs only NumPy and `gymnasium[mujoco]` (and onnxruntime for an ONNX export, which holds the
+normaliser, the MLP and the control range in one graph): the safetensors file is parsed here (an 8-byte header
 length, a JSON header, raw little-endian tensors). The policy is walker's deterministic one, as
 `walker eval` runs it: observation normaliser (clipped to +-obs_clip), the MLP's mean action, then
 the control range. Walker2d-v4's observation is walker's (qpos[1:] then qvel clipped to +-10, 17
@@ -24,11 +26,21 @@ DTYPES = {"F64": "<f8", "F32": "<f4", "U64": "<u8", "I64": "<i8"}
 
 
 def load_safetensors(path):
-    """(tensors by name as NumPy arrays, metadata dict) of a safetensors file."""
-    with open(path, "rb") as f:
-        data = f.read()
-    (n,) = struct.unpack("<Q", data[:8])
-    header = json.loads(data[8:8 + n])
+    """(tensors by name as NumPy arrays, metadata dict) of a safetensors file; exits with one
+    line naming the file when it is not one."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError as e:
+        raise SystemExit(f"error: {path}: cannot read it: {e.strerror}")
+    try:
+        (n,) = struct.unpack("<Q", data[:8])
+        if n > len(data) - 8:
+            raise ValueError("header longer than the file")
+        header = json.loads(data[8:8 + n])
+    except (struct.error, ValueError, UnicodeDecodeError):
+        raise SystemExit(f"error: {path}: not a safetensors file (a walker checkpoint or "
+                         "`walker export -o x.safetensors`); an .onnx export runs with onnxruntime")
     meta = header.pop("__metadata__", {})
     body = data[8 + n:]
     tensors = {}
@@ -79,6 +91,34 @@ class Policy:
         return np.clip(x, self.low, self.high)
 
 
+class OnnxPolicy:
+    """A `walker export -o x.onnx` graph run by onnxruntime: raw observation in, action out."""
+
+    obs_layout = None
+
+    def __init__(self, path):
+        try:
+            import onnxruntime as ort
+        except ImportError:
+            raise SystemExit(f"error: {path}: an ONNX export runs with onnxruntime, which is not "
+                             "installed (pip install onnxruntime); or export .safetensors instead")
+        try:
+            self.session = ort.InferenceSession(str(path))
+        except Exception as e:  # onnxruntime raises its own exception types
+            raise SystemExit(f"error: {path}: onnxruntime cannot load it: {e}")
+
+    def __call__(self, obs):
+        x = np.asarray(obs, np.float32).reshape(1, -1)
+        return self.session.run(["action"], {"obs": x})[0][0].astype(np.float64)
+
+
+def load_policy(path, low, high):
+    """A checkpoint, a safetensors export or an ONNX export, by its extension."""
+    if str(path).lower().endswith(".onnx"):
+        return OnnxPolicy(path)
+    return Policy.load(path, low, high)
+
+
 def make_env(**kwargs):
     import gymnasium as gym
     import warnings
@@ -126,12 +166,12 @@ def mean_ci95(xs):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("policy", help="a walker checkpoint or `walker export` .safetensors file")
+    ap.add_argument("policy", help="a walker checkpoint, or a `walker export` .safetensors or .onnx file")
     ap.add_argument("-n", "--episodes", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0, help="reset seed of the first episode")
     a = ap.parse_args(argv)
     env = make_env()
-    policy = Policy.load(a.policy, env.action_space.low, env.action_space.high)
+    policy = load_policy(a.policy, env.action_space.low, env.action_space.high)
     if policy.obs_layout is not None and policy.obs_layout != obs_layout(env):
         sys.exit(f"error: {a.policy}: observation layout {policy.obs_layout} is not "
                  f"Walker2d-v4's {obs_layout(env)}")

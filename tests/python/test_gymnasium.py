@@ -43,3 +43,18 @@ def test_example_runs_a_checkpoint_and_its_export_alike(tiny_run, tmp_path):
     b = run_example(tmp_path / "p.safetensors", 3)
     # Same episodes (reset seeds 0, 1, 2); float32 export against float64 checkpoint weights.
     np.testing.assert_allclose(a, b, rtol=1e-3)
+
+
+def test_issue_27_9_example_runs_an_onnx_export_and_refuses_other_files(tiny_run, tmp_path):
+    """Issue 27 #9: an ONNX export crashed the example with a raw UnicodeDecodeError."""
+    ckpt = tiny_run / "checkpoints" / "final.safetensors"
+    walker("export", ckpt, "-o", "p.onnx", cwd=tmp_path)
+    a = run_example(ckpt, 2)
+    b = run_example(tmp_path / "p.onnx", 2)
+    np.testing.assert_allclose(a, b, rtol=1e-3)
+    (tmp_path / "c.toml").write_text('[run]\nname = "x"\n')
+    out = subprocess.run([sys.executable, str(ROOT / "examples" / "gymnasium_eval.py"),
+                          str(tmp_path / "c.toml")], capture_output=True, text=True)
+    assert out.returncode != 0
+    assert "Traceback" not in out.stderr, out.stderr
+    assert out.stderr.startswith(f"error: {tmp_path / 'c.toml'}: not a safetensors file"), out.stderr
