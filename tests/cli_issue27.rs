@@ -1,0 +1,214 @@
+//! What a new user tripped on (issue 27), each rough edge pinned where a test can see it.
+
+use crate::support::{Walker, TINY};
+
+/// Two finished tiny runs, `runs/tiny` and `runs/other`, in one temp dir.
+fn two_runs() -> Walker {
+    let (w, _, _) = Walker::new(&["train", "--config", "tiny.toml"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    w.again(&["train", "--config", "tiny.toml", "--name", "other"])
+        .status(0)
+        .0
+}
+
+/// #1 and #2: boxes are labelled by run and checkpoint with a legend; one checkpoint draws one
+/// box; PNG beside SVG; #18: nothing is written unasked, and the confirmation reads as the
+/// others do.
+#[test]
+fn issue_27_1_2_18_eval_plots_are_labelled_asked_for_and_confirmed() {
+    let w = two_runs();
+    let (w, out, _) = w
+        .again(&[
+            "eval",
+            "runs/tiny",
+            "runs/other",
+            "-n",
+            "2",
+            "--plot",
+            "cmp.svg",
+        ])
+        .status(0);
+    let svg = std::fs::read_to_string(w.path("cmp.svg")).unwrap();
+    for label in ["tiny · final (512)", "other · final (512)", "mean return"] {
+        assert!(svg.contains(label), "{label}: {svg}");
+    }
+    assert!(
+        out.contains("wrote cmp.svg: box plot of 2 checkpoints"),
+        "{out}"
+    );
+    let (w, out, _) = w
+        .again(&["eval", "runs/tiny", "-n", "2", "--plot", "one.png"])
+        .status(0);
+    let png = std::fs::read(w.path("one.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"), "not a PNG");
+    assert!(
+        out.contains("wrote one.png: box plot of 1 checkpoint\n"),
+        "{out}"
+    );
+    let (w, _, _) = w
+        .again(&["eval", "runs/tiny", "runs/other", "-n", "1"])
+        .status(0);
+    let left: Vec<_> = std::fs::read_dir(w.dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".svg") && n.starts_with("eval-"))
+        .collect();
+    assert!(left.is_empty(), "written unasked: {left:?}");
+    let (_, _, err) = w
+        .again(&["eval", "runs/tiny", "--plot", "box.jpg"])
+        .status(2);
+    assert!(err.contains(".svg or .png"), "{err}");
+}
+
+/// #14 and PNG: plot writes SVG or PNG by the extension, says so as eval does, and bad input
+/// exits 2 like every other command; its help is as compact as the others'.
+#[test]
+fn issue_27_14_plot_png_exit_codes_and_compact_help() {
+    let w = two_runs();
+    let (w, out, _) = w
+        .again(&["plot", "runs/tiny", "runs/other", "--output", "c.png"])
+        .status(0);
+    assert!(std::fs::read(w.path("c.png"))
+        .unwrap()
+        .starts_with(b"\x89PNG"));
+    assert_eq!(out, "wrote c.png: curves of 2 runs\n");
+    let (w, _, _) = w.again(&["plot", "runs/tiny", "--out", "c.svg"]).status(0);
+    assert!(w.path("c.svg").is_file(), "--out stays an alias");
+    for bad in [
+        vec!["plot", "nowhere"],
+        vec!["plot", "runs/tiny", "--y", "no_such_column"],
+        vec!["plot", "runs/tiny", "-o", "c.gif"],
+    ] {
+        let (_, _, err) = Walker::new(&bad).status(2);
+        assert!(err.starts_with("error: "), "{bad:?}: {err}");
+    }
+    let (_, help, _) = Walker::new(&["plot", "--help"]).status(0);
+    assert!(
+        help.lines()
+            .any(|l| l.starts_with("  -o, --output <FILE>") && l.contains("SVG or PNG")),
+        "{help}"
+    );
+    assert!(!help.contains("Possible values:"), "{help}");
+}
+
+/// #8: one spelling for a file of output, `-o/--output`, with `--out` kept as an alias.
+#[test]
+fn issue_27_8_output_is_spelled_alike() {
+    let (w, _, _) = Walker::new(&["train", "--config", "tiny.toml"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    let ckpt = "runs/tiny/checkpoints/final.safetensors";
+    let (w, _, _) = w
+        .again(&["export", ckpt, "--out", "p.safetensors"])
+        .status(0);
+    assert!(w.path("p.safetensors").is_file());
+    for cmd in ["render", "plot", "export"] {
+        let (_, help, _) = Walker::new(&[cmd, "--help"]).status(0);
+        assert!(help.contains("-o, --output"), "{cmd}: {help}");
+    }
+}
+
+/// #6: a run without checkpoints says so in one clean sentence.
+#[test]
+fn issue_27_6_a_run_without_checkpoints_says_so() {
+    let w = Walker::new(&["eval", "fakerun"]);
+    std::fs::create_dir_all(w.path("fakerun")).unwrap();
+    std::fs::write(w.path("fakerun/metrics.csv"), "env_steps,return_mean\n").unwrap();
+    let (_, _, err) = w.status(2);
+    assert!(!err.contains("  "), "a run of spaces: {err}");
+    assert!(err.contains("has no checkpoints"), "{err}");
+    assert!(!err.contains("evaluate one of its checkpoints"), "{err}");
+}
+
+/// #13 and #17: the help and man page name all three learners; `walker man help` works; the
+/// page has EXIT STATUS, ENVIRONMENT and EXAMPLES.
+#[test]
+fn issue_27_13_17_help_and_man_page() {
+    let (_, help, _) = Walker::new(&["--help"]).status(0);
+    assert!(help.contains("policy search"), "{help}");
+    let (_, man, _) = Walker::new(&["man"]).status(0);
+    for section in [
+        ".SH \"EXIT STATUS\"",
+        ".SH ENVIRONMENT",
+        ".SH EXAMPLES",
+        "NO_COLOR",
+        "MUJOCO_GL",
+    ] {
+        assert!(man.contains(section), "{section}");
+    }
+    assert!(man.contains("policy search"));
+    let (_, page, _) = Walker::new(&["man", "help"]).status(0);
+    assert!(page.contains("walker\\-help"), "{page}");
+}
+
+/// #10 and #12: the lines that open and close a run are accurate and fit 80 columns.
+#[test]
+fn issue_27_10_12_start_and_done_lines() {
+    let (w, _, err) = Walker::new(&["train", "--config", "tiny.toml", "--steps", "500"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    assert!(
+        err.contains("training ppo for 4 updates of 128 steps (2 envs, 1 thread) into runs/tiny\n"),
+        "{err}"
+    );
+    assert!(
+        err.contains("note: total_steps 500 rounded up to 512"),
+        "{err}"
+    );
+    for line in err.lines() {
+        assert!(
+            line.chars().count() <= 80,
+            "{} columns: {line}",
+            line.chars().count()
+        );
+    }
+    let (_, _, err) = w
+        .again(&[
+            "train",
+            "--resume",
+            "runs/tiny/checkpoints/final.safetensors",
+            "--steps",
+            "1024",
+        ])
+        .status(0);
+    assert!(
+        err.contains("for 4 updates of 128 steps, from 512 to 1024 env steps"),
+        "{err}"
+    );
+}
+
+/// #4 and #19: a group says each seed's end as it happens, and a lone run beside the group is
+/// not an "IQM of 1 run".
+#[test]
+fn issue_27_4_19_group_order_and_lone_run_label() {
+    let (w, _, err) = Walker::new(&[
+        "train",
+        "--config",
+        "tiny.toml",
+        "--seeds",
+        "1,2",
+        "--name",
+        "g",
+    ])
+    .file("tiny.toml", TINY)
+    .status(0);
+    let done1 = err.find("seed 1: done").expect("seed 1 done");
+    let start2 = err.find("seed 2: training").expect("seed 2 starts");
+    assert!(done1 < start2, "{err}");
+    let (w, _, _) = w.again(&["train", "--config", "tiny.toml"]).status(0);
+    let (w, _, _) = w
+        .again(&[
+            "plot",
+            "runs/g",
+            "runs/tiny",
+            "--resamples",
+            "10",
+            "-o",
+            "g.svg",
+        ])
+        .status(0);
+    let svg = std::fs::read_to_string(w.path("g.svg")).unwrap();
+    assert!(svg.contains("tiny: one run (no band)"), "{svg}");
+    assert!(!svg.contains("of 1 run"), "{svg}");
+}
