@@ -147,7 +147,9 @@ fn eval_reports_groups_with_intervals() {
         out.contains("IQM") && out.contains("optimality gap") && out.contains("tiny     3  "),
         "{out}"
     );
-    assert!(w.path("eval-profile.svg").is_file());
+    // Nothing is written unasked (issue 27 #18); the table says how to ask.
+    assert!(!w.path("eval-profile.svg").exists());
+    assert!(out.contains("--profile FILE.svg"), "{out}");
     let (w, json, _) = w
         .again(&[
             "eval",
@@ -201,7 +203,15 @@ fn eval_reports_groups_with_intervals() {
     );
     assert!(out.contains("tiny     2  "), "{out}");
     let (_, out, _) = w
-        .again(&["eval", "runs/tiny/seed-1", "--checkpoints", "-n", "2"])
+        .again(&[
+            "eval",
+            "runs/tiny/seed-1",
+            "--checkpoints",
+            "-n",
+            "2",
+            "--plot",
+            "b.svg",
+        ])
         .status(0);
     assert!(
         out.contains("step-000000000256") && out.contains("final") && out.contains("box plot"),
