@@ -208,7 +208,7 @@ pub(super) fn run(a: Request, team: &Team) -> anyhow::Result<()> {
     settle_alone(results, &stop, &group_dir, algo)
 }
 
-/// One process: reports each seed, then the group's summary — or what stopped it.
+/// One process: each seed was said as it ended; then the group's summary, or what stopped it.
 fn settle_alone(
     results: Vec<SeedResult>,
     stop: &AtomicBool,
