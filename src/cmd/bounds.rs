@@ -341,17 +341,15 @@ pub(crate) fn document(mut cli: clap::Command) -> clap::Command {
         let text = b.text();
         cli = cli.mut_subcommand(b.cmd(), |sub| {
             sub.mut_arg(b.flag(), |arg| {
+                // The range goes on the one-line help; a flag with a long help gets it there
+                // too. A flag without one keeps `--help` compact (issue 27 #14).
                 let help = arg.get_help().map(|h| h.to_string()).unwrap_or_default();
-                let long = arg
-                    .get_long_help()
-                    .map(|h| h.to_string())
-                    .unwrap_or_else(|| help.clone());
-                let short = match text.split_once(':') {
-                    Some((range, _)) => range.to_string(),
-                    None => text.clone(),
-                };
-                arg.help(format!("{help} [{short}]"))
-                    .long_help(format!("{long}\n\n[{text}]"))
+                let long = arg.get_long_help().map(|h| h.to_string());
+                let arg = arg.help(format!("{help} [{text}]"));
+                match long {
+                    Some(long) => arg.long_help(format!("{long}\n\n[{text}]")),
+                    None => arg,
+                }
             })
         });
     }

@@ -79,11 +79,11 @@ impl XAxis {
 }
 
 pub(crate) fn run(a: Args) -> anyhow::Result<()> {
-    Format::of(&a.out).map_err(UsageError)?;
     // Outputs never overwrite inputs (issue 28).
     let inputs: Vec<PathBuf> = a.runs.iter().map(|r| r.join("metrics.csv")).collect();
     let inputs: Vec<&std::path::Path> = inputs.iter().map(PathBuf::as_path).collect();
-    crate::checkpoint::refuse_clobber(&a.out, "--out", &inputs)?;
+    crate::checkpoint::refuse_clobber(&a.out, "--output", &inputs)?;
+    Format::of(&a.out).map_err(UsageError)?;
     let mut members = Vec::new();
     for p in &a.runs {
         members.push(group::runs_of(p)?);
