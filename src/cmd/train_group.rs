@@ -231,14 +231,7 @@ fn settle_alone(
         return Err(e);
     }
     if !stopped.is_empty() || stop.load(std::sync::atomic::Ordering::SeqCst) {
-        let list: Vec<String> = stopped.iter().map(u64::to_string).collect();
-        return Err(Interrupted(format!(
-            "seed{} {} checkpointed in {}; run the same command again to resume",
-            if list.len() == 1 { "" } else { "s" },
-            list.join(", "),
-            group_dir.display()
-        ))
-        .into());
+        return Err(Interrupted(stopped_line(&stopped, group_dir)).into());
     }
     let summary = group::write_summary(group_dir, algo)?;
     eprintln!("group summary: {}", summary.display());
@@ -247,6 +240,24 @@ fn settle_alone(
         group_dir.display()
     );
     Ok(())
+}
+
+/// What a Ctrl-C left of the group: the seeds it checkpointed mid-run — or, when it came
+/// between two seeds, that none needed a checkpoint (issue 28: the list was empty).
+fn stopped_line(stopped: &[u64], group_dir: &std::path::Path) -> String {
+    let dir = group_dir.display();
+    if stopped.is_empty() {
+        return format!(
+            "stopped between seeds, so none needed a checkpoint; run the same command again to \
+             train the rest of {dir}"
+        );
+    }
+    let list: Vec<String> = stopped.iter().map(u64::to_string).collect();
+    format!(
+        "seed{} {} checkpointed in {dir}; run the same command again to resume",
+        if list.len() == 1 { "" } else { "s" },
+        list.join(", "),
+    )
 }
 
 /// Under MPI: waits for every rank's seeds, then rank 0 reports them all and writes the
@@ -434,4 +445,24 @@ fn side_by_side(todo: Vec<Job>, jobs: usize, stop: &AtomicBool, say: bool) -> Ve
     let mut results = results.into_inner().expect("results lock");
     results.sort_by_key(|(seed, _)| *seed);
     results
+}
+
+#[cfg(test)]
+mod tests {
+    use super::stopped_line;
+    use std::path::Path;
+
+    /// Issue 28: a Ctrl-C between two seeds printed `seeds  checkpointed in …`.
+    #[test]
+    fn a_stop_between_seeds_names_no_empty_list() {
+        let dir = Path::new("runs/g");
+        let none = stopped_line(&[], dir);
+        assert!(!none.contains("seeds  "), "{none}");
+        assert!(none.starts_with("stopped between seeds"), "{none}");
+        assert_eq!(
+            stopped_line(&[2, 5], dir),
+            "seeds 2, 5 checkpointed in runs/g; run the same command again to resume"
+        );
+        assert!(stopped_line(&[3], dir).starts_with("seed 3 checkpointed"));
+    }
 }
