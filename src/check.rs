@@ -65,6 +65,20 @@ pub(crate) fn finite(key: &str, v: f64) -> Result<(), Invalid> {
     }
 }
 
+/// `Err` unless `v` is a number no larger than `max` in magnitude: finite, and not so large
+/// that the sums it enters overflow (a reward weight of 1e300 makes every return infinite).
+pub(crate) fn bounded(key: &str, v: f64, max: f64) -> Result<(), Invalid> {
+    finite(key, v)?;
+    if v.abs() <= max {
+        Ok(())
+    } else {
+        Err(Invalid::new(
+            key,
+            format!("must be between -{max:e} and {max:e}, got {v:e}"),
+        ))
+    }
+}
+
 /// `Err` unless `v ∈ [0, 1]`.
 pub(crate) fn unit(key: &str, v: f64) -> Result<(), Invalid> {
     if (0.0..=1.0).contains(&v) {

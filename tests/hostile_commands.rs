@@ -563,6 +563,9 @@ fn plan_cases(bag: &walker::checkpoint::TensorBag, ckpt: &[u8]) -> Vec<Case> {
         ("log_std_init 1e300", "[policy]\nlog_std_init = 1e300\n", &["policy.log_std_init", "[-20, 5]"]),
         ("log_std_init -1e300", "[policy]\nlog_std_init = -1e300\n", &["policy.log_std_init"]),
         ("log_std_init 710", "[policy]\nlog_std_init = 710.0\n", &["policy.log_std_init"]),
+        ("forward reward weight 1e300", "[env]\nforward_reward_weight = 1e300\n", &["env.forward_reward_weight", "1e6"]),
+        ("healthy reward -1e300", "[env]\nhealthy_reward = -1e300\n", &["env.healthy_reward", "1e6"]),
+        ("ctrl cost weight 1e7", "[env]\nctrl_cost_weight = 1e7\n", &["env.ctrl_cost_weight", "1e6"]),
         (
             "fd test policies past memory",
             "algo = \"fd\"\n[policy]\nkind = \"mlp\"\nhidden = [4096, 4096]\n[fd]\ndirections = 100000\ntop_directions = 100\n",

@@ -168,46 +168,59 @@ pub(crate) fn run(team: &Team, seconds: f64, threads: Option<usize>) -> anyhow::
     ];
     let gradient_reduce_seconds = exchanges[3].seconds * minibatch_steps as f64;
 
-    // Short training runs over the ranks, about 60% of the budget at 2048 steps per update
-    // and (a guess, corrected by nothing) 4000 steps/s per rank.
+    // Short training runs over the ranks, in the half of the budget the exchanges leave
+    // (issue 28: a fixed guess of the speed let `--seconds 5` take 17 s). Each shards setting
+    // first trains 2 updates, the fewest that give a steady one; what they took, on rank 0,
+    // says how many more fit.
     let batch = envs * steps;
     let shards: Vec<usize> = if team.size() > 1 {
         vec![1, team.size()]
     } else {
         vec![1]
     };
-    let guess = 4000.0 * team.size() as f64;
-    let updates =
-        ((seconds * 0.6 * guess / batch as f64 / shards.len() as f64) as usize).clamp(3, 500);
+    let budget = seconds * 0.5 / shards.len() as f64;
     let mut training = Vec::new();
     let mut threads_per_rank = 1;
     for &s in &shards {
-        let o = Overrides {
-            total_steps: Some((updates * batch) as u64),
-            ..probe.clone()
+        let train = |updates: usize| -> anyhow::Result<(Vec<crate::metrics::MetricsRow>, usize)> {
+            let o = Overrides {
+                total_steps: Some((updates * batch) as u64),
+                ..probe.clone()
+            };
+            let mut cfg = cfg.clone().with(&o);
+            cfg.run.checkpoint_every = 0;
+            cfg.run.shards = s;
+            let (mut plan, model) = prepare(cfg, &source, RunHome::Fresh)?;
+            plan.threads = plan
+                .threads
+                .min(crate::env::Share::of(team.rank(), team.size(), envs).len)
+                .max(1);
+            let summary = crate::train::run(
+                &plan,
+                &model,
+                None,
+                &mut crate::train::Silent,
+                &AtomicBool::new(false),
+                team,
+            );
+            if team.is_root() {
+                let _ = std::fs::remove_dir_all(&out);
+            }
+            team.wait_for_all();
+            Ok((summary?.rows, plan.threads))
         };
-        let mut cfg = cfg.clone().with(&o);
-        cfg.run.checkpoint_every = 0;
-        cfg.run.shards = s;
-        let (mut plan, model) = prepare(cfg, &source, RunHome::Fresh)?;
-        plan.threads = plan
-            .threads
-            .min(crate::env::Share::of(team.rank(), team.size(), envs).len)
-            .max(1);
-        threads_per_rank = plan.threads;
-        let summary = crate::train::run(
-            &plan,
-            &model,
-            None,
-            &mut crate::train::Silent,
-            &AtomicBool::new(false),
-            team,
+        let started = std::time::Instant::now();
+        let (mut rows, threads) = train(2)?;
+        threads_per_rank = threads;
+        // Every rank must train the same number of updates: rank 0's clock decides.
+        let took = started.elapsed().as_secs_f64();
+        let took = f64::from_bits(
+            crate::wire::Reader::new(&team.all_gather(&took.to_bits().to_le_bytes())[0]).u64(),
         );
-        if team.is_root() {
-            let _ = std::fs::remove_dir_all(&out);
+        let more = ((budget - took) / (took / 2.0)).floor();
+        if more >= 2.0 {
+            rows = train((more as usize).min(500))?.0;
         }
-        team.wait_for_all();
-        let rows = summary?.rows;
         let last = rows.last().expect("at least one update");
         // The first update warms caches and connections; leave it out.
         let steady = &rows[1.min(rows.len() - 1)..];

@@ -9,7 +9,10 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use crate::check::{count, finite, Invalid};
+use crate::check::{bounded, count, Invalid};
+
+/// The largest reward weight or healthy reward a config may ask for, in magnitude.
+const MAX_REWARD_WEIGHT: f64 = 1e6;
 
 /// Named starting points for the `[env]` section; explicit keys override them.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -157,9 +160,14 @@ impl EnvSpec {
             self.max_episode_steps as u64,
             10_000_000,
         )?;
-        finite("env.forward_reward_weight", self.forward_reward_weight)?;
-        finite("env.healthy_reward", self.healthy_reward)?;
-        finite("env.ctrl_cost_weight", self.ctrl_cost_weight)?;
+        // A step's reward terms stay far from overflow: Walker2d's are 1 and about 1e-3.
+        for (key, weight) in [
+            ("env.forward_reward_weight", self.forward_reward_weight),
+            ("env.healthy_reward", self.healthy_reward),
+            ("env.ctrl_cost_weight", self.ctrl_cost_weight),
+        ] {
+            bounded(key, weight, MAX_REWARD_WEIGHT)?;
+        }
         for (key, [lo, hi]) in [
             ("env.healthy_z_range", self.healthy_z_range),
             ("env.healthy_angle_range", self.healthy_angle_range),
