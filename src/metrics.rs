@@ -227,6 +227,18 @@ pub(crate) fn steps_label(x: f64) -> String {
     }
 }
 
+/// How a checkpoint is named in a figure, from its file stem and env steps: a periodic
+/// `step-…` checkpoint by its steps alone (`102k`), any other by name and steps
+/// (`final (1M)`). One rule for eval's box plots and render's tiles (issue 27 #19).
+pub(crate) fn checkpoint_label(stem: &str, env_steps: u64) -> String {
+    let steps = steps_label(env_steps as f64);
+    if stem.starts_with("step-") {
+        steps
+    } else {
+        format!("{stem} ({steps})")
+    }
+}
+
 /// Reads two columns of a run's `metrics.csv` as (x, y) points, skipping rows whose y is not
 /// finite (no episode finished yet).
 pub(crate) fn read_xy(run_dir: &Path, x: &str, y: &str) -> anyhow::Result<Vec<(f64, f64)>> {

@@ -184,17 +184,12 @@ fn box_labels(results: &[EvalResult]) -> (String, Vec<BoxData>) {
         .iter()
         .zip(&runs)
         .map(|(r, run)| {
-            let steps = crate::metrics::steps_label(r.env_steps as f64);
             let stem = r
                 .checkpoint
                 .file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
                 .unwrap_or_default();
-            let checkpoint = if stem.starts_with("step-") {
-                steps
-            } else {
-                format!("{stem} ({steps})")
-            };
+            let checkpoint = crate::metrics::checkpoint_label(&stem, r.env_steps);
             BoxData {
                 label: if one_run {
                     checkpoint

@@ -115,30 +115,24 @@ impl RenderReport {
     }
 }
 
-/// How a checkpoint is named in its tile: `<run> <file stem> (<env steps>)`, or
-/// `<run> <env steps> steps` for a periodic `step-…` checkpoint.
+/// How a checkpoint is named in its tile: `<run> <checkpoint>`, the checkpoint named as in
+/// eval's box plots ([`crate::metrics::checkpoint_label`]: `final (1M)`, or `102k` for a
+/// periodic one); the checkpoint alone outside a run directory. ASCII only: the overlay is
+/// drawn in MuJoCo's font.
 pub(crate) fn label(path: &Path, env_steps: u64) -> String {
     let stem = path
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_default();
+    let checkpoint = crate::metrics::checkpoint_label(&stem, env_steps);
     let run = path
         .parent()
         .filter(|p| p.file_name().is_some_and(|n| n == "checkpoints"))
         .and_then(Path::parent)
-        .and_then(Path::file_name)
-        .map(|n| format!("{} ", n.to_string_lossy()))
-        .unwrap_or_default();
-    let steps = match env_steps {
-        s if s >= 1_000_000 => format!("{:.2}M", s as f64 / 1e6),
-        s if s >= 1_000 => format!("{}k", s / 1_000),
-        s => s.to_string(),
-    };
-    // Periodic checkpoints are named by their step count already: say it once, readably.
-    if stem.starts_with("step-") {
-        format!("{run}{steps} steps")
-    } else {
-        format!("{run}{stem} ({steps})")
+        .and_then(Path::file_name);
+    match run {
+        Some(run) => format!("{} {checkpoint}", run.to_string_lossy()),
+        None => checkpoint,
     }
 }
 
@@ -410,13 +404,14 @@ mod tests {
     #[test]
     fn labels_name_the_run_the_checkpoint_and_its_steps() {
         let p = Path::new("runs/ppo-seed1/checkpoints/final.safetensors");
-        assert_eq!(label(p, 1_000_448), "ppo-seed1 final (1.00M)");
+        assert_eq!(label(p, 1_000_448), "ppo-seed1 final (1M)");
         assert_eq!(
             label(Path::new("x/best.safetensors"), 300_000),
             "best (300k)"
         );
+        // Issue 27 #19: a periodic checkpoint reads as eval's box plots name it.
         let p = Path::new("runs/nac/checkpoints/step-000000102400.safetensors");
-        assert_eq!(label(p, 102_400), "nac 102k steps");
+        assert_eq!(label(p, 102_400), "nac 102k");
     }
 }
 
