@@ -848,7 +848,12 @@ fn hostile_inputs_are_refused_cleanly() {
     );
     let cases: Vec<Case> = parts.into_iter().flatten().collect();
     assert!(cases.len() >= 150, "only {} cases", cases.len());
-    let failures = run_all(&cases);
+    assert_all_handled(&cases);
+}
+
+/// Runs every case ([`run_all`]) and fails naming each one that was mishandled.
+pub(crate) fn assert_all_handled(cases: &[Case]) {
+    let failures = run_all(cases);
     assert!(
         failures.is_empty(),
         "{} of {} hostile inputs were mishandled:\n{}",
@@ -859,7 +864,7 @@ fn hostile_inputs_are_refused_cleanly() {
 }
 
 /// Runs `cases` on four threads; the failures, all together.
-pub(crate) fn run_all(cases: &[Case]) -> Vec<String> {
+fn run_all(cases: &[Case]) -> Vec<String> {
     std::thread::scope(|s| {
         let chunks: Vec<_> = cases.chunks(cases.len().div_ceil(4)).collect();
         let handles: Vec<_> = chunks

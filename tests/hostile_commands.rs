@@ -5,7 +5,7 @@
 //! runs them): the exit code, one `error` line holding the words, no panic or abort, nothing
 //! written, a time limit.
 
-use crate::hostile::{case, good_checkpoint, run_all, Case};
+use crate::hostile::{assert_all_handled, case, good_checkpoint, Case};
 use crate::support::{Walker, TINY};
 
 /// The good checkpoint, as it sits in a run directory `runs/x` and as a loose file `c.st`.
@@ -619,18 +619,11 @@ fn issue_28_hostile_command_inputs_are_refused_cleanly() {
     let cases: Vec<Case> = parts.into_iter().flatten().collect();
     assert!(cases.len() >= 100, "only {} cases", cases.len());
     let t = std::time::Instant::now();
-    let failures = run_all(&cases);
+    assert_all_handled(&cases);
     eprintln!(
         "{} cases in {:.1} s",
         cases.len(),
         t.elapsed().as_secs_f64()
-    );
-    assert!(
-        failures.is_empty(),
-        "{} of {} hostile inputs were mishandled:\n{}",
-        failures.len(),
-        cases.len(),
-        failures.join("\n---\n")
     );
 }
 
