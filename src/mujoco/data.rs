@@ -25,6 +25,36 @@ impl Instability {
     }
 }
 
+/// One contact MuJoCo found in the last `mj_forward` or `mj_step`: the two geoms it pairs and
+/// the normal force between them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Contact {
+    pub geom1: usize,
+    pub geom2: usize,
+    /// Signed distance between the geoms (negative: they overlap), metres.
+    pub dist: f64,
+    /// The normal component of the contact force, newtons (≥ 0 for a pushing contact; 0 for a
+    /// contact excluded from the constraint solver).
+    pub normal_force: f64,
+}
+
+impl Contact {
+    /// Whether the contact pairs geom `a` with geom `b`, in either order.
+    pub fn pairs(&self, a: usize, b: usize) -> bool {
+        (self.geom1 == a && self.geom2 == b) || (self.geom1 == b && self.geom2 == a)
+    }
+    /// The geom paired with `g`, if `g` is one of the two.
+    pub fn other(&self, g: usize) -> Option<usize> {
+        if self.geom1 == g {
+            Some(self.geom2)
+        } else if self.geom2 == g {
+            Some(self.geom1)
+        } else {
+            None
+        }
+    }
+}
+
 /// Everything [`Data::restore`] needs to continue a simulation bit for bit.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimState {
@@ -196,6 +226,39 @@ impl<'m> Data<'m> {
         Ok(())
     }
 
+    /// The contacts of the state the last `mj_forward` computed (after [`Data::step`], those
+    /// of its last internal evaluation; call [`Data::forward`] for the current state's).
+    pub fn contacts(&self) -> Vec<Contact> {
+        let d = self.raw();
+        let n = d.ncon.max(0) as usize;
+        (0..n)
+            .map(|i| {
+                // SAFETY: `contact` holds `ncon` entries (at most nconmax) and `i < ncon`.
+                let c = unsafe { &*d.contact.add(i) };
+                let mut f = [0.0; 6];
+                if c.efc_address >= 0 {
+                    // SAFETY: model and data belong together, `i < ncon` is a valid contact id
+                    // whose constraint rows exist (efc_address ≥ 0), and `f` has the 6 numbers
+                    // mj_contactForce writes; it only reads the model and data.
+                    unsafe {
+                        sys::mj_contactForce(
+                            self.model.as_ptr(),
+                            self.ptr.as_ptr(),
+                            i as std::ffi::c_int,
+                            f.as_mut_ptr(),
+                        )
+                    };
+                }
+                Contact {
+                    geom1: c.geom1.max(0) as usize,
+                    geom2: c.geom2.max(0) as usize,
+                    dist: c.dist,
+                    normal_force: f[0],
+                }
+            })
+            .collect()
+    }
+
     /// The instability warnings counted since the last reset.
     pub fn instability(&self) -> Instability {
         use sys::mjtWarning_ as w;
@@ -251,6 +314,38 @@ mod tests {
         let mut d2 = Data::new(&ok).unwrap();
         d2.step(3).unwrap();
         assert!(!std::path::Path::new("MUJOCO_LOG.TXT").exists());
+    }
+
+    /// A walker lifted clear of the floor has no contact; one lowered until only its feet sink
+    /// 1 cm into the floor has foot–floor contacts, each pushing (positive normal force).
+    #[test]
+    fn contacts_pair_geoms_and_carry_their_normal_force() {
+        let m = builtin_model();
+        let mut d = Data::new(&m).unwrap();
+        d.qpos_mut()[1] += 1.0;
+        d.forward().unwrap();
+        assert!(d.contacts().is_empty(), "{:?}", d.contacts());
+        // The feet's bottoms are 4 cm above the floor at qpos0, the shins' 6 cm.
+        d.reset();
+        d.qpos_mut()[1] -= 0.05;
+        d.forward().unwrap();
+        let floor = m.geom_id("floor").unwrap();
+        let feet = [
+            m.geom_id("foot_geom").unwrap(),
+            m.geom_id("foot_left_geom").unwrap(),
+        ];
+        assert_eq!(m.geom_body(floor), 0);
+        let cs = d.contacts();
+        for f in feet {
+            assert!(cs.iter().any(|c| c.pairs(f, floor)), "{cs:?}");
+        }
+        for c in &cs {
+            assert!(feet.contains(&c.other(floor).unwrap()), "{c:?}");
+            assert!(c.dist < 0.0 && c.dist > -0.011, "{c:?}");
+            assert!(c.normal_force > 0.0, "{c:?}");
+        }
+        assert_eq!(m.geom_id("no_such_geom"), None);
+        assert_eq!(m.geom_id("bad\0name"), None);
     }
 
     #[test]

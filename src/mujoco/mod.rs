@@ -14,7 +14,7 @@ mod model;
 mod render;
 mod sys;
 
-pub use data::{Data, Instability, SimState};
+pub use data::{Contact, Data, Instability, SimState};
 pub use error::{take_last_warning, warning_count, MujocoError};
 pub use gl::{GlBackend, GlContext, GL_PACKAGES};
 pub use model::{JointKind, Model};

@@ -232,6 +232,26 @@ impl Model {
         // SAFETY: actuator_gear holds 6·nu entries and `i < nu`.
         unsafe { *self.raw().actuator_gear.add(6 * i) }
     }
+    /// The id of the geom named `name`, or `None` if the model has none of that name.
+    pub fn geom_id(&self, name: &str) -> Option<usize> {
+        let c = CString::new(name).ok()?;
+        // SAFETY: the model is valid and `c` is NUL-terminated; mj_name2id only reads both and
+        // returns -1 for an unknown name.
+        let id = unsafe {
+            sys::mj_name2id(self.as_ptr(), sys::mjtObj_::mjOBJ_GEOM as c_int, c.as_ptr())
+        };
+        usize::try_from(id).ok()
+    }
+    /// Number of geoms.
+    pub fn ngeom(&self) -> usize {
+        self.raw().ngeom as usize
+    }
+    /// The body geom `g` belongs to (0 is the world body: the floor and other fixed scenery).
+    pub fn geom_body(&self, g: usize) -> usize {
+        assert!(g < self.ngeom(), "geom index out of range");
+        // SAFETY: geom_bodyid holds ngeom entries and `g < ngeom`.
+        unsafe { *self.raw().geom_bodyid.add(g) as usize }
+    }
     /// Bytes one simulation (`mjData`) of this model allocates: its stack and buffer.
     pub fn data_bytes(&self) -> u64 {
         let m = self.raw();
