@@ -24,6 +24,7 @@ mod eval;
 mod experiment;
 mod export;
 mod figure;
+mod gait;
 #[cfg(test)]
 mod hostile_props;
 mod metrics;

@@ -4,6 +4,7 @@ mod bridges;
 mod cli_configs;
 mod cli_errors;
 mod cli_fd;
+mod cli_gait;
 mod cli_issue27;
 mod cli_nac;
 mod cli_overrides;

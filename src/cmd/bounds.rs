@@ -242,6 +242,23 @@ pub(crate) const EVAL_THREADS: Bound<usize> = bound(
     "worker threads; more than the cores only wait",
 );
 
+pub(crate) const GAIT_EPISODES: Bound<usize> = bound(
+    "gait",
+    "episodes",
+    1,
+    1000,
+    "each episode runs whole and is sampled every env step; 1000 pin a gait's figures to well \
+     under a percent",
+);
+pub(crate) const GAIT_SEED: Bound<u64> = bound("gait", "seed", 0, u64::MAX, SEED);
+pub(crate) const GAIT_THREADS: Bound<usize> = bound(
+    "gait",
+    "threads",
+    1,
+    1024,
+    "worker threads; more than the cores only wait",
+);
+
 pub(crate) const PLOT_RESAMPLES: Bound<usize> = bound(
     "plot",
     "resamples",
@@ -315,6 +332,9 @@ pub(crate) const ALL: &[&dyn Documented] = &[
     &EVAL_RESAMPLES,
     &EVAL_TARGET,
     &EVAL_THREADS,
+    &GAIT_EPISODES,
+    &GAIT_SEED,
+    &GAIT_THREADS,
     &PLOT_RESAMPLES,
     &PLOT_SEED,
     &RENDER_EPISODES,

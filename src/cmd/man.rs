@@ -54,6 +54,9 @@ Train five seeds of Augmented Random Search into a group.
 \fBwalker eval runs/walker\-ppo \-\-checkpoints \-\-plot boxes.png\fR
 Evaluate every checkpoint of a run and draw a box plot.
 .TP
+\fBwalker gait runs/charaja \-\-checkpoints \-\-plot gait.svg\fR
+Measure the gait at every checkpoint of a run (contact, weight share, strides, symmetry, class) and plot each leg's use over training.
+.TP
 \fBwalker plot runs/walker\-ppo runs/walker\-nac \-o curves.png\fR
 Draw two runs' training curves in one plot.
 .TP

@@ -1,5 +1,5 @@
-//! The command line: `walker train`, `walker eval`, `walker plot`, `walker bench`,
-//! `walker render`.
+//! The command line: `walker train`, `walker eval`, `walker gait`, `walker plot`,
+//! `walker bench`, `walker render`.
 //!
 //! Each command is one file here: its clap `Args` and a `run(args)` that holds everything only
 //! the command line needs (argument checks, printing, Ctrl-C); the library does the work. A new
@@ -12,6 +12,7 @@ mod config;
 mod eval;
 mod exit;
 mod export;
+mod gait;
 mod interrupt;
 mod man;
 mod plot;
@@ -42,6 +43,9 @@ pub enum Command {
     /// Evaluate checkpoints (return statistics; a box plot for several) or groups of seeds
     /// (IQM, mean, median, optimality gap with 95% CIs, P(improvement), performance profiles).
     Eval(eval::Args),
+    /// Measure checkpoints' gaits from the simulation's contacts: per foot contact, weight,
+    /// stance and swing; strides, speed, duty factor, symmetry, phase lag; a one-word class.
+    Gait(gait::Args),
     /// Export a checkpoint's policy for deployment: safetensors or ONNX.
     Export(export::Args),
     /// Draw the reward curves of several runs in one plot (from their metrics.csv), or of groups
@@ -93,6 +97,7 @@ pub(crate) fn run(command: Command) -> anyhow::Result<()> {
     match command {
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Gait(a) => gait::run(a),
         Command::Export(a) => export::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Render(a) => render::run(a),
