@@ -113,7 +113,7 @@ fn gait_refuses_bad_input_and_is_documented() {
         (&["gait", ckpt, "-n", "5000"], "1000"),
         (&["gait", ckpt, "--threads", "0"], "--threads"),
         (&["gait", "nowhere.safetensors"], "nowhere.safetensors"),
-        (&["gait", "runs"], "neither a run directory nor a group"),
+        (&["gait", "."], "neither a run directory nor a group"),
     ];
     let mut w = w;
     for (args, want) in cases {

@@ -53,8 +53,7 @@ impl Legs {
         Ok(Legs { feet, joints })
     }
 
-    /// What the simulation shows now. Contacts are read as MuJoCo last computed them, so call
-    /// [`Data::forward`] first for the current state's.
+    /// What the simulation shows now: contacts as MuJoCo last computed them.
     pub(crate) fn sample(&self, data: &Data<'_>) -> Sample {
         let m = data.model();
         let mut s = Sample {
@@ -146,10 +145,10 @@ pub(crate) fn record(
         if s.outcome == Outcome::Diverged {
             break End::Fell;
         }
-        // Contacts and forces at the state the step reached (mj_step leaves those of its last
-        // internal stage). mj_forward writes only derived quantities, which the next mj_step
-        // recomputes, so the episode is the one `walker eval` runs.
-        env.data_mut().forward()?;
+        // Contacts and forces as the step's last evaluation left them (RK4's last stage, an
+        // estimate of the step's end). Reading them changes nothing, so the episode is the one
+        // `walker eval` runs, bit for bit; an extra mj_forward would not be (it moves the
+        // solver's warm start).
         last = legs.sample(env.data());
         samples.push(last);
         match s.outcome {
