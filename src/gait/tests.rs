@@ -243,22 +243,3 @@ fn figures_match_contacts_counted_by_hand() {
     let none = down.iter().filter(|d| !d[0] && !d[1]).count() as f64 / n;
     assert_eq!(f.flight, none);
 }
-
-/// Prints the scripted hopper's first steps, to compare with a C run of the same controller.
-#[test]
-#[ignore = "a diagnostic print, not a check"]
-fn print_hopper_steps() {
-    let m = builtin_model();
-    let legs = Legs::of(&m, "built-in").unwrap();
-    let mut env = WalkerEnv::new(&m, &spec(30), 0, 0).unwrap();
-    let mut inner = hopper();
-    let mut act = |obs: &[f64], step: usize, last: &Sample, a: &mut [f64]| {
-        inner(obs, step, last, a);
-        eprintln!(
-            "step {step} z {:.3} pitch {:.3} vz {:.3} contact {:?} action {:?}",
-            obs[0], obs[1], obs[9], last.contact, a
-        );
-    };
-    let t = trace::record(&mut env, &legs, &mut act).unwrap();
-    eprintln!("{} samples, end {:?}", t.samples.len(), t.end);
-}
