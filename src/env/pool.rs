@@ -1,20 +1,28 @@
-//! N walker envs sharing one model, stepped by T persistent worker threads.
+//! N walker envs sharing one model, stepped by T persistent worker threads that never wait for
+//! each other.
 //!
-//! Worker `w` owns envs `⌊wN/T⌋ .. ⌊(w+1)N/T⌋` for the whole run (contiguous chunks); env `i` owns its own
-//! random stream `(seed, Env, i)`, and writes into slot `i` of the batch buffers. No result
-//! depends on which thread ran an env or when, so a seed gives the same bits for any T.
+//! Each env sits in a slot of its own with its row of the batch: env `i` owns its random stream
+//! `(seed, Env, i)` and writes only its own slot, so no result depends on which thread stepped
+//! it or when, and a seed gives the same bits for any T and any split of the work.
 //!
-//! The calling thread is worker 0: it steps its own chunk while T − 1 spawned threads step
-//! theirs, so one thread means no thread hand-off at all. Hand-offs spin briefly before they
-//! block, because waking a parked thread on a busy machine can cost as much as a physics step.
+//! Work is handed out env by env. Participant `w` (the calling thread is participant 0, the
+//! T − 1 spawned threads the others) has a home, envs `⌊wN/T⌋ .. ⌊(w+1)N/T⌋`, and claims them one
+//! at a time from its home's counter; once its home is empty it claims what is left of the
+//! others' homes. A participant that is slow (descheduled on a busy machine, or given the
+//! envs whose physics costs most this step) so never holds the others up by more than the one
+//! env it is stepping, and in the balanced case every env stays on the core whose cache holds
+//! it. A job is done when its N envs are: the caller counts finished envs rather than waiting
+//! for every worker to report, so a worker that has not even woken up costs nothing.
 //!
-//! T is clamped to N (a worker with no env would only idle). T above the number of cores is
-//! allowed and correct, just slower: the workers then share cores.
+//! Hand-offs spin briefly before they block, because waking a parked thread on a busy machine can
+//! cost as much as a physics step. T is clamped to N (a worker with no home would only steal).
+//! T above the number of cores is allowed and correct, just slower: the workers then share cores.
 
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{channel, Receiver, Sender};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, MutexGuard};
 
-use crate::parallel::{receive, receive_or_hang_up};
+use crate::parallel::receive_or_hang_up;
 use std::thread::Scope;
 
 use crate::mujoco::Model;
@@ -101,57 +109,192 @@ pub struct PoolCounters {
     pub diverged: u64,
 }
 
+/// How the pool's work was shared over its lifetime: measures of load balance that do not
+/// depend on the clock.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PoolBalance {
+    /// Jobs run on every env (steps, resets, ...).
+    pub jobs: u64,
+    /// Env jobs done by a participant outside its home (work that would have waited).
+    pub stolen: u64,
+    /// Jobs after which the caller, its claims done, still had to wait for an env in progress
+    /// on another thread.
+    pub waited: u64,
+}
+
+/// A job for every env.
+#[derive(Clone)]
 enum Job {
-    /// Nothing to do; wait for the next job asleep instead of spinning.
-    Rest,
     Reset,
     Step,
     GetState,
-    Restore(Vec<EnvState>),
+    /// Each slot restores the state placed in it.
+    Restore,
     /// Whole episodes of test policies (see [`super::episodes`]).
     Episodes(EpisodeJob),
 }
 
-/// One worker's share of the batch, passed back and forth so nothing is allocated per step.
-struct Chunk {
-    actions: Vec<f64>,
+enum Message {
+    /// Nothing to do; wait for the next message asleep instead of spinning.
+    Rest,
+    /// Claim and run envs of job number `generation`.
+    Work { job: Job, generation: usize },
+}
+
+/// One env and its row of the batch.
+struct Slot<'m> {
+    env: WalkerEnv<'m>,
+    /// The env's index in the whole run.
+    index: usize,
+    action: Vec<f64>,
     out: Batch,
-    states: Vec<EnvState>,
+    /// The state read by [`Job::GetState`], or the one [`Job::Restore`] restores.
+    state: Option<EnvState>,
     /// `(episode, score)` of the last [`Job::Episodes`].
     scores: Vec<(usize, EpisodeScore)>,
     error: Option<EnvError>,
 }
 
-impl Chunk {
-    fn sized(n: usize, obs_dim: usize, act_dim: usize) -> Chunk {
-        Chunk {
-            actions: vec![0.0; n * act_dim],
-            out: Batch::sized(n, obs_dim),
-            states: Vec::new(),
-            scores: Vec::new(),
-            error: None,
+impl Slot<'_> {
+    fn run(&mut self, job: &Job) -> Result<(), EnvError> {
+        let (env, o) = (&mut self.env, &mut self.out);
+        match job {
+            Job::Reset => {
+                env.reset(&mut o.obs);
+                o.final_obs.copy_from_slice(&o.obs);
+                o.reward[0] = 0.0;
+                o.outcome[0] = Outcome::Running;
+                o.episode_steps[0] = 0;
+            }
+            Job::Step => {
+                let s = env.step(&self.action, &mut o.final_obs, self.index)?;
+                o.reward[0] = s.reward;
+                o.outcome[0] = s.outcome;
+                if s.outcome.done() {
+                    o.episode_return[0] = env.episode_return();
+                    o.episode_length[0] = env.episode_steps();
+                    env.reset(&mut o.obs);
+                } else {
+                    o.obs.copy_from_slice(&o.final_obs);
+                }
+                o.episode_steps[0] = env.episode_steps();
+            }
+            Job::GetState => self.state = Some(env.state()),
+            Job::Restore => {
+                let s = self.state.take().expect("a state to restore in every slot");
+                env.restore(&s)?;
+                env.observe(&mut o.obs);
+                o.final_obs.copy_from_slice(&o.obs);
+                o.outcome[0] = Outcome::Running;
+                o.episode_steps[0] = env.episode_steps();
+            }
+            Job::Episodes(job) => {
+                run_share(std::slice::from_mut(env), self.index, job, &mut self.scores)?;
+            }
         }
+        Ok(())
     }
 }
 
-struct Worker {
+/// A participant's own envs `first .. first + len`, and how many of them its claims have taken
+/// over the pool's life (`generation × len` once job `generation` is handed out).
+struct Home {
     first: usize,
     len: usize,
-    jobs: Sender<(Job, Chunk)>,
-    done: Receiver<Chunk>,
-    chunk: Option<Chunk>,
+    claimed: AtomicUsize,
+}
+
+/// What the caller and the workers share.
+struct Shared<'m> {
+    slots: Vec<Mutex<Slot<'m>>>,
+    homes: Vec<Home>,
+    /// Env jobs finished over the pool's life.
+    done: AtomicUsize,
+    stolen: AtomicU64,
+    /// A worker panicked (its env may never finish).
+    failed: AtomicBool,
+}
+
+impl<'m> Shared<'m> {
+    fn lock(&self, i: usize) -> MutexGuard<'_, Slot<'m>> {
+        self.slots[i].lock().expect("an env worker panicked")
+    }
+
+    /// The next unclaimed env of `home` in job `generation`, if any.
+    fn claim(&self, home: usize, generation: usize) -> Option<usize> {
+        let h = &self.homes[home];
+        let end = (generation + 1) * h.len;
+        let mut v = h.claimed.load(Ordering::Acquire);
+        loop {
+            // A worker that is late for its job finds it claimed: v is past its end.
+            if v >= end {
+                return None;
+            }
+            match h
+                .claimed
+                .compare_exchange_weak(v, v + 1, Ordering::AcqRel, Ordering::Acquire)
+            {
+                Ok(_) => return Some(h.first + v - generation * h.len),
+                Err(now) => v = now,
+            }
+        }
+    }
+
+    /// Participant `me`'s part of job `generation`: its home's envs, then what is left of the
+    /// others' (in participant order after its own).
+    fn work(&self, job: &Job, generation: usize, me: usize) {
+        let t = self.homes.len();
+        for k in 0..t {
+            while let Some(i) = self.claim((me + k) % t, generation) {
+                if k > 0 {
+                    self.stolen.fetch_add(1, Ordering::Relaxed);
+                }
+                let mut slot = self.lock(i);
+                slot.error = slot.run(job).err();
+                drop(slot);
+                self.done.fetch_add(1, Ordering::AcqRel);
+            }
+        }
+    }
+
+    /// Waits until `target` env jobs are done; whether it had to wait at all.
+    fn wait_done(&self, target: usize) -> bool {
+        let mut polls = 0usize;
+        while self.done.load(Ordering::Acquire) < target {
+            assert!(
+                !self.failed.load(Ordering::Relaxed),
+                "env worker stopped unexpectedly"
+            );
+            polls += 1;
+            if polls < SPIN_POLLS {
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
+        }
+        polls > 0
+    }
+}
+
+/// Polls of the finished-env count before the caller yields its core between polls.
+const SPIN_POLLS: usize = 20_000;
+
+struct Worker {
+    jobs: Sender<Message>,
 }
 
 /// The env pool. Create it inside `std::thread::scope`; its workers stop when it is dropped.
 pub struct EnvPool<'m> {
-    local: Vec<WalkerEnv<'m>>,
-    local_chunk: Chunk,
+    shared: Arc<Shared<'m>>,
     workers: Vec<Worker>,
+    /// Env jobs handed out so far.
+    generation: usize,
     batch: Batch,
     n: usize,
     obs_dim: usize,
     act_dim: usize,
     counters: PoolCounters,
+    waited: u64,
     memory_per_env: usize,
     share: Share,
 }
@@ -185,44 +328,83 @@ impl<'m> EnvPool<'m> {
     where
         'm: 'scope,
     {
+        Self::with_homes(scope, model, spec, share, n_threads, n_threads, seed)
+    }
+
+    /// [`EnvPool::of_share`] with the envs cut into `homes` (at least one per thread) homes:
+    /// with more homes than threads, the threads steal the spare homes' envs (for tests).
+    fn with_homes<'scope>(
+        scope: &'scope Scope<'scope, '_>,
+        model: &'m Model,
+        spec: &EnvSpec,
+        share: Share,
+        n_threads: usize,
+        homes: usize,
+        seed: u64,
+    ) -> Result<EnvPool<'m>, EnvError>
+    where
+        'm: 'scope,
+    {
         let n_envs = share.len;
         assert!(n_envs > 0, "an env pool needs at least one env");
         let t = n_threads.clamp(1, n_envs);
-        let mut envs = Vec::with_capacity(n_envs);
-        for i in share.range() {
-            envs.push(WalkerEnv::new(model, spec, seed, i)?);
+        let h = homes.clamp(t, n_envs);
+        let mut slots = Vec::with_capacity(n_envs);
+        for index in share.range() {
+            let env = WalkerEnv::new(model, spec, seed, index)?;
+            let (od, ad) = (env.obs_dim(), env.act_dim());
+            slots.push(Mutex::new(Slot {
+                env,
+                index,
+                action: vec![0.0; ad],
+                out: Batch::sized(1, od),
+                state: None,
+                scores: Vec::new(),
+                error: None,
+            }));
         }
-        let (obs_dim, act_dim) = (envs[0].obs_dim(), envs[0].act_dim());
-        let memory_per_env = envs[0].data().memory_bytes();
+        let (obs_dim, act_dim, memory_per_env) = {
+            let s = slots[0].lock().expect("a fresh slot");
+            (
+                s.env.obs_dim(),
+                s.env.act_dim(),
+                s.env.data().memory_bytes(),
+            )
+        };
+        let homes = (0..h)
+            .map(|w| {
+                let (first, end) = (w * n_envs / h, (w + 1) * n_envs / h);
+                Home {
+                    first,
+                    len: end - first,
+                    claimed: AtomicUsize::new(0),
+                }
+            })
+            .collect();
+        let shared = Arc::new(Shared {
+            slots,
+            homes,
+            done: AtomicUsize::new(0),
+            stolen: AtomicU64::new(0),
+            failed: AtomicBool::new(false),
+        });
         let mut workers = Vec::with_capacity(t - 1);
-        let mut rest = envs;
-        let local_len = n_envs / t;
-        let local: Vec<WalkerEnv<'m>> = rest.drain(..local_len).collect();
-        let local_chunk = Chunk::sized(local_len, obs_dim, act_dim);
         for w in 1..t {
-            let (first, end) = (w * n_envs / t, (w + 1) * n_envs / t);
-            let mine: Vec<WalkerEnv<'m>> = rest.drain(..end - first).collect();
-            let (job_tx, job_rx) = channel::<(Job, Chunk)>();
-            let (done_tx, done_rx) = channel::<Chunk>();
-            let index = share.first + first;
-            scope.spawn(move || serve(mine, index, job_rx, done_tx));
-            workers.push(Worker {
-                first,
-                len: end - first,
-                jobs: job_tx,
-                done: done_rx,
-                chunk: Some(Chunk::sized(end - first, obs_dim, act_dim)),
-            });
+            let (job_tx, job_rx) = channel::<Message>();
+            let shared = Arc::clone(&shared);
+            scope.spawn(move || serve(&shared, w, job_rx));
+            workers.push(Worker { jobs: job_tx });
         }
         let mut pool = EnvPool {
-            local,
-            local_chunk,
+            shared,
             workers,
+            generation: 0,
             batch: Batch::sized(n_envs, obs_dim),
             n: n_envs,
             obs_dim,
             act_dim,
             counters: PoolCounters::default(),
+            waited: 0,
             memory_per_env,
             share,
         };
@@ -250,6 +432,14 @@ impl<'m> EnvPool<'m> {
     pub fn counters(&self) -> PoolCounters {
         self.counters
     }
+    /// How the work was shared so far.
+    pub fn balance(&self) -> PoolBalance {
+        PoolBalance {
+            jobs: self.generation as u64,
+            stolen: self.shared.stolen.load(Ordering::Relaxed),
+            waited: self.waited,
+        }
+    }
     /// Bytes of MuJoCo memory each env holds.
     pub fn memory_per_env(&self) -> usize {
         self.memory_per_env
@@ -261,7 +451,7 @@ impl<'m> EnvPool<'m> {
 
     /// Starts a new episode in every env.
     pub fn reset_all(&mut self) -> Result<&Batch, EnvError> {
-        self.run(|_| Job::Reset)?;
+        self.run(Job::Reset)?;
         Ok(&self.batch)
     }
 
@@ -276,15 +466,20 @@ impl<'m> EnvPool<'m> {
             });
         }
         let a = self.act_dim;
-        let nl = self.local.len();
-        self.local_chunk.actions.copy_from_slice(&actions[..nl * a]);
-        for w in &mut self.workers {
-            let chunk = w.chunk.as_mut().expect("chunk is home between jobs");
-            chunk
-                .actions
-                .copy_from_slice(&actions[w.first * a..(w.first + w.len) * a]);
+        // Check every action first, so that an error leaves every env untouched.
+        for (k, row) in actions.chunks_exact(a).enumerate() {
+            if let Some((index, &value)) = row.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+                return Err(EnvError::NonFiniteAction {
+                    env: self.share.first + k,
+                    index,
+                    value,
+                });
+            }
         }
-        self.run(|_| Job::Step)?;
+        for (i, row) in actions.chunks_exact(a).enumerate() {
+            self.shared.lock(i).action.copy_from_slice(row);
+        }
+        self.run(Job::Step)?;
         let c = &mut self.counters;
         c.steps += self.n as u64;
         for o in &self.batch.outcome {
@@ -305,18 +500,20 @@ impl<'m> EnvPool<'m> {
     /// until the next job instead of first spinning for it, which would take a core from the
     /// learner. Changes no result.
     pub fn rest(&mut self) -> Result<(), EnvError> {
-        self.run(|_| Job::Rest)
+        for w in &self.workers {
+            w.jobs
+                .send(Message::Rest)
+                .expect("env worker stopped unexpectedly");
+        }
+        Ok(())
     }
 
     /// Every env's state, in env order, for a checkpoint.
     pub fn states(&mut self) -> Result<Vec<EnvState>, EnvError> {
-        self.run(|_| Job::GetState)?;
-        let mut all = Vec::with_capacity(self.n);
-        all.append(&mut self.local_chunk.states);
-        for w in &mut self.workers {
-            all.append(&mut w.chunk.as_mut().expect("chunk is home").states);
-        }
-        Ok(all)
+        self.run(Job::GetState)?;
+        Ok((0..self.n)
+            .map(|i| self.shared.lock(i).state.take().expect("a state per env"))
+            .collect())
     }
 
     /// Restores every env from [`EnvPool::states`] (env order); `obs` becomes their observations.
@@ -327,16 +524,10 @@ impl<'m> EnvPool<'m> {
                 reason: format!("it holds {} envs, the pool has {}", states.len(), self.n),
             });
         }
-        let nl = self.local.len();
-        let slices: Vec<Vec<EnvState>> = std::iter::once(states[..nl].to_vec())
-            .chain(
-                self.workers
-                    .iter()
-                    .map(|w| states[w.first..w.first + w.len].to_vec()),
-            )
-            .collect();
-        let mut slices = slices.into_iter();
-        self.run(|_| Job::Restore(slices.next().expect("one slice per worker")))?;
+        for (i, s) in states.iter().enumerate() {
+            self.shared.lock(i).state = Some(s.clone());
+        }
+        self.run(Job::Restore)?;
         Ok(&self.batch)
     }
 
@@ -371,15 +562,10 @@ impl<'m> EnvPool<'m> {
             plan,
             envs: self.share.total,
         };
-        self.run(|_| Job::Episodes(job.clone()))?;
-        let chunks = std::iter::once(&mut self.local_chunk).chain(
-            self.workers
-                .iter_mut()
-                .map(|w| w.chunk.as_mut().expect("chunk is home")),
-        );
+        self.run(Job::Episodes(job))?;
         let mut scores: Vec<(usize, EpisodeScore)> = Vec::new();
-        for chunk in chunks {
-            scores.append(&mut chunk.scores);
+        for i in 0..self.n {
+            scores.append(&mut self.shared.lock(i).scores);
         }
         scores.sort_by_key(|(e, _)| *e);
         let c = &mut self.counters;
@@ -391,56 +577,56 @@ impl<'m> EnvPool<'m> {
         Ok(scores)
     }
 
-    /// Sends one job to every worker (job 0 is the calling thread's), waits for all, and
-    /// gathers their outputs in env order.
-    fn run(&mut self, mut job: impl FnMut(usize) -> Job) -> Result<(), EnvError> {
-        let local_job = job(0);
-        for (i, w) in self.workers.iter_mut().enumerate() {
-            let chunk = w.chunk.take().expect("chunk is home between jobs");
+    /// Hands `job` to every worker, claims envs of it here too until none is left, waits for
+    /// the envs still in progress elsewhere, and gathers every slot's row in env order. The
+    /// first error in env order is returned.
+    fn run(&mut self, job: Job) -> Result<(), EnvError> {
+        let generation = self.generation;
+        self.generation += 1;
+        for w in &self.workers {
+            let job = job.clone();
             w.jobs
-                .send((job(i + 1), chunk))
+                .send(Message::Work { job, generation })
                 .expect("env worker stopped unexpectedly");
         }
-        let mut first_error = run_job(
-            &mut self.local,
-            self.share.first,
-            local_job,
-            &mut self.local_chunk,
-        )
-        .err();
-        let d = self.obs_dim;
-        gather(&mut self.batch, &self.local_chunk, 0, self.local.len(), d);
-        for w in &mut self.workers {
-            let mut chunk = receive(&w.done);
-            gather(&mut self.batch, &chunk, w.first, w.len, d);
-            if let Some(e) = chunk.error.take() {
+        self.shared.work(&job, generation, 0);
+        if self.shared.wait_done((generation + 1) * self.n) {
+            self.waited += 1;
+        }
+        let (d, b) = (self.obs_dim, &mut self.batch);
+        let mut first_error = None;
+        for i in 0..self.n {
+            let mut s = self.shared.lock(i);
+            let o = &s.out;
+            b.obs[i * d..(i + 1) * d].copy_from_slice(&o.obs);
+            b.final_obs[i * d..(i + 1) * d].copy_from_slice(&o.final_obs);
+            b.reward[i] = o.reward[0];
+            b.outcome[i] = o.outcome[0];
+            b.episode_return[i] = o.episode_return[0];
+            b.episode_length[i] = o.episode_length[0];
+            b.episode_steps[i] = o.episode_steps[0];
+            if let Some(e) = s.error.take() {
                 first_error.get_or_insert(e);
             }
-            w.chunk = Some(chunk);
         }
         first_error.map_or(Ok(()), Err)
     }
 }
 
-/// Copies one chunk's outputs into rows `first..first + len` of the batch.
-fn gather(b: &mut Batch, c: &Chunk, first: usize, len: usize, d: usize) {
-    let (lo, hi) = (first, first + len);
-    b.obs[lo * d..hi * d].copy_from_slice(&c.out.obs);
-    b.final_obs[lo * d..hi * d].copy_from_slice(&c.out.final_obs);
-    b.reward[lo..hi].copy_from_slice(&c.out.reward);
-    b.outcome[lo..hi].copy_from_slice(&c.out.outcome);
-    b.episode_return[lo..hi].copy_from_slice(&c.out.episode_return);
-    b.episode_length[lo..hi].copy_from_slice(&c.out.episode_length);
-    b.episode_steps[lo..hi].copy_from_slice(&c.out.episode_steps);
+/// Marks the pool failed if a worker's job panics, so that the caller stops waiting for it.
+struct PanicFlag<'a>(&'a AtomicBool);
+
+impl Drop for PanicFlag<'_> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            self.0.store(true, Ordering::Relaxed);
+        }
+    }
 }
 
-/// A worker's loop: do each job on its envs until the pool hangs up.
-fn serve(
-    mut envs: Vec<WalkerEnv<'_>>,
-    first: usize,
-    jobs: Receiver<(Job, Chunk)>,
-    done: Sender<Chunk>,
-) {
+/// A worker's loop: claim envs of each job until the pool hangs up.
+fn serve(shared: &Shared<'_>, me: usize, jobs: Receiver<Message>) {
+    let _flag = PanicFlag(&shared.failed);
     let mut spin = true;
     loop {
         let next = if spin {
@@ -448,80 +634,15 @@ fn serve(
         } else {
             jobs.recv().ok()
         };
-        let Some((job, mut chunk)) = next else {
-            return;
-        };
-        spin = !matches!(job, Job::Rest);
-        chunk.error = run_job(&mut envs, first, job, &mut chunk).err();
-        if done.send(chunk).is_err() {
-            return;
-        }
-    }
-}
-
-fn run_job(
-    envs: &mut [WalkerEnv<'_>],
-    first: usize,
-    job: Job,
-    c: &mut Chunk,
-) -> Result<(), EnvError> {
-    let d = c.out.obs.len() / envs.len().max(1);
-    match job {
-        Job::Rest => {}
-        Job::Reset => {
-            for (k, env) in envs.iter_mut().enumerate() {
-                env.reset(&mut c.out.obs[k * d..(k + 1) * d]);
-                c.out.final_obs[k * d..(k + 1) * d].copy_from_slice(&c.out.obs[k * d..(k + 1) * d]);
-                c.out.reward[k] = 0.0;
-                c.out.outcome[k] = Outcome::Running;
-                c.out.episode_steps[k] = 0;
-            }
-        }
-        Job::Step => {
-            let a = c.actions.len() / envs.len().max(1);
-            // Check every action first, so that an error leaves every env untouched.
-            for (k, row) in c.actions.chunks_exact(a).enumerate() {
-                if let Some((index, &value)) = row.iter().enumerate().find(|(_, x)| !x.is_finite())
-                {
-                    return Err(EnvError::NonFiniteAction {
-                        env: first + k,
-                        index,
-                        value,
-                    });
-                }
-            }
-            for (k, env) in envs.iter_mut().enumerate() {
-                let fin = &mut c.out.final_obs[k * d..(k + 1) * d];
-                let s = env.step(&c.actions[k * a..(k + 1) * a], fin, first + k)?;
-                c.out.reward[k] = s.reward;
-                c.out.outcome[k] = s.outcome;
-                let obs = &mut c.out.obs[k * d..(k + 1) * d];
-                if s.outcome.done() {
-                    c.out.episode_return[k] = env.episode_return();
-                    c.out.episode_length[k] = env.episode_steps();
-                    env.reset(obs);
-                } else {
-                    obs.copy_from_slice(fin);
-                }
-                c.out.episode_steps[k] = env.episode_steps();
-            }
-        }
-        Job::GetState => {
-            c.states.clear();
-            c.states.extend(envs.iter().map(|e| e.state()));
-        }
-        Job::Episodes(job) => run_share(envs, first, &job, &mut c.scores)?,
-        Job::Restore(states) => {
-            for (k, (env, s)) in envs.iter_mut().zip(&states).enumerate() {
-                env.restore(s)?;
-                env.observe(&mut c.out.obs[k * d..(k + 1) * d]);
-                c.out.final_obs[k * d..(k + 1) * d].copy_from_slice(&c.out.obs[k * d..(k + 1) * d]);
-                c.out.outcome[k] = Outcome::Running;
-                c.out.episode_steps[k] = env.episode_steps();
+        match next {
+            None => return,
+            Some(Message::Rest) => spin = false,
+            Some(Message::Work { job, generation }) => {
+                spin = true;
+                shared.work(&job, generation, me);
             }
         }
     }
-    Ok(())
 }
 
 #[cfg(test)]
@@ -572,25 +693,30 @@ mod tests {
         });
     }
 
-    fn rollout(threads: usize, envs: usize, steps: usize) -> (Vec<f64>, Vec<f64>, Vec<Outcome>) {
-        rollout_resting(threads, envs, steps, usize::MAX)
+    type Trace = (Vec<f64>, Vec<f64>, Vec<Outcome>);
+
+    fn rollout(threads: usize, envs: usize, steps: usize) -> Trace {
+        rollout_resting(threads, threads, envs, steps, usize::MAX).0
     }
 
     /// [`rollout`], with [`EnvPool::rest`] after every `rest_every`-th step (checked to leave the
     /// batch as it was).
+    /// `homes` envs' homes on `threads` threads; also returns how the work was shared.
     fn rollout_resting(
         threads: usize,
+        homes: usize,
         envs: usize,
         steps: usize,
         rest_every: usize,
-    ) -> (Vec<f64>, Vec<f64>, Vec<Outcome>) {
+    ) -> (Trace, PoolBalance) {
         let m = builtin_model();
         let spec = EnvSpec {
             max_episode_steps: 40,
             ..EnvSpec::default()
         };
         std::thread::scope(|s| {
-            let mut pool = EnvPool::new(s, &m, &spec, envs, threads, 11).unwrap();
+            let share = Share::all(envs);
+            let mut pool = EnvPool::with_homes(s, &m, &spec, share, threads, homes, 11).unwrap();
             let mut rng = crate::rng::Rng::new(11, crate::rng::Stream::Action, 0);
             let (mut obs, mut rew, mut out) = (pool.batch().obs.clone(), vec![], vec![]);
             for t in 1..=steps {
@@ -614,7 +740,7 @@ mod tests {
                 rew.extend_from_slice(&b.reward);
                 out.extend_from_slice(&b.outcome);
             }
-            (obs, rew, out)
+            ((obs, rew, out), pool.balance())
         })
     }
 
@@ -638,11 +764,33 @@ mod tests {
     #[test]
     fn resting_the_workers_changes_nothing() {
         let plain = rollout(1, 5, 60);
-        let resting = rollout_resting(2, 5, 60, 7);
+        let resting = rollout_resting(2, 2, 5, 60, 7).0;
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&plain.0), bits(&resting.0));
         assert_eq!(bits(&plain.1), bits(&resting.1));
         assert_eq!(plain.2, resting.2);
+    }
+
+    /// Envs stepped away from their home (here one thread, or two, with five homes: the
+    /// caller claims the spare homes' envs as it would a slow worker's) give the same bits, and
+    /// the balance counts the jobs and the stolen envs: with one thread every env outside home
+    /// 0 (four of five), each of the 1 + 60 jobs.
+    #[test]
+    fn stolen_envs_give_the_same_bits() {
+        let plain = rollout(1, 5, 60);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for threads in [1, 2] {
+            let (stolen, balance) = rollout_resting(threads, 5, 5, 60, 9);
+            assert_eq!(bits(&plain.0), bits(&stolen.0), "{threads} threads");
+            assert_eq!(bits(&plain.1), bits(&stolen.1), "{threads} threads");
+            assert_eq!(plain.2, stolen.2, "{threads} threads");
+            assert_eq!(balance.jobs, 61);
+            if threads == 1 {
+                assert_eq!((balance.stolen, balance.waited), (4 * 61, 0));
+            } else {
+                assert!(balance.stolen >= 3 * 61, "{balance:?}");
+            }
+        }
     }
 
     #[test]
