@@ -13,6 +13,7 @@ use crate::algo::Collect;
 use crate::config::{prepare, AlgoConfig, Overrides, RunHome, Source};
 use crate::env::normalize::ObsNormalizer;
 use crate::env::{EnvPool, EnvSpec};
+use crate::nn::fma_peak_loop;
 
 /// Learning throughput with the default config (`configs/ppo.toml`).
 #[derive(Clone, Debug, Serialize)]
@@ -32,6 +33,26 @@ pub(crate) struct LearningReport {
     /// Pool env steps/s (same threads) over train steps/s: the training run's time relative to
     /// simulating the same steps alone. 1.0 would mean learning is free.
     pub train_time_over_pool_time: f64,
+    /// Floating-point operations of the matrix products in one default PPO update (both
+    /// networks' forward and backward, every epoch; see `Mlp::matmul_flops`).
+    pub ppo_update_flops: f64,
+    /// `ppo_update_flops / ppo_update_s`, in GFLOP/s.
+    pub ppo_update_gflops: f64,
+    /// The machine's f32 FMA peak on `threads` threads together, GFLOP/s (best of three runs
+    /// of a loop of independent fused multiply-adds on the kernels' vector width).
+    pub fma_peak_gflops: f64,
+    /// `ppo_update_gflops / fma_peak_gflops`.
+    pub ppo_update_peak_share: f64,
+    /// The training run's window: env steps from the end of its first update to the end of
+    /// its last, and the wall-clock seconds they took.
+    pub window_steps: f64,
+    pub window_seconds: f64,
+    /// The pool's env steps/s with random controls, measured just before and just after the
+    /// training run (their mean), at the same thread count.
+    pub window_pool_steps_per_s: f64,
+    /// The window's wall time over the pool's time for as many steps: the end-to-end cost of
+    /// training against simulation alone (1.0 would mean learning and acting are free).
+    pub end_to_end_ratio: f64,
     /// One NAC-CG update (configs/nac.toml, with a 768-step-per-env batch to keep the bench
     /// short) against the time to simulate its batch.
     pub nac: super::nac::UpdateTiming,
@@ -42,13 +63,60 @@ fn temp_run_dir() -> std::path::PathBuf {
     std::env::temp_dir().join(format!("walker-bench-{}", std::process::id()))
 }
 
+/// The f32 FMA peak of `threads` threads running [`fma_peak_loop`] side by side, GFLOP/s: the
+/// best of three runs of about `each`.
+pub(crate) fn fma_peak_gflops(threads: usize, each: Duration) -> f64 {
+    let rounds = 200_000;
+    let mut best = 0.0f64;
+    for _ in 0..3 {
+        let start = Instant::now();
+        let flops: u64 = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..threads.max(1))
+                .map(|_| {
+                    s.spawn(move || {
+                        let (mut flops, mut sink) = (0u64, 0.0f32);
+                        while flops == 0 || start.elapsed() < each {
+                            let (f, x) = fma_peak_loop(rounds);
+                            flops += f;
+                            sink += x;
+                        }
+                        std::hint::black_box(sink);
+                        flops
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("FMA loop"))
+                .sum()
+        });
+        best = best.max(flops as f64 / start.elapsed().as_secs_f64() / 1e9);
+    }
+    best
+}
+
+/// Matrix-product flops of one PPO update of `agent`'s separate networks: `epochs` passes over
+/// `batch` samples, each through both networks' forward and backward.
+fn update_flops(agent: &Agent, batch: usize, epochs: usize) -> f64 {
+    let per_sample: f64 = [&agent.policy, &agent.value]
+        .iter()
+        .map(|net| {
+            let (fwd, bwd) = net.matmul_flops();
+            fwd + bwd
+        })
+        .sum();
+    per_sample * (batch * epochs) as f64
+}
+
 /// Measures learning speed with `threads` threads for about `budget`; `pool_rate` is the pool's
-/// env steps/s at the same thread count, for the ratio.
+/// env steps/s at the same thread count, for the ratio, and `measure_pool` measures it again
+/// (random controls, same threads) on either side of the training window.
 pub(super) fn run(
     spec: &EnvSpec,
     threads: usize,
     budget: Duration,
     pool_rate: f64,
+    measure_pool: &mut dyn FnMut() -> f64,
 ) -> anyhow::Result<LearningReport> {
     let source = Source::default_config();
     let cfg = source.parse()?;
@@ -68,7 +136,7 @@ pub(super) fn run(
     let (plan, model) = prepare(cfg.clone().with(&overrides), &source, RunHome::Fresh)?;
 
     // Acting forward and one update on a real batch.
-    let (act, update_s) = std::thread::scope(|s| -> anyhow::Result<(f64, f64)> {
+    let (act, update_s, flops) = std::thread::scope(|s| -> anyhow::Result<(f64, f64, f64)> {
         let mut pool = EnvPool::new(s, &model, &plan.env, plan.config.run.envs, threads, 0)?;
         let (od, ad) = (pool.obs_dim(), pool.act_dim());
         let mut agent = Agent::new(&plan.config.policy, plan.precision, od, ad, 0);
@@ -112,15 +180,17 @@ pub(super) fn run(
             times.push(t.elapsed().as_secs_f64());
         }
         times.sort_by(f64::total_cmp);
-        Ok((act, times[times.len() / 2]))
+        let flops = update_flops(&agent, batch_steps, epochs);
+        Ok((act, times[times.len() / 2], flops))
     })?;
+    let fma_peak = fma_peak_gflops(threads, budget / 30);
 
     // A short real training run: as many updates as fit in about a third of the budget; the
     // NAC update (two batches of simulation and three updates) takes the rest.
     let updates = ((budget.as_secs_f64() * 0.35)
         / (update_s + batch_steps as f64 / pool_rate.max(1.0)))
     .floor()
-    .max(2.0) as u64;
+    .max(3.0) as u64;
     let overrides = Overrides {
         total_steps: Some(updates * batch_steps as u64),
         ..overrides
@@ -128,6 +198,7 @@ pub(super) fn run(
     let mut cfg = cfg.with(&overrides);
     cfg.run.checkpoint_every = 0;
     let (plan, model) = prepare(cfg, &source, RunHome::Fresh)?;
+    let pool_before = measure_pool();
     let summary = crate::train::run(
         &plan,
         &model,
@@ -136,6 +207,7 @@ pub(super) fn run(
         &AtomicBool::new(false),
         &crate::team::Team::solo(),
     );
+    let pool_after = measure_pool();
     let _ = std::fs::remove_dir_all(&out);
     let nac = nac_update(spec, threads, &out);
     let (summary, nac) = (summary?, nac?);
@@ -144,6 +216,13 @@ pub(super) fn run(
     });
     let steps = summary.rows.last().map_or(0, |r| r.env_steps) as f64;
     let train_rate = steps / (sim + learn);
+    // The window leaves out the run's setup and its first update, which includes the pool's
+    // start and the first rollout's page faults.
+    let (first, last) = (&summary.rows[0], summary.rows.last().expect("rows"));
+    let window_steps = (last.env_steps - first.env_steps) as f64;
+    let window_seconds = last.wall_seconds - first.wall_seconds;
+    let window_pool = 0.5 * (pool_before + pool_after);
+    let ppo_update_gflops = flops / update_s / 1e9;
     Ok(LearningReport {
         act_samples_per_s: act,
         ppo_update_s: update_s,
@@ -152,6 +231,14 @@ pub(super) fn run(
         train_sim_share: sim / (sim + learn),
         train_learn_share: learn / (sim + learn),
         train_time_over_pool_time: pool_rate / train_rate,
+        ppo_update_flops: flops,
+        ppo_update_gflops,
+        fma_peak_gflops: fma_peak,
+        ppo_update_peak_share: ppo_update_gflops / fma_peak,
+        window_steps,
+        window_seconds,
+        window_pool_steps_per_s: window_pool,
+        end_to_end_ratio: window_seconds / (window_steps / window_pool),
         nac,
         threads,
     })
@@ -189,11 +276,13 @@ mod tests {
     #[test]
     fn learning_figures_follow_from_their_measurements() {
         let pool_rate = 10_000.0;
+        let mut measured = [7_000.0, 9_000.0].into_iter();
         let r = run(
             &EnvSpec::default(),
             1,
             Duration::from_millis(500),
             pool_rate,
+            &mut || measured.next().expect("measured twice"),
         )
         .unwrap();
         let cfg = Source::default_config().parse().unwrap();
@@ -210,6 +299,29 @@ mod tests {
         );
         assert!((r.train_sim_share + r.train_learn_share - 1.0).abs() < 1e-12);
         assert_eq!(r.train_time_over_pool_time, pool_rate / r.train_steps_per_s);
+        // The update's flops follow from the default networks, 17-64-64-6 and 17-64-64-1: per
+        // sample 2·(17·64 + 64·64 + 64·6) forward, as much again for the weight gradients and
+        // 2·(64·64 + 64·6) for the hidden inputs' (and likewise for the value network).
+        let policy = 2.0 * (2.0 * (1088.0 + 4096.0 + 384.0) + (4096.0 + 384.0));
+        let value = 2.0 * (2.0 * (1088.0 + 4096.0 + 64.0) + (4096.0 + 64.0));
+        assert_eq!(r.ppo_update_flops, (policy + value) * samples as f64);
+        assert_eq!(
+            r.ppo_update_gflops,
+            r.ppo_update_flops / r.ppo_update_s / 1e9
+        );
+        assert!(r.fma_peak_gflops > 0.1, "{r:?}");
+        assert_eq!(
+            r.ppo_update_peak_share,
+            r.ppo_update_gflops / r.fma_peak_gflops
+        );
+        // The window's pool rate is the mean of the two measured around the run.
+        assert_eq!(r.window_pool_steps_per_s, 8_000.0);
+        assert!(r.window_steps >= 2.0 * (cfg.run.envs * ppo.steps_per_env) as f64);
+        assert!(r.window_seconds > 0.0);
+        assert_eq!(
+            r.end_to_end_ratio,
+            r.window_seconds / (r.window_steps / 8_000.0)
+        );
         let nac = Source::text(crate::config::NAC_CONFIG, "nac")
             .parse()
             .unwrap();

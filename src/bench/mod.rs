@@ -230,12 +230,14 @@ pub(crate) fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::R
     let memory = Data::new(&model)?.memory_bytes();
     let learning = if o.learning {
         progress("learning: acting, one PPO update, a short training run");
+        let mut measure_pool = || rate(pool_rate(&model, o, &table, threads, third));
         let pool_rate = rows.last().map_or(1.0, |r| r.pool_env_steps_per_s);
         Some(learning::run(
             &o.spec,
             threads,
             total - sim_budget,
             pool_rate,
+            &mut measure_pool,
         )?)
     } else {
         None
@@ -348,6 +350,22 @@ impl std::fmt::Display for BenchReport {
                 f,
                 "  training time / simulation-only time for the same steps: {:.2}",
                 l.train_time_over_pool_time
+            )?;
+            writeln!(
+                f,
+                "  end to end:      {:.0} env steps in {:.2} s of training wall time = {:.3} x \
+                 the pool's time for them ({:.0} env steps/s, measured around the run)",
+                l.window_steps, l.window_seconds, l.end_to_end_ratio, l.window_pool_steps_per_s
+            )?;
+            writeln!(
+                f,
+                "  PPO update:      {:.2} GFLOP in matrix products = {:.1} GFLOP/s = {:.0}% of \
+                 the f32 FMA peak of {} threads ({:.1} GFLOP/s measured)",
+                l.ppo_update_flops / 1e9,
+                l.ppo_update_gflops,
+                100.0 * l.ppo_update_peak_share,
+                l.threads,
+                l.fma_peak_gflops
             )?;
             write!(
                 f,

@@ -44,6 +44,14 @@ pub(super) fn gemm<T: Real>(a: &[T], x: &[T], y: &mut [T], m: usize, kdim: usize
         // Two AVX2 registers of rows per tile: 8 f64 or 16 f32.
         let f64 = std::mem::size_of::<T>() == 8;
         if let Some(v3) = x86::V3::try_new() {
+            if let (Some(a), Some(x), Some(y)) = (T::f32s(a), T::f32s(x), T::f32s_mut(y)) {
+                let init = match init {
+                    Init::Bias(b) => Init::Bias(T::f32s(b).expect("f32 like the rest")),
+                    Init::Keep => Init::Keep,
+                };
+                let ops = Operands { a, x, m, kdim, n };
+                return Simd::vectorize(v3, GemmF32 { v3, ops, y, init });
+            }
             return if f64 {
                 Simd::vectorize(v3, Gemm::<T, 8> { ops, y, init })
             } else {
@@ -91,6 +99,126 @@ impl<T: Real, const TR: usize> faer::traits::pulp::WithSimd for Gemm<'_, T, TR> 
     #[inline(always)]
     fn with_simd<S: faer::traits::pulp::Simd>(self, _: S) {
         gemm_body::<T, true, TR>(self.ops, self.y, self.init);
+    }
+}
+
+/// [`gemm`] in `f32` on AVX2: the same operations as [`gemm_body`] (each output its initial
+/// value, then one fused multiply-add per `k` ascending), in register tiles of 16 rows × 6
+/// columns held in explicit 8-lane vectors: twelve independent accumulators, enough to keep both
+/// FMA units busy, where LLVM's auto-vectorised 16 × 4 tiles spent most of their instructions on
+/// addressing. Rows past the last full 16 take [`gemm_tile`]'s smaller tiles.
+#[cfg(target_arch = "x86_64")]
+struct GemmF32<'a> {
+    v3: faer::traits::pulp::x86::V3,
+    ops: Operands<'a, f32>,
+    y: &'a mut [f32],
+    init: Init<'a, f32>,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl faer::traits::pulp::WithSimd for GemmF32<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: faer::traits::pulp::Simd>(self, _: S) {
+        let GemmF32 { v3, ops, y, init } = self;
+        let Operands { m, kdim, n, .. } = ops;
+        if m < 16 || kdim == 0 {
+            return gemm_body::<f32, true, 16>(ops, y, init);
+        }
+        let mut k0 = 0;
+        while k0 < kdim {
+            let k1 = kdim.min(k0 + KB);
+            let init = if k0 == 0 { init } else { Init::Keep };
+            let mut c = 0;
+            while c + 6 <= n {
+                cols_f32::<6>(v3, ops, y, k0..k1, c, init);
+                c += 6;
+            }
+            if c + 4 <= n {
+                cols_f32::<4>(v3, ops, y, k0..k1, c, init);
+                c += 4;
+            }
+            while c < n {
+                cols_f32::<1>(v3, ops, y, k0..k1, c, init);
+                c += 1;
+            }
+            k0 = k1;
+        }
+    }
+}
+
+/// Columns `c0..c0 + C` of [`GemmF32`] for `k` in `ks`: tiles of 16 rows, then the smaller
+/// tiles of [`gemm_tile`] for the rest.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn cols_f32<const C: usize>(
+    v3: faer::traits::pulp::x86::V3,
+    ops: Operands<'_, f32>,
+    y: &mut [f32],
+    ks: Range<usize>,
+    c0: usize,
+    init: Init<f32>,
+) {
+    let m = ops.m;
+    let mut i = 0;
+    while i + 16 <= m {
+        tile_f32::<C>(v3, ops, y, ks.clone(), i, c0, init);
+        i += 16;
+    }
+    if i + 8 <= m {
+        gemm_tile::<f32, 8, C, true>(ops, y, ks.clone(), i, c0, init);
+        i += 8;
+    }
+    if i + 4 <= m {
+        gemm_tile::<f32, 4, C, true>(ops, y, ks.clone(), i, c0, init);
+        i += 4;
+    }
+    if i + 2 <= m {
+        gemm_tile::<f32, 2, C, true>(ops, y, ks.clone(), i, c0, init);
+        i += 2;
+    }
+    if i < m {
+        gemm_tile::<f32, 1, C, true>(ops, y, ks, i, c0, init);
+    }
+}
+
+/// Rows `i0..i0 + 16` of columns `c0..c0 + C`, for `k` in `ks`, in `2C` vector accumulators.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn tile_f32<const C: usize>(
+    v3: faer::traits::pulp::x86::V3,
+    ops: Operands<'_, f32>,
+    y: &mut [f32],
+    ks: Range<usize>,
+    i0: usize,
+    c0: usize,
+    init: Init<f32>,
+) {
+    use faer::traits::pulp::{bytemuck, f32x8, Simd};
+    let Operands { a, x, m, kdim, .. } = ops;
+    let load = |v: &[f32]| -> [f32x8; 2] {
+        let v: &[f32; 16] = v[..16].try_into().unwrap();
+        bytemuck::cast(*v)
+    };
+    let mut acc: [[f32x8; 2]; C] = std::array::from_fn(|c| match init {
+        Init::Bias(b) => load(&b[i0..i0 + 16]),
+        Init::Keep => load(&y[(c0 + c) * m + i0..(c0 + c) * m + i0 + 16]),
+    });
+    let len = ks.len();
+    let xs: [&[f32]; C] =
+        std::array::from_fn(|c| &x[(c0 + c) * kdim + ks.start..(c0 + c) * kdim + ks.end]);
+    let cols = &a[ks.start * m..ks.end * m];
+    for kk in 0..len {
+        let [a0, a1] = load(&cols[kk * m + i0..kk * m + i0 + 16]);
+        for (acc, xs) in acc.iter_mut().zip(&xs) {
+            let xv = v3.splat_f32s(xs[kk]);
+            acc[0] = v3.mul_add_f32s(a0, xv, acc[0]);
+            acc[1] = v3.mul_add_f32s(a1, xv, acc[1]);
+        }
+    }
+    for (c, acc) in acc.iter().enumerate() {
+        let out: [f32; 16] = bytemuck::cast(*acc);
+        y[(c0 + c) * m + i0..(c0 + c) * m + i0 + 16].copy_from_slice(&out);
     }
 }
 
@@ -217,6 +345,37 @@ pub(super) fn simd<Op: faer::traits::pulp::WithSimd>(op: Op) -> Op::Output {
     faer::traits::pulp::Arch::new().dispatch(op)
 }
 
+/// The machine's f32 fused multiply-add peak on one thread, as the network kernels can reach it
+/// (AVX2 lanes where the CPU has them, as [`gemm`]): `rounds` passes over 12 independent
+/// accumulators, each `acc = acc * m + c` on every lane, enough chains to cover the latency of
+/// two FMA units. Returns the flops done (2 per lane per FMA) and a sum of the accumulators,
+/// which the caller should consume so that the loop is not optimised away.
+pub(crate) fn fma_peak_loop(rounds: usize) -> (u64, f32) {
+    simd(FmaPeak { rounds })
+}
+
+struct FmaPeak {
+    rounds: usize,
+}
+
+impl faer::traits::pulp::WithSimd for FmaPeak {
+    type Output = (u64, f32);
+    #[inline(always)]
+    fn with_simd<S: faer::traits::pulp::Simd>(self, s: S) -> (u64, f32) {
+        const CHAINS: usize = 12;
+        let mut acc: [S::f32s; CHAINS] = std::array::from_fn(|i| s.splat_f32s(1e-3 * i as f32));
+        let (m, c) = (s.splat_f32s(0.999_999), s.splat_f32s(1e-7));
+        for _ in 0..self.rounds {
+            for a in acc.iter_mut() {
+                *a = s.mul_add_f32s(*a, m, c);
+            }
+        }
+        let total = acc.iter().fold(s.splat_f32s(0.0), |t, &a| s.add_f32s(t, a));
+        let flops = self.rounds * CHAINS * S::F32_LANES * 2;
+        (flops as u64, s.reduce_sum_f32s(total))
+    }
+}
+
 /// Executes `vzeroupper` when the CPU has AVX2 (a few ns).
 ///
 /// faer's large matmuls (the `private-gemm-x86` assembly kernels, AVX-512 on this machine)
@@ -288,5 +447,46 @@ mod tests {
     #[test]
     fn kernel_variants_match_plain_loops_f32() {
         variants_match_plain_loop::<f32>();
+    }
+
+    /// The f32 AVX2 kernel behind [`gemm`] against the plain loop, bit for bit, on shapes that
+    /// use every tile (16-row vector tiles of 6, 4 and 1 columns and the smaller row tiles, a
+    /// depth that crosses a cache block, and `Keep`): the shapes of PPO's layers and odd ones.
+    #[test]
+    fn f32_vector_kernel_matches_plain_loop() {
+        if !kernels_use_fma() {
+            return;
+        }
+        let mut rng = Rng::new(5, Stream::Init, 3);
+        for (m, kdim, n) in [
+            (64, 17, 64),
+            (64, 64, 64),
+            (6, 64, 64),
+            (1, 64, 9),
+            (37, 70, 13),
+            (16, 3, 1),
+        ] {
+            let mut random =
+                |len: usize| (0..len).map(|_| rng.normal() as f32).collect::<Vec<f32>>();
+            let (a, x, b, start) = (random(m * kdim), random(kdim * n), random(m), random(m * n));
+            for keep in [false, true] {
+                let mut y = start.clone();
+                let init = if keep { Init::Keep } else { Init::Bias(&b) };
+                gemm(&a, &x, &mut y, m, kdim, init);
+                for c in 0..n {
+                    for i in 0..m {
+                        let mut v = if keep { start[c * m + i] } else { b[i] };
+                        for k in 0..kdim {
+                            v = a[k * m + i].mul_add(x[c * kdim + k], v);
+                        }
+                        assert_eq!(
+                            y[c * m + i].to_bits(),
+                            v.to_bits(),
+                            "{m}x{kdim}x{n} [{i},{c}]"
+                        );
+                    }
+                }
+            }
+        }
     }
 }

@@ -304,6 +304,16 @@ impl Mlp {
             .map(|l| (l.n_in, l.n_out, l.w.clone(), l.b.clone()))
     }
 
+    /// Floating-point operations of the matrix products per sample: `2·n_in·n_out` per layer
+    /// for the forward pass, as much again for the weight gradient, and as much again for the
+    /// gradient of the layer's input (every layer but the first, whose input is data).
+    /// Activations, biases and the loss are left out (a few percent).
+    pub(crate) fn matmul_flops(&self) -> (f64, f64) {
+        let fwd: usize = self.layers.iter().map(|l| 2 * l.n_in * l.n_out).sum();
+        let input: usize = self.layers[1..].iter().map(|l| 2 * l.n_in * l.n_out).sum();
+        (fwd as f64, (fwd + input) as f64)
+    }
+
     /// Whether layer `l` applies the activation: every hidden layer, and the last in a trunk.
     fn activates(&self, l: usize) -> bool {
         self.act_out || l + 1 < self.layers.len()

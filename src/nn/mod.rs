@@ -21,7 +21,7 @@ pub(crate) mod params;
 pub(crate) mod real;
 
 pub(crate) use adam::{AdamConfig, AdamState};
-pub(crate) use kernel::clear_upper_simd_state;
+pub(crate) use kernel::{clear_upper_simd_state, fma_peak_loop};
 pub(crate) use mlp::{Activation, Mlp, MlpWorkspace};
 pub(crate) use params::ParamLayout;
 pub(crate) use real::Precision;

@@ -53,6 +53,10 @@ pub(crate) trait Real:
     fn wide(self) -> f64;
     /// [`tanh`] or [`tanh_f32`].
     fn tanh(self) -> Self;
+    /// The slice as `f32`s, if `Self` is `f32` (for the `f32` vector kernels).
+    fn f32s(s: &[Self]) -> Option<&[f32]>;
+    /// The slice as `f32`s, if `Self` is `f32`.
+    fn f32s_mut(s: &mut [Self]) -> Option<&mut [f32]>;
 }
 
 impl Real for f64 {
@@ -74,6 +78,14 @@ impl Real for f64 {
     fn tanh(self) -> f64 {
         tanh(self)
     }
+    #[inline(always)]
+    fn f32s(_: &[f64]) -> Option<&[f32]> {
+        None
+    }
+    #[inline(always)]
+    fn f32s_mut(_: &mut [f64]) -> Option<&mut [f32]> {
+        None
+    }
 }
 
 impl Real for f32 {
@@ -94,6 +106,14 @@ impl Real for f32 {
     #[inline(always)]
     fn tanh(self) -> f32 {
         tanh_f32(self)
+    }
+    #[inline(always)]
+    fn f32s(s: &[f32]) -> Option<&[f32]> {
+        Some(s)
+    }
+    #[inline(always)]
+    fn f32s_mut(s: &mut [f32]) -> Option<&mut [f32]> {
+        Some(s)
     }
 }
 
