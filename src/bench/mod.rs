@@ -359,7 +359,7 @@ impl std::fmt::Display for BenchReport {
             )?;
             writeln!(
                 f,
-                "  PPO update:      {:.2} GFLOP in matrix products = {:.1} GFLOP/s = {:.0}% of \
+                "  update speed:    {:.2} GFLOP in matrix products = {:.1} GFLOP/s = {:.0}% of \
                  the f32 FMA peak of {} threads ({:.1} GFLOP/s measured)",
                 l.ppo_update_flops / 1e9,
                 l.ppo_update_gflops,
