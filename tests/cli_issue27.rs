@@ -212,3 +212,35 @@ fn issue_27_4_19_group_order_and_lone_run_label() {
     assert!(svg.contains("tiny: one run (no band)"), "{svg}");
     assert!(!svg.contains("of 1 run"), "{svg}");
 }
+
+/// PNG for `eval --profile`, as for `--plot` and `walker plot` (it insisted on .svg); a bad
+/// name is refused before any episode runs; and `--profile` on runs compares them as groups of
+/// one instead of being silently ignored.
+#[test]
+fn issue_27_eval_profile_writes_png() {
+    let w = two_runs();
+    let args = |out: &'static str| {
+        let runs = ["eval", "runs/tiny", "runs/other", "-n", "2"];
+        [&runs[..], &["--resamples", "20", "--profile", out]].concat()
+    };
+    let (w, out, _) = w.again(&args("prof.png")).status(0);
+    let png = std::fs::read(w.path("prof.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"), "not a PNG");
+    assert!(
+        out.contains("IQM") && out.contains("wrote prof.png: performance profiles\n"),
+        "{out}"
+    );
+    let (w, _, _) = w.again(&args("prof.svg")).status(0);
+    let svg = std::fs::read_to_string(w.path("prof.svg")).unwrap();
+    assert!(svg.contains("<polygon") && svg.contains("performance profile"));
+    let (w, out, err) = w.again(&args("prof.jpg")).status(2);
+    assert!(
+        err.contains("--profile") && err.contains(".svg or .png"),
+        "{err}"
+    );
+    assert!(
+        out.is_empty(),
+        "episodes ran before the name was checked: {out}"
+    );
+    assert!(!w.path("prof.jpg").exists());
+}

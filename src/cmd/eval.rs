@@ -37,7 +37,8 @@ pub struct Args {
     /// Groups: the return the optimality gap measures the shortfall from.
     #[arg(long, default_value_t = 5000.0, allow_hyphen_values = true, value_parser = super::bounds::EVAL_TARGET)]
     pub target: f64,
-    /// Groups: draw the performance profiles to this SVG file.
+    /// Draw the groups' performance profiles to this SVG or PNG file (every argument is then
+    /// a group: a run or checkpoint a group of one).
     #[arg(long, value_name = "FILE")]
     pub profile: Option<PathBuf>,
     /// Groups: print the tables as Markdown.
@@ -73,6 +74,8 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     for (flag, out) in [("--plot", &a.plot), ("--profile", &a.profile)] {
         if let Some(out) = out {
             crate::checkpoint::refuse_clobber(out, flag, &inputs)?;
+            // Before any episode runs, so a bad name fails at once.
+            crate::figure::Format::of(out).map_err(|e| UsageError(format!("{flag} {e}")))?;
         }
     }
     let threads = crate::parallel::threads_or_cores(a.threads);
@@ -80,7 +83,9 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     for p in &a.checkpoints {
         targets.push(group::resolve(p, a.every_checkpoint)?);
     }
-    if targets.iter().any(|t| matches!(t, Target::Group { .. })) {
+    // `--profile` asks for the groups' comparison, of which the profiles are part: each
+    // argument is then a group (a run or checkpoint a group of one), as when one is a group.
+    if a.profile.is_some() || targets.iter().any(|t| matches!(t, Target::Group { .. })) {
         return run_groups(&a, targets, threads);
     }
     let checkpoints: Vec<PathBuf> = targets
@@ -90,10 +95,6 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
             Target::Group { finals, .. } => finals,
         })
         .collect();
-    if let Some(p) = &a.plot {
-        // Before the episodes run, so a bad name fails at once.
-        crate::figure::Format::of(p).map_err(UsageError)?;
-    }
     let mut results = Vec::new();
     for c in &checkpoints {
         results.push(evaluate(c, a.episodes, a.stochastic, a.seed, threads)?);
@@ -273,15 +274,10 @@ fn run_groups(a: &Args, targets: Vec<Target>, threads: usize) -> anyhow::Result<
     };
     let r = report::compare(&groups, boot, a.target).map_err(anyhow::Error::msg)?;
     if let Some(path) = &a.profile {
-        if crate::figure::Format::of(path).map_err(UsageError)? != crate::figure::Format::Svg {
-            return Err(UsageError(format!(
-                "{}: performance profiles are drawn as SVG; name the file e.g. profile.svg",
-                path.display()
-            ))
-            .into());
-        }
-        let svg = r.profile_svg().map_err(anyhow::Error::msg)?;
-        crate::checkpoint::write_atomic(path, svg.as_bytes())
+        // SVG or PNG by the extension, as `--plot` and `walker plot` (checked on entry).
+        let format = crate::figure::Format::of(path).map_err(UsageError)?;
+        let bytes = r.profile(format).map_err(anyhow::Error::msg)?;
+        crate::checkpoint::write_atomic(path, &bytes)
             .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
     }
     if a.json {
@@ -298,7 +294,7 @@ fn run_groups(a: &Args, targets: Vec<Target>, threads: usize) -> anyhow::Result<
         print!("{}", r.text());
         match &a.profile {
             Some(p) => println!("wrote {}: performance profiles", p.display()),
-            None => println!("(--profile FILE.svg draws the performance profiles)"),
+            None => println!("(--profile FILE.svg or FILE.png draws the performance profiles)"),
         }
     }
     Ok(())

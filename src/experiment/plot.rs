@@ -5,7 +5,7 @@
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::figure::{self, draw_legend, split_legend, Figure, Format, Key, FAMILY};
+use crate::figure::{self, draw_legend, split_legend, Figure, Key, FAMILY};
 use crate::stats::quantile;
 
 /// One line: a name for the legend and its points `(x, value, lo, hi)`.
@@ -22,16 +22,11 @@ pub(crate) struct Axes<'a> {
     pub x_format: fn(f64) -> String,
 }
 
-/// Bands on axes, as a figure.
+/// Bands on axes, as a figure: each band's line over its shaded interval, in the palette's
+/// order.
 pub(crate) struct Bands<'a> {
     pub bands: &'a [Band],
     pub axes: &'a Axes<'a>,
-}
-
-/// An SVG of each band's line over its shaded interval, in the palette's order.
-pub(crate) fn band_plot_svg(bands: &[Band], axes: &Axes<'_>) -> Result<String, String> {
-    let bytes = figure::encode(&Bands { bands, axes }, Format::Svg)?;
-    Ok(String::from_utf8(bytes).expect("an SVG is text"))
 }
 
 impl Figure for Bands<'_> {
@@ -233,6 +228,7 @@ impl Figure for Boxes<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::figure::Format;
 
     /// One shaded polygon and one line per band, each named in the legend.
     #[test]
@@ -252,7 +248,12 @@ mod tests {
             caption: "c",
             x_format: |x| format!("{x}"),
         };
-        let svg = band_plot_svg(&[band("alpha", 1.0), band("beta", 2.0)], &axes).unwrap();
+        let bands = [band("alpha", 1.0), band("beta", 2.0)];
+        let figure = Bands {
+            bands: &bands,
+            axes: &axes,
+        };
+        let svg = String::from_utf8(figure::encode(&figure, Format::Svg).unwrap()).unwrap();
         assert_eq!(svg.matches("<polygon").count(), 2, "{svg}");
         let lines = svg
             .lines()

@@ -7,8 +7,9 @@ use std::path::PathBuf;
 
 use serde::Serialize;
 
-use super::plot::{band_plot_svg, Axes, Band};
+use super::plot::{Axes, Band, Bands};
 use crate::eval::EvalResult;
+use crate::figure::Format;
 use crate::stats::{self, Bootstrap, Estimate, Scores};
 
 /// One group's evaluated runs.
@@ -225,8 +226,9 @@ impl Report {
         out
     }
 
-    /// The performance profiles with their bands.
-    pub(crate) fn profile_svg(&self) -> Result<String, String> {
+    /// The performance profiles with their bands, as the bytes of a `format` file (SVG or
+    /// PNG, [`crate::figure`]).
+    pub(crate) fn profile(&self, format: Format) -> Result<Vec<u8>, String> {
         let bands: Vec<Band> = self
             .groups
             .iter()
@@ -242,14 +244,18 @@ impl Report {
                     .collect(),
             })
             .collect();
-        band_plot_svg(
-            &bands,
-            &Axes {
-                x: "return τ",
-                y: "fraction of runs × episodes above τ",
-                caption: "performance profile (95% bootstrap band)",
-                x_format: |x| format!("{x:.0}"),
+        let axes = Axes {
+            x: "return τ",
+            y: "fraction of runs × episodes above τ",
+            caption: "performance profile (95% bootstrap band)",
+            x_format: |x| format!("{x:.0}"),
+        };
+        crate::figure::encode(
+            &Bands {
+                bands: &bands,
+                axes: &axes,
             },
+            format,
         )
     }
 }
@@ -316,7 +322,12 @@ mod tests {
             "{}",
             r.markdown()
         );
-        assert_eq!(r.profile_svg().unwrap().matches("<polygon").count(), 2);
+        let svg = String::from_utf8(r.profile(Format::Svg).unwrap()).unwrap();
+        assert_eq!(svg.matches("<polygon").count(), 2);
+        assert!(r
+            .profile(Format::Png)
+            .unwrap()
+            .starts_with(b"\x89PNG\r\n\x1a\n"));
     }
 
     #[test]
