@@ -63,6 +63,30 @@ pub(crate) struct MetricsRow {
     pub learn_seconds: f64,
     /// Seconds of this update spent exchanging collected data between MPI ranks (0 alone).
     pub comm_seconds: f64,
+    /// The evaluation after this update, if one ran (`[run] eval_every`).
+    pub eval: Option<Evaluation>,
+}
+
+/// One evaluation during training (`[run] eval_every`): deterministic episodes of the policy
+/// as an update left it, on envs of their own.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Evaluation {
+    /// Mean and population standard deviation of the episodes' returns.
+    pub return_mean: f64,
+    pub return_std: f64,
+    /// Mean episode length in env steps.
+    pub length_mean: f64,
+}
+
+impl Evaluation {
+    /// The columns [`Evaluation::values`] fills, after all the others when evaluation is on;
+    /// a row without an evaluation leaves them empty.
+    pub(crate) const COLUMNS: [&'static str; 3] =
+        ["eval_return_mean", "eval_return_std", "eval_length_mean"];
+
+    pub(crate) fn values(&self) -> [f64; 3] {
+        [self.return_mean, self.return_std, self.length_mean]
+    }
 }
 
 /// The shared columns before the learner's.
@@ -71,8 +95,9 @@ const LEADING: &str =
 /// The shared columns after the learner's.
 const TRAILING: &str = "diverged,steps_per_s,sim_seconds,learn_seconds,comm_seconds";
 
-/// The CSV header for a learner with the columns `learner`.
-pub(crate) fn header(learner: &[&str]) -> String {
+/// The CSV header for a learner with the columns `learner`, ending with
+/// [`Evaluation::COLUMNS`] when the run `evaluates`.
+pub(crate) fn header(learner: &[&str], evaluates: bool) -> String {
     let mut h = LEADING.to_string();
     for c in learner {
         h.push(',');
@@ -80,11 +105,19 @@ pub(crate) fn header(learner: &[&str]) -> String {
     }
     h.push(',');
     h.push_str(TRAILING);
+    if evaluates {
+        for c in Evaluation::COLUMNS {
+            h.push(',');
+            h.push_str(c);
+        }
+    }
     h
 }
 
 impl MetricsRow {
-    pub(crate) fn to_csv(&self) -> String {
+    /// The row as a line of [`header`]'s columns (with the evaluation's when the run
+    /// `evaluates`: empty in a row without one).
+    pub(crate) fn to_csv(&self, evaluates: bool) -> String {
         use std::fmt::Write;
         let mut line = format!(
             "{},{},{:.3},{},{},{},{},{}",
@@ -110,6 +143,16 @@ impl MetricsRow {
             self.comm_seconds
         )
         .expect("writing to a String");
+        if evaluates {
+            match &self.eval {
+                Some(e) => {
+                    for v in e.values() {
+                        write!(line, ",{v}").expect("writing to a String");
+                    }
+                }
+                None => line.push_str(&",".repeat(Evaluation::COLUMNS.len())),
+            }
+        }
         line
     }
 }
@@ -120,21 +163,24 @@ pub(crate) struct MetricsWriter {
     svg: PathBuf,
     title: String,
     curve: Vec<(f64, f64)>,
+    /// Whether rows carry the evaluation's columns.
+    evaluates: bool,
 }
 
 impl MetricsWriter {
     /// Opens (or creates) the run's metrics. On resume, rows after `keep_through` are dropped:
     /// they were written after the checkpoint and will be produced again.
-    /// `columns` are the learner's own (see [`header`]).
+    /// `columns` are the learner's own, and the evaluation's follow when the run `evaluates`
+    /// (see [`header`]).
     pub(crate) fn open(
         run_dir: &Path,
         title: &str,
-        columns: &[&str],
+        (columns, evaluates): (&[&str], bool),
         keep_through: Option<u64>,
     ) -> std::io::Result<Self> {
         let csv = run_dir.join("metrics.csv");
         let mut curve = Vec::new();
-        let head = header(columns);
+        let head = header(columns, evaluates);
         let names: Vec<&str> = head.split(',').collect();
         let mut lines = vec![head.clone()];
         if let (Some(keep), Ok(text)) = (keep_through, std::fs::read_to_string(&csv)) {
@@ -179,6 +225,7 @@ impl MetricsWriter {
             svg: run_dir.join("curve.svg"),
             title: title.to_string(),
             curve,
+            evaluates,
         })
     }
 
@@ -188,7 +235,7 @@ impl MetricsWriter {
         let mut f = std::fs::OpenOptions::new().append(true).open(&self.csv)?;
         // One write for the whole row, so a reader never sees a row without its line end
         // unless the write itself was cut short.
-        let mut line = row.to_csv();
+        let mut line = row.to_csv(self.evaluates);
         line.push('\n');
         f.write_all(line.as_bytes())?;
         if row.return_mean.is_finite() {
@@ -285,7 +332,8 @@ pub(crate) fn read_columns(run_dir: &Path, names: &[&str]) -> anyhow::Result<Vec
 
 /// The named columns of a metrics.csv's `text` (read from `path`, for messages), checked
 /// whole as walker writes it: a header of distinct names holding `update` and `env_steps`,
-/// then rows of exactly as many numbers, `update` counting up and `env_steps` never down, each
+/// then rows of exactly as many numbers (the evaluation's columns empty, read as NaN, in a row
+/// without an evaluation), `update` counting up and `env_steps` never down, each
 /// row ended by a newline. A row cut short (a truncated file, or a copy taken mid-write), a
 /// stray field or an edited value is refused with its line, not plotted.
 pub(crate) fn parse_columns(
@@ -363,6 +411,11 @@ pub(crate) fn parse_columns(
         }
         values.clear();
         for (f, name) in fields.iter().zip(&header) {
+            // A row without an evaluation leaves the evaluation's columns empty: not a number.
+            if f.is_empty() && Evaluation::COLUMNS.contains(name) {
+                values.push(f64::NAN);
+                continue;
+            }
             let v: f64 = f
                 .parse()
                 .map_err(|_| bad(n, format!("`{name}` = {:?} is not a number", short(f))))?;
@@ -452,6 +505,62 @@ mod tests {
             assert!(e.contains(words), "{text:?}: {e}");
             assert!(e.contains("metrics.csv"), "{e}");
         }
+    }
+
+    /// With evaluation on, the header ends with its columns and a row without one leaves
+    /// them empty, which the reader takes as NaN; empty anywhere else is still refused, and
+    /// without evaluation the header and rows are as before.
+    #[test]
+    fn evaluation_columns_are_empty_without_an_evaluation() {
+        let mut row = MetricsRow {
+            update: 1,
+            env_steps: 64,
+            wall_seconds: 0.5,
+            episodes: 2,
+            return_mean: 10.5,
+            return_min: 9.0,
+            return_max: 12.0,
+            length_mean: 30.0,
+            learner: vec![0.25],
+            diverged: 0,
+            steps_per_s: 128.0,
+            sim_seconds: 0.25,
+            learn_seconds: 0.25,
+            comm_seconds: 0.0,
+            eval: None,
+        };
+        let plain = header(&["kl"], false);
+        assert!(plain.ends_with(",kl,diverged,steps_per_s,sim_seconds,learn_seconds,comm_seconds"));
+        assert_eq!(
+            row.to_csv(false).split(',').count(),
+            plain.split(',').count()
+        );
+        let head = header(&["kl"], true);
+        assert_eq!(
+            head,
+            format!("{plain},eval_return_mean,eval_return_std,eval_length_mean")
+        );
+        let without = row.to_csv(true);
+        assert!(without.ends_with(",0.0000,,,"), "{without}");
+        row.update = 2;
+        row.env_steps = 128;
+        row.eval = Some(Evaluation {
+            return_mean: 250.5,
+            return_std: 3.25,
+            length_mean: 120.0,
+        });
+        let with = row.to_csv(true);
+        assert!(with.ends_with(",250.5,3.25,120"), "{with}");
+        let text = format!("{head}\n{without}\n{with}\n");
+        let names = ["env_steps", "eval_return_mean", "eval_length_mean"];
+        let rows = parse_columns(&text, path(), &names).unwrap();
+        assert!(rows[0][1].is_nan() && rows[0][2].is_nan());
+        assert_eq!(rows[1], [128.0, 250.5, 120.0]);
+        let holed = text.replacen(",10.5,", ",,", 1);
+        let e = parse_columns(&holed, path(), &names)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`return_mean` = \"\" is not a number"), "{e}");
     }
 
     /// Property: random edits of a real file (bytes replaced by digits, separators, letters

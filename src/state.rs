@@ -25,6 +25,8 @@ pub(crate) struct Counters {
     pub diverged: u64,
     pub wall_seconds: f64,
     pub best_return: f64,
+    /// The best mean return of an evaluation so far (`[run] eval_every`).
+    pub best_eval_return: f64,
 }
 
 impl Default for Counters {
@@ -36,6 +38,7 @@ impl Default for Counters {
             diverged: 0,
             wall_seconds: 0.0,
             best_return: f64::NEG_INFINITY,
+            best_eval_return: f64::NEG_INFINITY,
         }
     }
 }
@@ -138,7 +141,12 @@ impl TrainState {
         w.meta("episodes", &mut c.episodes)?;
         w.meta("diverged", &mut c.diverged)?;
         w.meta("wall_seconds", &mut c.wall_seconds)?;
-        w.meta("best_return", &mut c.best_return)
+        w.meta("best_return", &mut c.best_return)?;
+        // Only a run that evaluates writes it: the checkpoints of the others keep their keys.
+        if plan.config.run.eval_every > 0 {
+            w.meta("best_eval_return", &mut c.best_eval_return)?;
+        }
+        Ok(())
     }
 
     /// Counts the step `it` into the run's counters and its finished episodes into the recent
@@ -199,6 +207,7 @@ impl TrainState {
             sim_seconds: sim,
             comm_seconds: comm,
             learn_seconds: learn,
+            eval: None,
         }
     }
 }

@@ -30,23 +30,28 @@
 //!
 //! Every metrics row becomes one `Event` at `step = env_steps` whose summary holds every finite
 //! column of `metrics.csv` as a scalar (NaN marks a value the update did not compute, and is left
-//! out), tagged by [`tag`]. A file starts with `file_version = "brain.Event:2"`. A resumed
-//! session's file then has a `SessionLog START` at the first step after the checkpoint: events of
-//! the old session past the checkpoint (written before a crash or an interrupt) are orphans, and
-//! TensorBoard's reader purges every event at or after a START's step, so the curves it shows are
-//! monotonic in steps and continue where the checkpoint left off. Old files are never touched.
+//! out, as are the evaluation's columns in a row without one), tagged by [`tag`]. A file starts
+//! with `file_version = "brain.Event:2"`. A resumed session's file then has a `SessionLog
+//! START` at the first step after the checkpoint: events of the old session past the checkpoint
+//! (written before a crash or an interrupt) are orphans, and TensorBoard's reader purges every
+//! event at or after a START's step, so the curves it shows are monotonic in steps and continue
+//! where the checkpoint left off. Old files are never touched.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use crate::metrics::MetricsRow;
+use crate::metrics::{Evaluation, MetricsRow};
 use crate::proto::Proto;
 
 /// The TensorBoard tag of a `metrics.csv` column: `train/…` for progress and returns, `perf/…`
-/// for timings, `loss/<x>` for a learner's `<x>_loss`, `learner/…` for its other columns.
+/// for timings, `eval/<x>` for an evaluation's `eval_<x>`, `loss/<x>` for a learner's
+/// `<x>_loss`, `learner/…` for its other columns.
 pub(crate) fn tag(column: &str) -> String {
+    if let Some(x) = column.strip_prefix("eval_") {
+        return format!("eval/{x}");
+    }
     match column {
         "update" | "env_steps" | "episodes" | "return_mean" | "return_min" | "return_max"
         | "length_mean" | "diverged" => format!("train/{column}"),
@@ -61,7 +66,7 @@ pub(crate) fn tag(column: &str) -> String {
 }
 
 /// Every column of a row with its value, in `metrics.csv`'s order (`learner` names the
-/// learner's columns).
+/// learner's columns); the evaluation's only in a row that has one.
 pub(crate) fn columns(row: &MetricsRow, learner: &[&str]) -> Vec<(String, f64)> {
     let mut out: Vec<(String, f64)> = [
         ("update", row.update as f64),
@@ -92,6 +97,14 @@ pub(crate) fn columns(row: &MetricsRow, learner: &[&str]) -> Vec<(String, f64)> 
         ]
         .map(|(c, v)| (c.to_string(), v)),
     );
+    if let Some(e) = &row.eval {
+        out.extend(
+            Evaluation::COLUMNS
+                .iter()
+                .zip(e.values())
+                .map(|(c, v)| (c.to_string(), v)),
+        );
+    }
     out
 }
 
@@ -363,5 +376,7 @@ mod tests {
         assert_eq!(tag("value_loss"), "loss/value");
         assert_eq!(tag("steps_per_s"), "perf/steps_per_s");
         assert_eq!(tag("approx_kl"), "learner/approx_kl");
+        assert_eq!(tag("eval_return_mean"), "eval/return_mean");
+        assert_eq!(tag("eval_length_mean"), "eval/length_mean");
     }
 }

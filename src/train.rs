@@ -12,13 +12,14 @@ use std::time::Instant;
 use anyhow::Context;
 
 use crate::algo::episode_step;
+use crate::algo::evaluation::{self, EvalPlan};
 use crate::algo::rollout_step::{Learning, RolloutPlan, RolloutStep};
 use crate::algo::{Collect, Iteration};
 use crate::checkpoint::{TensorBag, Walk};
 use crate::config::Plan;
 use crate::env::{EnvPool, EnvState, Share};
 use crate::error::{Interrupted, Unanimous};
-use crate::metrics::{MetricsRow, MetricsWriter};
+use crate::metrics::{Evaluation, MetricsRow, MetricsWriter};
 use crate::mujoco::Model;
 use crate::state::TrainState;
 use crate::team::Team;
@@ -70,6 +71,9 @@ pub(crate) struct TrainSummary {
     pub rows: Vec<MetricsRow>,
     /// The learner's end-of-run summary, if it has one (NAC: failed solves).
     pub learner_summary: Option<String>,
+    /// The best evaluation return, which picked `best.safetensors`, when the run evaluates
+    /// and has evaluated.
+    pub best_eval_return: Option<f64>,
 }
 
 /// Paths inside a run directory.
@@ -117,14 +121,18 @@ pub(crate) fn run(
             finite(&st, update + 1, out.last_saved.as_deref())?;
             let wall = wall_base + started.elapsed().as_secs_f64();
             st.record(&it, plan.config.run.return_window, wall);
-            let row = out.report(&st, &it, plan, reporter)?;
+            let eval = evaluation_due(&st, model, plan, team)?;
+            let row = out.report(&st, &it, eval, plan, reporter)?;
             out.checkpoint(&mut st, &mut pool, &row, plan, team)?;
         }
         let final_checkpoint = save(&mut st, &mut pool, plan, &out.ckpt_dir, "final", team)?;
+        let best_eval = st.counters.best_eval_return;
         Ok(TrainSummary {
             final_checkpoint,
             rows: out.rows,
             learner_summary: st.learner.summary(),
+            best_eval_return: (plan.config.run.eval_every > 0 && best_eval.is_finite())
+                .then_some(best_eval),
         })
     })
 }
@@ -183,6 +191,35 @@ fn step(
     })
 }
 
+/// The evaluation of the policy the update just recorded left, when `[run] eval_every` makes
+/// one due (after every `eval_every`-th update; [`crate::algo::evaluation`]). Every rank runs
+/// its share and all get the same result.
+fn evaluation_due(
+    st: &TrainState,
+    model: &Model,
+    plan: &Plan,
+    team: &Team,
+) -> anyhow::Result<Option<Evaluation>> {
+    let run = &plan.config.run;
+    if run.eval_every == 0 || !st.counters.update.is_multiple_of(run.eval_every) {
+        return Ok(None);
+    }
+    let how = EvalPlan {
+        model,
+        spec: &plan.env,
+        run_seed: run.seed,
+        episodes: run.eval_episodes,
+        envs: run.eval_envs(),
+        threads: plan.threads,
+    };
+    Ok(Some(evaluation::evaluate(
+        &st.agent,
+        &st.obs_norm,
+        &how,
+        team,
+    )?))
+}
+
 /// Where a run writes as it goes (rank 0 only: the others keep no files), and what it has
 /// written: the rows, the last checkpoint, the warnings passed on.
 struct Outputs {
@@ -199,9 +236,11 @@ impl Outputs {
     fn open(plan: &Plan, st: &TrainState, resumed: bool, writes: bool) -> anyhow::Result<Outputs> {
         let run_dir = &plan.run_dir;
         let columns = st.learner.columns();
+        let evaluates = plan.config.run.eval_every > 0;
         let writers = if writes {
             let keep = resumed.then_some(st.counters.update);
-            let metrics = MetricsWriter::open(run_dir, &plan.config.run.name, columns, keep)
+            let name = &plan.config.run.name;
+            let metrics = MetricsWriter::open(run_dir, name, (columns, evaluates), keep)
                 .with_context(|| format!("cannot write metrics in {}", run_dir.display()))?;
             let resumed_at = resumed.then_some(st.counters.env_steps);
             let events = EventWriter::create(run_dir, columns, resumed_at).with_context(|| {
@@ -220,11 +259,13 @@ impl Outputs {
         })
     }
 
-    /// The row of the update just recorded: written, shown and kept.
+    /// The row of the update just recorded, with the evaluation after it if one ran: written,
+    /// shown and kept.
     fn report(
         &mut self,
         st: &TrainState,
         it: &Iteration,
+        eval: Option<Evaluation>,
         plan: &Plan,
         reporter: &mut dyn Reporter,
     ) -> anyhow::Result<MetricsRow> {
@@ -232,7 +273,8 @@ impl Outputs {
             self.warnings.pass(st.counters.update, w, reporter);
         }
         let (sim, comm, learn) = (it.sim_seconds, it.comm_seconds, it.learn_seconds);
-        let row = st.metrics_row(&it.update, it.steps as usize, sim, comm, learn);
+        let mut row = st.metrics_row(&it.update, it.steps as usize, sim, comm, learn);
+        row.eval = eval;
         let done = st.counters.env_steps >= plan.step_budget;
         if let Some((metrics, events)) = &mut self.writers {
             metrics.push(&row, done)?;
@@ -243,8 +285,9 @@ impl Outputs {
         Ok(row)
     }
 
-    /// `best` when the recent return is the run's best over a full window; `step-<steps>`
-    /// every `[run] checkpoint_every` updates but the last.
+    /// `best` when the run's best so far: by the evaluation's mean return when the run
+    /// evaluates (`[run] eval_every`), else by the recent return over a full window.
+    /// `step-<steps>` every `[run] checkpoint_every` updates but the last.
     fn checkpoint(
         &mut self,
         st: &mut TrainState,
@@ -254,8 +297,21 @@ impl Outputs {
         team: &Team,
     ) -> anyhow::Result<()> {
         let run = &plan.config.run;
-        if row.return_mean > st.counters.best_return && st.recent.len() == run.return_window {
-            st.counters.best_return = row.return_mean;
+        let c = &mut st.counters;
+        // The training return's best is kept either way (a checkpoint's `best_return`).
+        let best_recent = row.return_mean > c.best_return && st.recent.len() == run.return_window;
+        if best_recent {
+            c.best_return = row.return_mean;
+        }
+        let best = match row.eval {
+            _ if run.eval_every == 0 => best_recent,
+            Some(e) if e.return_mean > c.best_eval_return => {
+                c.best_eval_return = e.return_mean;
+                true
+            }
+            _ => false,
+        };
+        if best {
             self.last_saved = Some(save(st, pool, plan, &self.ckpt_dir, "best", team)?);
         }
         let every = run.checkpoint_every;

@@ -89,6 +89,26 @@ fn config_cases() -> Vec<Case> {
             "return_window = 1000000000",
             &["run.return_window"],
         ),
+        (
+            "[run]",
+            "eval_every = 1000000001",
+            &[
+                "run.eval_every",
+                "[1, 1000000000]",
+                "0 turns evaluation off",
+            ],
+        ),
+        ("[run]", "eval_every = -1", &["eval_every"]),
+        (
+            "[run]",
+            "eval_episodes = 0",
+            &["run.eval_episodes", "[1, 10000]"],
+        ),
+        (
+            "[run]",
+            "eval_episodes = 10001",
+            &["run.eval_episodes", "[1, 10000]"],
+        ),
         ("[run]", "shards = 0", &["run.shards", "[1, 4096]"]),
         ("[run]", "shards = 100000", &["run.shards", "[1, 4096]"]),
         (

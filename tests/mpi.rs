@@ -151,6 +151,17 @@ fn learners() -> Vec<(String, String)> {
         })
         .collect();
     all.extend(sharded);
+    // Evaluation during training: 3 eval envs, so with K = 4 one rank has none; the ranks
+    // gather the episodes and pick the same best.safetensors.
+    for name in ["ppo", "fd"] {
+        let (_, config) = all.iter().find(|(n, _)| n == name).unwrap();
+        let config = config.replacen(
+            "envs = 4\n",
+            "envs = 4\neval_every = 2\neval_episodes = 3\n",
+            1,
+        );
+        all.push((format!("{name}, evaluating"), config));
+    }
     all
 }
 

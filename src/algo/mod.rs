@@ -6,6 +6,7 @@
 pub(crate) mod advantage;
 pub(crate) mod agent;
 pub(crate) mod episode_step;
+pub(crate) mod evaluation;
 pub(crate) mod fd;
 pub(crate) mod gae;
 pub(crate) mod gait;

@@ -50,8 +50,8 @@ fn threads(n: usize) -> String {
 
 /// The lines that open a run: what it trains, for how long, how wide and where, with a note
 /// when `total_steps` was rounded up to whole updates (issue 27 #12: ARS claimed fixed-size
-/// updates, a resume counted the updates already done, NAC's rounding went unsaid).
-/// `ranks` is the MPI job's size (1 alone).
+/// updates, a resume counted the updates already done, NAC's rounding went unsaid), and how
+/// the run evaluates when `[run] eval_every` is on. `ranks` is the MPI job's size (1 alone).
 pub(super) fn start_lines(plan: &Plan, start_steps: u64, ranks: usize) -> Vec<String> {
     let run = &plan.config.run;
     let budget = plan.step_budget;
@@ -85,6 +85,23 @@ pub(super) fn start_lines(plan: &Plan, start_steps: u64, ranks: usize) -> Vec<St
         plan.config.algo_name(),
         plan.run_dir.display()
     )];
+    if run.eval_every > 0 {
+        let (every, n) = (run.eval_every, run.eval_episodes);
+        let unit = if whole_episodes {
+            "iteration"
+        } else {
+            "update"
+        };
+        let when = match every {
+            1 => format!("every {unit}"),
+            k => format!("every {k} {unit}s"),
+        };
+        let what = match n {
+            1 => "1 deterministic episode picks".to_string(),
+            n => format!("{n} deterministic episodes pick"),
+        };
+        lines.push(format!("evaluating {when}: {what} best.safetensors"));
+    }
     if !whole_episodes && budget > run.total_steps {
         lines.push(format!(
             "note: total_steps {} rounded up to {budget}, a whole number of updates of {batch} \
@@ -112,6 +129,11 @@ pub(super) fn done_lines(summary: &crate::train::TrainSummary) -> Vec<String> {
         );
     }
     let mut lines = vec![done];
+    if let Some(best) = summary.best_eval_return {
+        lines.push(format!(
+            "best evaluation return {best:.1}: checkpoints/best.safetensors"
+        ));
+    }
     if let Some(line) = &summary.learner_summary {
         lines.push(format!("note: {line}"));
     }

@@ -211,6 +211,12 @@ pub(crate) struct RunConfig {
     pub checkpoint_every: u64,
     /// Episodes over which the "recent return" of the progress bar and metrics is averaged. Default 20.
     pub return_window: usize,
+    /// Evaluate the policy after every this many updates (0: never): `eval_episodes`
+    /// deterministic episodes on envs of their own, which keep `best.safetensors` by their mean
+    /// return. Training never depends on it. Default 0.
+    pub eval_every: u64,
+    /// Episodes of each evaluation (one env each, at most `envs` side by side). Default 10.
+    pub eval_episodes: usize,
     /// Parts every sum of an update is split into and added along a fixed tree; MPI ranks
     /// share the parts. Results depend on it (as on the minibatch size), never on the ranks
     /// or threads. Default 1: one part.
@@ -228,8 +234,18 @@ impl Default for RunConfig {
             threads: 0,
             checkpoint_every: 50,
             return_window: 20,
+            eval_every: 0,
+            eval_episodes: 10,
             shards: 1,
         }
+    }
+}
+
+impl RunConfig {
+    /// The envs an evaluation runs its episodes on: one per episode, at most `envs` (episode
+    /// `e` on env `e mod` this, [`crate::env::EnvPool::run_episodes`]).
+    pub(crate) fn eval_envs(&self) -> usize {
+        self.eval_episodes.min(self.envs)
     }
 }
 
@@ -590,6 +606,16 @@ impl Config {
         count("run.total_steps", r.total_steps, 1_000_000_000_000).map_err(fail)?;
         count("run.return_window", r.return_window as u64, 1_000_000).map_err(fail)?;
         count("run.shards", r.shards as u64, MAX_SHARDS).map_err(fail)?;
+        if r.eval_every > 0 {
+            count("run.eval_every", r.eval_every, MAX_EVAL_EVERY)
+                .map_err(|e| fail(e.hint("0 turns evaluation off")))?;
+        }
+        count(
+            "run.eval_episodes",
+            r.eval_episodes as u64,
+            MAX_EVAL_EPISODES,
+        )
+        .map_err(fail)?;
         self.policy.check().map_err(fail)?;
         let learner = self.algo.learner();
         let (obs_dim, act_dim) = (model.nq() - 1 + model.nv(), model.nu());
@@ -636,6 +662,14 @@ impl Config {
             widths,
         );
         needs.extend(search.map(|fd| fd.test_policy_need(params)));
+        if r.eval_every > 0 {
+            let n = r.eval_envs();
+            needs.push(crate::budget::Need {
+                key: "run.eval_episodes",
+                what: format!("{n} evaluation simulations"),
+                bytes: n as f64 * (model.data_bytes() as f64 + 16.0 * (obs_dim + act_dim) as f64),
+            });
+        }
         crate::budget::fits(&needs, crate::budget::machine_bytes()).map_err(fail)?;
         // The resolved config records every key of the task, presets expanded.
         self.env = EnvConfig::from(&env);
@@ -798,6 +832,11 @@ fn invisible(c: char) -> bool {
 const MAX_ENVS: u64 = 65_536;
 /// The most parts an update's sums may be split into.
 const MAX_SHARDS: u64 = 4096;
+/// The most updates between evaluations (past any run's updates: a run of 10¹² steps in
+/// batches of 1000 has 10⁹).
+const MAX_EVAL_EVERY: u64 = 1_000_000_000;
+/// The most episodes of one evaluation, as `walker eval --episodes`.
+const MAX_EVAL_EPISODES: u64 = 10_000;
 
 /// The checkpoint metadata key holding the MJCF text the run trained on.
 pub(crate) const MODEL_META: &str = "model_xml";

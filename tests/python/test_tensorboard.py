@@ -13,6 +13,8 @@ PERF = {"wall_seconds", "steps_per_s", "sim_seconds", "learn_seconds", "comm_sec
 
 
 def tag(column):
+    if column.startswith("eval_"):
+        return f"eval/{column[5:]}"
     if column in TRAIN:
         return f"train/{column}"
     if column in PERF:
@@ -33,13 +35,18 @@ def rows(run_dir):
         return list(csv.DictReader(f))
 
 
+def value(row, column):
+    """A cell as a number; an empty one (the evaluation's, in a row without one) is NaN."""
+    return float(row[column] or "nan")
+
+
 def check_scalars(run_dir):
     acc = load(run_dir)
     table = rows(run_dir)
     tags = set(acc.Tags()["scalars"])
     for column in table[0]:
-        finite = [(int(r["env_steps"]), float(r[column])) for r in table
-                  if math.isfinite(float(r[column]))]
+        finite = [(int(r["env_steps"]), value(r, column)) for r in table
+                  if math.isfinite(value(r, column))]
         if not finite:
             assert tag(column) not in tags
             continue
@@ -70,6 +77,18 @@ def test_resumed_run_continues_with_monotonic_steps(tmp_path):
     acc = check_scalars(run)
     steps = [e.step for e in acc.Scalars("loss/value")]
     assert steps == [128, 256, 384, 512, 640, 768]
+
+
+def test_evaluation_during_training_is_tagged_eval(tmp_path):
+    """Issue 27: with [run] eval_every on, the evaluation's columns are `eval/...` scalars at
+    the steps of the updates that evaluated, and nowhere else."""
+    (tmp_path / "tiny.toml").write_text(TINY)
+    walker("train", "--config", "tiny.toml", "--set", "run.eval_every=2",
+           "--set", "run.eval_episodes=2", cwd=tmp_path)
+    acc = check_scalars(tmp_path / "runs" / "tiny")
+    tags = set(acc.Tags()["scalars"])
+    assert {"eval/return_mean", "eval/return_std", "eval/length_mean"} <= tags, sorted(tags)
+    assert [e.step for e in acc.Scalars("eval/return_mean")] == [256, 512]
 
 
 def test_config_is_text_and_hparams_session(tiny_run):
