@@ -39,6 +39,7 @@ mod run_dir;
 mod state;
 mod stats;
 mod sum;
+mod sweep;
 mod team;
 mod tensorboard;
 #[cfg(test)]

@@ -38,6 +38,8 @@ pub enum Stream {
     Direction = 7,
     /// Bootstrap resamples of experiment statistics (index = resample index).
     Bootstrap = 8,
+    /// A hyperparameter sweep's draws (index = trial number).
+    Sweep = 9,
 }
 
 /// xoshiro256++; normal deviates by Box–Muller (one per two uniforms, none cached, so a stream's

@@ -10,6 +10,7 @@ mod cli_overrides;
 mod cli_render;
 mod cli_seeds;
 mod cli_shell;
+mod cli_sweep;
 mod cli_train;
 mod compat;
 mod docs;

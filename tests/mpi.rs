@@ -415,6 +415,40 @@ fn seeds_spread_over_ranks() {
     same_run(&w, "g/seed-2", &w, "solo");
 }
 
+/// `walker sweep` under mpirun spreads the trials over the ranks and writes the sweep.json of
+/// one process, byte for byte.
+#[test]
+fn a_sweep_over_two_ranks_is_the_sweep_of_one() {
+    if !mpi_built() {
+        return;
+    }
+    use crate::cli_sweep::{BASE, SPACE};
+    let args = [
+        "sweep",
+        "-c",
+        "base.toml",
+        "--space",
+        "s.toml",
+        "--threads",
+        "1",
+    ];
+    let (one, _, _) = Walker::new(&args)
+        .file("base.toml", BASE)
+        .file("s.toml", SPACE)
+        .status(0);
+    let w = Walker::new(&[])
+        .file("base.toml", BASE)
+        .file("s.toml", SPACE);
+    let (code, err) = run(&mut mpirun(&w, 2, &args));
+    assert_eq!(code, Some(0), "{err}");
+    let read = |w: &Walker, p: &str| std::fs::read_to_string(w.path(p)).unwrap();
+    assert_eq!(
+        read(&w, "runs/s/sweep.json"),
+        read(&one, "runs/s/sweep.json")
+    );
+    assert_eq!(read(&w, "runs/s/best.toml"), read(&one, "runs/s/best.toml"));
+}
+
 /// Ctrl-C on `mpirun` (it sends every rank SIGTERM, then SIGKILL a second later): the ranks
 /// stop at the same update, rank 0 writes `interrupted.safetensors` and says so, and the
 /// checkpoint resumes.

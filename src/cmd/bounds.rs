@@ -304,6 +304,21 @@ pub(crate) const TRAIN_JOBS: Bound<usize> = bound(
     "seeds training side by side, sharing the threads",
 );
 
+pub(crate) const SWEEP_TRIALS: Bound<usize> = bound(
+    "sweep",
+    "trials",
+    1,
+    crate::sweep::space::MAX_TRIALS,
+    "trials of one sweep, each a training run",
+);
+pub(crate) const SWEEP_JOBS: Bound<usize> = bound(
+    "sweep",
+    "jobs",
+    1,
+    256,
+    "trainings side by side, sharing the threads",
+);
+
 /// Every bound, for [`document`] and the tests.
 pub(crate) const ALL: &[&dyn Documented] = &[
     &BENCH_SECONDS,
@@ -325,14 +340,21 @@ pub(crate) const ALL: &[&dyn Documented] = &[
     &RENDER_HEIGHT,
     &RENDER_FPS,
     &TRAIN_JOBS,
+    &SWEEP_TRIALS,
+    &SWEEP_JOBS,
 ];
 
 /// The numeric flags whose range is a config key's, checked where the config is (the train
 /// overrides `--seed`, `--threads` and `--steps` of `run.seed`, `run.threads` and
 /// `run.total_steps`).
 #[cfg(test)]
-const CONFIG_CHECKED: &[(&str, &str)] =
-    &[("train", "seed"), ("train", "threads"), ("train", "steps")];
+const CONFIG_CHECKED: &[(&str, &str)] = &[
+    ("train", "seed"),
+    ("train", "threads"),
+    ("train", "steps"),
+    ("sweep", "threads"),
+    ("sweep", "steps"),
+];
 
 /// `cli` with every bounded flag's range in its help: `[range …]` on the short line, the
 /// reason too with `--help` and in the man page.

@@ -1,5 +1,5 @@
 //! The command line: `walker train`, `walker eval`, `walker plot`, `walker bench`,
-//! `walker render`.
+//! `walker render`, `walker sweep`.
 //!
 //! Each command is one file here: its clap `Args` and a `run(args)` that holds everything only
 //! the command line needs (argument checks, printing, Ctrl-C); the library does the work. A new
@@ -18,6 +18,7 @@ mod plot;
 mod progress;
 mod render;
 mod steps;
+mod sweep;
 mod train;
 mod train_group;
 
@@ -47,6 +48,9 @@ pub enum Command {
     /// Draw the reward curves of several runs in one plot (from their metrics.csv), or of groups
     /// of seeds with 95% bootstrap bands.
     Plot(plot::Args),
+    /// Search hyperparameters: grid, random or TPE trials, optionally by successive halving;
+    /// each trial an ordinary run, ranked, with the best config written out.
+    Sweep(sweep::Args),
     /// Measure simulation and learning speed against raw MuJoCo on this machine.
     Bench(bench::Args),
     /// Render checkpoints walking to an MP4, a GIF or PNG frames, headless.
@@ -97,6 +101,7 @@ pub(crate) fn run(command: Command) -> anyhow::Result<()> {
         Command::Plot(a) => plot::run(a),
         Command::Render(a) => render::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Sweep(a) => sweep::run(a),
         Command::Completions(a) => completions::run(a, cli()),
         Command::Config(a) => config::run(a),
         Command::Man(a) => man::run(a, cli()),

@@ -398,6 +398,19 @@ impl Source {
         Ok(self)
     }
 
+    /// The same text with `values` set at their keys exactly as `--set` sets them (checked as
+    /// the file is), errors about them blamed on `origin`, e.g. `trial 3 of sweep s.toml`.
+    pub(crate) fn with_values(mut self, values: &[(String, toml::Value)], origin: &str) -> Source {
+        for (key, value) in values {
+            self.flags.push(Flag {
+                key: key.clone(),
+                text: format!("{origin}: {key} = {value}"),
+                value: Some(value.clone()),
+            });
+        }
+        self
+    }
+
     /// The same source, told which keys `overrides` sets, so that their errors blame the flag
     /// and not the file (issue 27 #5: `--steps 0` was blamed on line 11 of the built-in config).
     pub(crate) fn overridden(mut self, overrides: &Overrides) -> Source {

@@ -1,0 +1,235 @@
+//! `sweep.json`, the ranked table and `best.toml`: what a sweep tried, how each trial scored
+//! at each rung, what each rung decided, and the ranking.
+//!
+//! The record holds nothing that depends on the machine or the clock (no wall times, no
+//! absolute paths), so the same sweep gives the same bytes for any `--jobs` or ranks.
+
+use serde::Serialize;
+
+use super::space::{Direction, Params, SamplerKind, SchedulerKind, Settings};
+
+/// A trial's objective at one rung: the mean over its seeds, and each seed's.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub(crate) struct Score {
+    /// The rung's budget in env steps.
+    pub steps: u64,
+    /// The mean of `seeds` (NaN, written null, when a seed has none).
+    pub objective: f64,
+    pub seeds: Vec<f64>,
+}
+
+/// One trial: its directory (relative to the sweep's), its values and its scores by rung.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub(crate) struct Trial {
+    pub trial: usize,
+    pub dir: String,
+    pub params: Params,
+    pub scores: Vec<Score>,
+}
+
+/// What a rung of successive halving trained and whom it promoted.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub(crate) struct Rung {
+    pub steps: u64,
+    pub trials: Vec<usize>,
+    pub promoted: Vec<usize>,
+}
+
+/// `sweep.json`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub(crate) struct Record {
+    pub name: String,
+    /// "running" until the last rung has trained, then "done".
+    pub status: &'static str,
+    pub sampler: SamplerKind,
+    pub scheduler: SchedulerKind,
+    pub seed: u64,
+    pub objective: String,
+    pub direction: Direction,
+    pub seeds_per_trial: usize,
+    /// The `run.seed`s every trial trains.
+    pub train_seeds: Vec<u64>,
+    /// The rungs' budgets (one, the full budget, without halving).
+    pub budgets: Vec<u64>,
+    pub trials: Vec<Trial>,
+    pub rungs: Vec<Rung>,
+    /// Trials best first: the furthest rung first, then by objective there, then trial order.
+    pub ranking: Vec<usize>,
+    pub best: Option<usize>,
+}
+
+impl Record {
+    /// An empty record of a sweep with these settings.
+    pub(crate) fn new(name: &str, s: &Settings, train_seeds: Vec<u64>, budgets: Vec<u64>) -> Self {
+        Record {
+            name: name.to_string(),
+            status: "running",
+            sampler: s.sampler,
+            scheduler: s.scheduler,
+            seed: s.seed,
+            objective: s.objective.clone(),
+            direction: s.direction,
+            seeds_per_trial: s.seeds_per_trial,
+            train_seeds,
+            budgets,
+            trials: Vec::new(),
+            rungs: Vec::new(),
+            ranking: Vec::new(),
+            best: None,
+        }
+    }
+
+    /// Ranks the trials (sets `ranking` and `best`).
+    pub(crate) fn rank(&mut self) {
+        let d = self.direction;
+        let mut order: Vec<&Trial> = self
+            .trials
+            .iter()
+            .filter(|t| !t.scores.is_empty())
+            .collect();
+        order.sort_by(|a, b| {
+            let (sa, sb) = (a.scores.last().unwrap(), b.scores.last().unwrap());
+            b.scores
+                .len()
+                .cmp(&a.scores.len())
+                .then(d.loss(sa.objective).total_cmp(&d.loss(sb.objective)))
+                .then(a.trial.cmp(&b.trial))
+        });
+        self.ranking = order.iter().map(|t| t.trial).collect();
+        self.best = self.ranking.first().copied();
+    }
+
+    /// The record as pretty JSON, ended by a newline.
+    pub(crate) fn to_json(&self) -> String {
+        let mut s = serde_json::to_string_pretty(self).expect("a record serialises");
+        s.push('\n');
+        s
+    }
+
+    /// The ranked table: rank, trial, objective at its furthest rung, that rung's steps, and
+    /// every key's value; markdown or aligned plain text.
+    pub(crate) fn table(&self, markdown: bool) -> String {
+        let keys: Vec<&String> = self
+            .trials
+            .first()
+            .map(|t| t.params.keys().collect())
+            .unwrap_or_default();
+        let mut rows = vec![{
+            let mut h = vec![
+                "rank".to_string(),
+                "trial".to_string(),
+                self.objective.clone(),
+                "steps".to_string(),
+            ];
+            h.extend(keys.iter().map(|k| k.to_string()));
+            h
+        }];
+        for (rank, &i) in self.ranking.iter().enumerate() {
+            let t = &self.trials[i];
+            let s = t.scores.last().expect("a ranked trial has a score");
+            let mut r = vec![
+                (rank + 1).to_string(),
+                t.dir.clone(),
+                number(s.objective),
+                s.steps.to_string(),
+            ];
+            r.extend(keys.iter().map(|k| value_text(&t.params[*k])));
+            rows.push(r);
+        }
+        let widths: Vec<usize> = (0..rows[0].len())
+            .map(|c| rows.iter().map(|r| r[c].chars().count()).max().unwrap_or(0))
+            .collect();
+        let mut out = String::new();
+        for (n, r) in rows.iter().enumerate() {
+            let cells: Vec<String> = r
+                .iter()
+                .zip(&widths)
+                .map(|(c, w)| format!("{c:<w$}"))
+                .collect();
+            if markdown {
+                out.push_str(&format!("| {} |\n", cells.join(" | ")));
+                if n == 0 {
+                    let rule: Vec<String> = widths.iter().map(|w| "-".repeat(*w)).collect();
+                    out.push_str(&format!("| {} |\n", rule.join(" | ")));
+                }
+            } else {
+                out.push_str(cells.join("  ").trim_end());
+                out.push('\n');
+            }
+        }
+        out
+    }
+}
+
+/// A number for the table: four significant digits, scientific when small or large.
+pub(crate) fn number(x: f64) -> String {
+    if !x.is_finite() {
+        return "–".into();
+    }
+    if x != 0.0 && (x.abs() < 1e-2 || x.abs() >= 1e5) {
+        format!("{x:.3e}")
+    } else {
+        let s = format!("{x:.4}");
+        let s = s.trim_end_matches('0').trim_end_matches('.');
+        s.to_string()
+    }
+}
+
+/// A key's value for the table and the plots.
+pub(crate) fn value_text(v: &toml::Value) -> String {
+    match v {
+        toml::Value::Float(x) => number(*x),
+        toml::Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trial(i: usize, scores: &[(u64, f64)]) -> Trial {
+        Trial {
+            trial: i,
+            dir: format!("trial-{i:03}"),
+            params: [(
+                "ppo.lr".to_string(),
+                toml::Value::Float(1e-4 * (i + 1) as f64),
+            )]
+            .into_iter()
+            .collect(),
+            scores: scores
+                .iter()
+                .map(|&(steps, objective)| Score {
+                    steps,
+                    objective,
+                    seeds: vec![objective],
+                })
+                .collect(),
+        }
+    }
+
+    /// The furthest rung ranks first, then the objective there, then trial order; the table
+    /// lists them so, in both spellings.
+    #[test]
+    fn the_ranking_puts_the_furthest_rung_first() {
+        let mut r = Record::new("s", &Settings::default(), vec![1], vec![10, 30]);
+        r.trials = vec![
+            trial(0, &[(10, 50.0)]),
+            trial(1, &[(10, 20.0), (30, 5.0)]),
+            trial(2, &[(10, 40.0), (30, 7.0)]),
+            trial(3, &[(10, f64::NAN)]),
+        ];
+        r.rank();
+        assert_eq!(r.ranking, [2, 1, 0, 3]);
+        assert_eq!(r.best, Some(2));
+        let plain = r.table(false);
+        let lines: Vec<&str> = plain.lines().collect();
+        assert!(lines[0].starts_with("rank  trial"), "{plain}");
+        assert!(lines[1].starts_with("1     trial-002  7"), "{plain}");
+        let md = r.table(true);
+        assert!(md.lines().nth(1).unwrap().starts_with("| ----"), "{md}");
+        assert_eq!(md.lines().count(), 6);
+        assert!(r.to_json().contains("\"objective\": null"));
+    }
+}
