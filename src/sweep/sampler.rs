@@ -304,20 +304,34 @@ mod tests {
         assert_eq!(propose(&s, 17, &[]), draws[17]);
     }
 
-    /// A cheap objective with a known optimum: ppo.lr at 3e-4, ppo.clip at 0.2, 8 epochs.
+    /// A cheap objective with a known optimum, 0 at ppo.lr = 3e-4, clip 0.2, λ 0.95, an
+    /// entropy bonus of 0.01, 8 epochs and 32 minibatches; each key costs up to a few units.
     fn synthetic(p: &Params) -> f64 {
-        let lr = p["ppo.lr"].as_float().unwrap().log10() - 3e-4f64.log10();
-        let clip = p["ppo.clip"].as_float().unwrap() - 0.2;
-        let epochs = (p["ppo.epochs"].as_integer().unwrap() as f64).log2() - 3.0;
-        -(lr * lr) - 25.0 * clip * clip - 0.3 * epochs * epochs
+        let f = |k: &str| p[k].as_float().unwrap();
+        let i = |k: &str| p[k].as_integer().unwrap() as f64;
+        let lr = f("ppo.lr").log10() - 3e-4f64.log10();
+        let clip = (f("ppo.clip") - 0.2) * 5.0;
+        let lambda = (f("ppo.gae_lambda") - 0.95) * 20.0;
+        let ent = (f("ppo.ent_coef") - 0.01) * 40.0;
+        let epochs = i("ppo.epochs").log2() - 3.0;
+        let mb = i("ppo.minibatches").log2() - 5.0;
+        -(lr * lr)
+            - clip * clip
+            - lambda * lambda
+            - ent * ent
+            - 0.3 * epochs * epochs
+            - 0.3 * mb * mb
     }
 
     /// The best objective a sweep of `trials` finds, one trial after another.
     fn best_found(sampler: &str, seed: u64, trials: usize) -> f64 {
         let s = space(&format!(
-            "[sweep]\nsampler = \"{sampler}\"\nseed = {seed}\nstartup_trials = 8\n[space]\n\
+            "[sweep]\nsampler = \"{sampler}\"\nseed = {seed}\nstartup_trials = 10\n[space]\n\
              \"ppo.lr\" = {{ log_uniform = [1e-6, 1e-1] }}\n\
              \"ppo.clip\" = {{ uniform = [0.01, 0.6] }}\n\
+             \"ppo.gae_lambda\" = {{ uniform = [0.8, 1.0] }}\n\
+             \"ppo.ent_coef\" = {{ uniform = [0.0, 0.1] }}\n\
+             \"ppo.minibatches\" = {{ log_int = [1, 256] }}\n\
              \"ppo.epochs\" = {{ choice = [1, 2, 4, 8, 16, 32, 64] }}\n"
         ));
         let mut history = Vec::new();
@@ -338,20 +352,20 @@ mod tests {
             .fold(f64::NEG_INFINITY, f64::max)
     }
 
-    /// TPE beats random search on the synthetic objective: over 30 sweep seeds of 40 trials,
-    /// its mean best is higher and it wins most seeds.
+    /// TPE beats random search on the synthetic objective: over 30 sweep seeds of 60 trials,
+    /// its mean best is higher and it wins at least 20 of the 30 seeds.
     #[test]
     fn tpe_beats_random_on_a_synthetic_objective() {
         let (mut tpe, mut random, mut wins) = (0.0, 0.0, 0);
         for seed in 0..30 {
-            let (t, r) = (best_found("tpe", seed, 40), best_found("random", seed, 40));
-            tpe += t;
-            random += r;
+            let (t, r) = (best_found("tpe", seed, 60), best_found("random", seed, 60));
+            tpe += t / 30.0;
+            random += r / 30.0;
             wins += usize::from(t > r);
         }
         assert!(
             tpe > random && wins >= 20,
-            "tpe {tpe}, random {random}, wins {wins}/30"
+            "mean best: tpe {tpe}, random {random}; tpe better on {wins} of 30 seeds"
         );
     }
 

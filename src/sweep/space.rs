@@ -500,20 +500,17 @@ impl Space {
 /// One trial's values: key → TOML value.
 pub(crate) type Params = BTreeMap<String, toml::Value>;
 
-/// `table`'s domains by dotted key: a table whose one key is a domain's kind is a domain;
-/// any other table is a section whose keys continue the path.
+/// `table`'s domains by dotted key: a table that holds a table is a section whose keys
+/// continue the path; any other value is a domain (checked by [`Domain::parse`]).
 fn flatten(
     table: &toml::Table,
     prefix: &str,
     out: &mut BTreeMap<String, toml::Value>,
 ) -> Result<(), String> {
-    const DOMAINS: [&str; 5] = ["uniform", "log_uniform", "int_uniform", "log_int", "choice"];
     for (k, v) in table {
         let key = format!("{prefix}{k}");
         match v {
-            toml::Value::Table(t)
-                if !(t.len() == 1 && t.keys().all(|k| DOMAINS.contains(&k.as_str()))) =>
-            {
+            toml::Value::Table(t) if t.values().any(toml::Value::is_table) => {
                 flatten(t, &format!("{key}."), out)?
             }
             _ => {
