@@ -134,9 +134,12 @@ mod tests {
     const D: bool = true;
     const U: bool = false;
 
+    /// A contact pattern (right, left down per step), its flight share, and the class it makes.
+    type Case<'a> = (&'a [(bool, bool)], f64, GaitClass);
+
     #[test]
     fn each_class_from_its_pattern() {
-        let cases: &[(&[(bool, bool)], f64, GaitClass)] = &[
+        let cases: &[Case] = &[
             // Alternating with double support: walk.
             (
                 &[(D, D), (D, U), (D, U), (D, D), (U, D), (U, D)],

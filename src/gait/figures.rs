@@ -461,7 +461,6 @@ mod tests {
         assert_eq!(f.direction, "backward");
         // Wrapped lags average on the circle: 0.95 and 0.05 give 0, not 0.5.
         let mut t = Tally::default();
-        t.phase = (0.0, 0.0, 0);
         for phi in [0.95f64, 0.05] {
             let a = std::f64::consts::TAU * phi;
             t.phase.0 += a.cos();
@@ -469,7 +468,7 @@ mod tests {
             t.phase.2 += 1;
         }
         let m = t.figures().phase_lag.unwrap().mean;
-        assert!(m < 1e-9 || m > 1.0 - 1e-9, "{m}");
+        assert!(!(1e-9..=1.0 - 1e-9).contains(&m), "{m}");
     }
 
     /// Gaps shorter than 20 ms between two stances are bounces; a gap at either end is not.

@@ -122,6 +122,9 @@ pub(crate) struct Trace {
     pub ret: f64,
 }
 
+/// What `record` asks for each action: `(obs, step, last sample, action out)`.
+pub(crate) type Act<'a> = dyn FnMut(&[f64], usize, &Sample, &mut [f64]) + 'a;
+
 /// Runs one episode of `env` from a fresh reset, asking `act(obs, step, last, action)` for each
 /// action (`last`: the previous step's sample, a default one before the first), and samples
 /// the state after every env step. The step a simulation diverges on is not sampled: MuJoCo
@@ -129,7 +132,7 @@ pub(crate) struct Trace {
 pub(crate) fn record(
     env: &mut WalkerEnv<'_>,
     legs: &Legs,
-    act: &mut dyn FnMut(&[f64], usize, &Sample, &mut [f64]),
+    act: &mut Act<'_>,
 ) -> Result<Trace, EnvError> {
     let mut obs = vec![0.0; env.obs_dim()];
     let mut action = vec![0.0; env.act_dim()];
