@@ -131,6 +131,39 @@ fn a_gif_decodes_with_one_tile_per_checkpoint() {
     assert!(!w.path("two.gif.part").exists());
 }
 
+/// Issue 27 #19: two tiles are divided by a line (the columns either side of the seam are
+/// the divider's grey, their neighbours are not), and the sky of a `fast` render is not black.
+#[test]
+fn tiles_have_a_divider_and_fast_renders_a_sky() {
+    let (w, _, _) = trained()
+        .again(&[
+            "render", EARLY, FINAL, "-o", "tiles", "--steps", "2", "--width", "120", "--height",
+            "90",
+        ])
+        .status(0);
+    let png = &png_files(&w.path("tiles"))[0];
+    let mut r = png::Decoder::new(std::io::Cursor::new(png.as_slice()))
+        .read_info()
+        .unwrap();
+    let mut rgb = vec![0; r.output_buffer_size().unwrap()];
+    r.next_frame(&mut rgb).unwrap();
+    let (fw, fh) = (240, 90);
+    assert_eq!(rgb.len(), 3 * fw * fh);
+    let px = |x: usize, y: usize| &rgb[3 * (y * fw + x)..3 * (y * fw + x) + 3];
+    let column_is = |x: usize, c: [u8; 3]| (0..fh).all(|y| px(x, y) == c);
+    let grey = [235, 235, 235];
+    assert!(column_is(119, grey) && column_is(120, grey), "no divider");
+    assert!(
+        !column_is(117, grey) && !column_is(122, grey),
+        "a divider 6 px wide?"
+    );
+    // The top row is sky in both tiles: blue, not black.
+    for x in (0..fw).filter(|x| !(118..122).contains(x)) {
+        let p = px(x, 0);
+        assert!(p[2] > 100 && p[2] > p[0], "sky at ({x}, 0) is {p:?}");
+    }
+}
+
 #[test]
 fn an_mp4_has_one_h264_track_with_a_sample_per_frame() {
     let (w, out, _) = trained()

@@ -11,6 +11,7 @@ mod cli_render;
 mod cli_seeds;
 mod cli_shell;
 mod cli_train;
+mod cli_watch;
 mod compat;
 mod docs;
 mod hostile;

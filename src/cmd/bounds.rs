@@ -296,6 +296,44 @@ pub(crate) const RENDER_FPS: Bound<f64> = bound(
      steps a second",
 );
 
+pub(crate) const WATCH_EPISODES: Bound<usize> = bound(
+    "watch",
+    "episodes",
+    1,
+    1_000_000,
+    "shown one after another; without it, until the window is closed",
+);
+pub(crate) const WATCH_SEED: Bound<u64> = bound("watch", "seed", 0, u64::MAX, SEED);
+pub(crate) const WATCH_STEPS: Bound<usize> = bound(
+    "watch",
+    "steps",
+    1,
+    100_000,
+    "env steps per episode; 100000 is over 13 minutes of Walker2d",
+);
+pub(crate) const WATCH_SPEED: Bound<f64> = bound(
+    "watch",
+    "speed",
+    0.05,
+    20.0,
+    "simulated seconds per second: 0.05 is a twentieth of real time, 20 as fast as a \
+     renderer keeps up with",
+);
+pub(crate) const WATCH_WIDTH: Bound<usize> = bound(
+    "watch",
+    "width",
+    16,
+    4096,
+    "pixels of the window; 16 is the least that shows anything",
+);
+pub(crate) const WATCH_HEIGHT: Bound<usize> = bound(
+    "watch",
+    "height",
+    16,
+    4096,
+    "pixels of the window; 16 is the least that shows anything",
+);
+
 pub(crate) const TRAIN_JOBS: Bound<usize> = bound(
     "train",
     "jobs",
@@ -324,6 +362,12 @@ pub(crate) const ALL: &[&dyn Documented] = &[
     &RENDER_WIDTH,
     &RENDER_HEIGHT,
     &RENDER_FPS,
+    &WATCH_EPISODES,
+    &WATCH_SEED,
+    &WATCH_STEPS,
+    &WATCH_SPEED,
+    &WATCH_WIDTH,
+    &WATCH_HEIGHT,
     &TRAIN_JOBS,
 ];
 

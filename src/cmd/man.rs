@@ -36,7 +36,10 @@ const ENVIRONMENT_AND_EXAMPLES: &str = r#".SH ENVIRONMENT
 When set and not empty, the progress bar is drawn without colour.
 .TP
 \fBMUJOCO_GL\fR
-The headless OpenGL backend of \fBrender\fR and \fBeval \-\-video\fR: \fBegl\fR or \fBosmesa\fR (\fB\-\-gl\fR overrides it).
+The headless OpenGL backend of \fBrender\fR, \fBwatch\fR and \fBeval \-\-video\fR: \fBegl\fR or \fBosmesa\fR (\fB\-\-gl\fR overrides it).
+.TP
+\fBDISPLAY\fR
+The X display that \fBwatch\fR opens its window on (\fBxvfb\-run \-a walker watch ...\fR gives it a virtual one).
 .TP
 \fBWALKER_GL_LIBRARY\fR
 The OpenGL library file to load instead of the backend's usual one (libEGL.so.1, libOSMesa.so.8).
@@ -59,6 +62,9 @@ Draw two runs' training curves in one plot.
 .TP
 \fBwalker render runs/walker\-ppo \-o walk.mp4\fR
 Render the trained policy walking.
+.TP
+\fBwalker watch runs/walker\-ppo\fR
+Watch the run's newest checkpoint walk in a window, following the run as it trains.
 "#;
 
 /// Prints the page of `a.command`, or walker's own, from the command line's definition `cli`.

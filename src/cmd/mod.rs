@@ -1,5 +1,5 @@
 //! The command line: `walker train`, `walker eval`, `walker plot`, `walker bench`,
-//! `walker render`.
+//! `walker render`, `walker watch`.
 //!
 //! Each command is one file here: its clap `Args` and a `run(args)` that holds everything only
 //! the command line needs (argument checks, printing, Ctrl-C); the library does the work. A new
@@ -20,6 +20,7 @@ mod render;
 mod steps;
 mod train;
 mod train_group;
+mod watch;
 
 use clap::{Parser, Subcommand};
 
@@ -51,6 +52,8 @@ pub enum Command {
     Bench(bench::Args),
     /// Render checkpoints walking to an MP4, a GIF or PNG frames, headless.
     Render(render::Args),
+    /// Watch a policy walk in a window, in real time; follows a run's newest checkpoint.
+    Watch(watch::Args),
     /// List or print the built-in configs (`walker config show ppo > my.toml`).
     Config(config::Args),
     /// Print a shell completion script (bash, zsh, fish, ...).
@@ -96,6 +99,7 @@ pub(crate) fn run(command: Command) -> anyhow::Result<()> {
         Command::Export(a) => export::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Render(a) => render::run(a),
+        Command::Watch(a) => watch::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Completions(a) => completions::run(a, cli()),
         Command::Config(a) => config::run(a),

@@ -41,7 +41,7 @@ pub struct Args {
     /// Frames per second (default: real time; one frame per env step for MP4 and PNG, 25 for GIF).
     #[arg(long, allow_hyphen_values = true, value_parser = super::bounds::RENDER_FPS)]
     pub fps: Option<f64>,
-    /// Camera: `track` follows the torso from the side; `wide` is a fixed view of the first 10 m.
+    /// Camera: `track` follows the torso from the side; `wide` follows it from further away.
     #[arg(long, value_enum, default_value_t = CameraArg::Track)]
     pub camera: CameraArg,
     /// `fast`: no shadows, reflections, skybox or multisampling; `full`: all of them.

@@ -20,9 +20,9 @@ use super::sys;
 /// How much rendering work a frame gets.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Quality {
-    /// No multisampling, no shadows, reflections or skybox: about 8x faster on llvmpipe.
+    /// The skybox and shadows (from a 1024² shadow map), no reflections or multisampling.
     Fast,
-    /// 4x multisampling, shadows, reflections and the skybox.
+    /// 4x multisampling, reflections, the skybox and shadows from a 4096² shadow map.
     Full,
 }
 
@@ -58,6 +58,10 @@ impl Rect {
 
 /// Geoms one scene can hold: the walker has 8 and the floor 1; contacts and decor add a few.
 const MAX_GEOM: i32 = 1000;
+/// Sides of the shadow map: MuJoCo's default for `full`; a quarter of it (a sixteenth of the
+/// pixels to fill) for `fast`, which is still sharp enough for a body a tile shows whole.
+const FULL_SHADOW_SIZE: i32 = 4096;
+const FAST_SHADOW_SIZE: i32 = 1024;
 /// GL's limit on llvmpipe and most GPUs; larger buffers fail inside `mjr_makeContext`.
 const MAX_SIDE: usize = 16384;
 
@@ -87,6 +91,10 @@ impl Model {
             (*m).vis.quality.offsamples = match quality {
                 Quality::Fast => 0,
                 Quality::Full => 4,
+            };
+            (*m).vis.quality.shadowsize = match quality {
+                Quality::Fast => FAST_SHADOW_SIZE,
+                Quality::Full => FULL_SHADOW_SIZE,
             };
         }
         Ok(())
@@ -199,14 +207,12 @@ impl<'a> Renderer<'a> {
             }
             return Err(e);
         }
-        let on = matches!(quality, Quality::Full) as u8;
-        for flag in [
-            sys::mjtRndFlag_::mjRND_SHADOW,
-            sys::mjtRndFlag_::mjRND_REFLECTION,
-            sys::mjtRndFlag_::mjRND_SKYBOX,
-        ] {
-            scene.flags[flag as usize] = on;
-        }
+        // The skybox is one textured box and the shadows one more pass into a small map, so
+        // `fast` keeps both; reflections draw the whole scene a second time, so only `full`.
+        let full = matches!(quality, Quality::Full) as u8;
+        scene.flags[sys::mjtRndFlag_::mjRND_SHADOW as usize] = 1;
+        scene.flags[sys::mjtRndFlag_::mjRND_SKYBOX as usize] = 1;
+        scene.flags[sys::mjtRndFlag_::mjRND_REFLECTION as usize] = full;
         camera.type_ = sys::mjtCamera_::mjCAMERA_FREE as i32;
         Ok(Renderer {
             model,
@@ -219,6 +225,31 @@ impl<'a> Renderer<'a> {
             height,
             _gl: PhantomData,
         })
+    }
+
+    /// The width in pixels of `text`'s longest line in the overlay's font (MuJoCo's own
+    /// character widths; a character outside ASCII counts as `?`).
+    pub fn text_width(&self, text: &str) -> usize {
+        text.split('\n')
+            .map(|line| {
+                line.chars()
+                    .map(|c| {
+                        let i = if c.is_ascii() && (c as usize) < 127 {
+                            c
+                        } else {
+                            '?'
+                        };
+                        self.context.charWidth[i as usize].max(0) as usize
+                    })
+                    .sum::<usize>()
+            })
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// The height in pixels of one line of the overlay's font.
+    pub fn line_height(&self) -> usize {
+        self.context.charHeight.max(0) as usize
     }
 
     /// The offscreen buffer's size in pixels, `(width, height)`.

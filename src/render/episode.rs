@@ -135,26 +135,26 @@ impl<'m, 'p> Episode<'m, 'p> {
         self.env.data_mut()
     }
 
-    /// The overlay's two columns: labels and values.
-    pub(crate) fn overlay(&self, label: &str, episode: Option<(usize, usize)>) -> (String, String) {
-        let status = match self.end {
+    /// What the overlay shows of this episode (see [`super::overlay::lay_out`]).
+    pub(crate) fn status<'a>(
+        &self,
+        label: &'a str,
+        episode: Option<(usize, usize)>,
+    ) -> super::overlay::Status<'a> {
+        let end = match self.end {
             Some(Outcome::Terminated) => " (fell)",
             Some(Outcome::Diverged) => " (diverged)",
             Some(Outcome::Truncated) => " (end)",
             Some(Outcome::Running) | None => "",
         };
-        let mut left = String::from("checkpoint\nstep\ntime\nspeed\nreturn");
-        let mut right = format!(
-            "{label}\n{}{status}\n{:.2} s\n{:+.2} m/s\n{:.1}",
-            self.steps,
-            self.time(),
-            self.speed,
-            self.ret
-        );
-        if let Some((e, n)) = episode {
-            left.push_str("\nepisode");
-            right.push_str(&format!("\n{} of {n}", e + 1));
+        super::overlay::Status {
+            label,
+            steps: self.steps,
+            end,
+            time: self.time(),
+            speed: self.speed,
+            ret: self.ret,
+            episode,
         }
-        (left, right)
     }
 }

@@ -2,8 +2,8 @@
 //! set-up line; CI installs them).
 //!
 //! The walker is found by its colours: the torso and right leg are tan (0.85, 0.62, 0.38), red
-//! well above blue; the left leg is purple. The blue-grey floor, the black background and
-//! white text are all far less saturated. Shading changes the tone, not the order of the
+//! well above blue; the left leg is purple. The blue-grey floor, the blue sky and white text
+//! are all far less saturated. Shading changes the tone, not the order of the
 //! channels.
 
 use std::sync::Mutex;
@@ -61,10 +61,11 @@ fn tan(rgb: &[u8], w: usize) -> (usize, f64, f64) {
     pixels(rgb, w, |r, _, b| r > b + 60 && r > 90)
 }
 
-/// Any body pixel: tan or purple.
+/// Any body pixel: tan or purple (red at least blue, well above green or blue; the sky's blue
+/// is above its red).
 fn body(rgb: &[u8], w: usize) -> (usize, f64, f64) {
     pixels(rgb, w, |r, g, b| {
-        r.max(g).max(b) - r.min(g).min(b) > 60 && r > 90
+        r > 90 && r + 10 >= b && (r - g > 50 || r - b > 60)
     })
 }
 
@@ -129,17 +130,17 @@ fn the_torso_is_where_the_tracking_camera_looks() {
 }
 
 /// A walker carried along at 4 m/s (a trained policy's pace) for a 1000-step episode of
-/// 0.008 s steps: the tracking camera keeps it in the middle of every frame, while the fixed
-/// wide view loses it after ten metres or so.
+/// 0.008 s steps: both cameras keep it in the middle of every frame, the wide one smaller but
+/// still a good part of the tile (issue 27 #19: it used to be a fixed view in which the walker
+/// stood ~60 px tall at the left edge, then left the picture).
 #[test]
-fn the_tracking_camera_keeps_the_walker_in_frame_for_a_whole_episode() {
+fn both_cameras_keep_the_walker_in_frame_for_a_whole_episode() {
     let _one = GL.lock().unwrap_or_else(|e| e.into_inner());
     let (w, h) = (96, 96);
     let m = model(w, h);
     let gl = GlContext::new(None).unwrap();
     let mut r = Renderer::new(&m, &gl, Quality::Fast, 100).unwrap();
     let mut d = Data::new(&m).unwrap();
-    let mut wide_lost = 0;
     for step in 0..=1000 {
         d.qpos_mut()[0] = 4.0 * 0.008 * step as f64;
         d.forward().unwrap();
@@ -147,16 +148,78 @@ fn the_tracking_camera_keeps_the_walker_in_frame_for_a_whole_episode() {
         let (n, x, _) = body(&frame(&mut r, &mut d, track), w);
         assert!(n > 30, "step {step}: {n} walker pixels");
         assert!((x - 0.5).abs() < 0.1, "step {step}: walker at x = {x:.2}");
-        if step % 50 == 0 {
+        if step % 100 == 0 {
             let wide = CameraKind::Wide.view(&d);
-            let (n, _, _) = body(&frame(&mut r, &mut d, wide), w);
-            wide_lost += (n == 0) as usize;
+            let (nw, xw, _) = body(&frame(&mut r, &mut d, wide), w);
+            assert!(
+                nw > 15 && nw < n,
+                "step {step}: {nw} walker pixels wide, {n} tracked"
+            );
+            assert!((xw - 0.5).abs() < 0.1, "step {step}: wide at x = {xw:.2}");
         }
     }
+}
+
+/// The walker's height in the wide view: rows holding a body pixel, as a fraction of the tile.
+#[test]
+fn the_wide_camera_shows_the_walker_a_good_part_of_the_tile_high() {
+    let _one = GL.lock().unwrap_or_else(|e| e.into_inner());
+    let (w, h) = (240, 240);
+    let m = model(w, h);
+    let gl = GlContext::new(None).unwrap();
+    let mut r = Renderer::new(&m, &gl, Quality::Fast, 100).unwrap();
+    let mut d = Data::new(&m).unwrap();
+    d.qpos_mut()[0] = 7.0;
+    d.forward().unwrap();
+    let view = CameraKind::Wide.view(&d);
+    let rgb = frame(&mut r, &mut d, view);
+    let rows: Vec<usize> = rgb
+        .chunks_exact(3 * w)
+        .enumerate()
+        .filter(|(_, row)| row.chunks_exact(3).any(|p| body(p, 1).0 == 1))
+        .map(|(y, _)| y)
+        .collect();
+    let tall = rows.last().unwrap() - rows.first().unwrap();
     assert!(
-        wide_lost > 5,
-        "the fixed view lost the walker in {wide_lost} of 21 checks"
+        tall > h / 5 && tall < h / 2,
+        "the walker is {tall} px tall in a {h} px tile"
     );
+}
+
+/// `fast` renders draw the sky and shadows (issue 27 #19: the sky was solid black).
+#[test]
+fn fast_renders_have_a_sky_and_shadows() {
+    let _one = GL.lock().unwrap_or_else(|e| e.into_inner());
+    let (w, h) = (120, 120);
+    let m = model(w, h);
+    let gl = GlContext::new(None).unwrap();
+    let mut r = Renderer::new(&m, &gl, Quality::Fast, 100).unwrap();
+    let mut d = Data::new(&m).unwrap();
+    d.forward().unwrap();
+    let view = CameraKind::Track.view(&d);
+    let rgb = frame(&mut r, &mut d, view);
+    // The top rows are sky: blue above red, and nowhere near black.
+    for p in rgb[..3 * w * 5].chunks_exact(3) {
+        let (r, g, b) = (p[0] as i32, p[1] as i32, p[2] as i32);
+        assert!(b > r + 20 && r + g + b > 120, "sky pixel {p:?}");
+    }
+    // The shadow: with the walker lifted 50 m up (out of the picture and of the light's way),
+    // pixels that are not the walker in either frame get lighter. Without shadows (and `fast`
+    // has no reflections) nothing but the walker's own pixels would change.
+    d.qpos_mut()[1] += 50.0;
+    d.forward().unwrap();
+    let lifted = frame(&mut r, &mut d, view);
+    let is_body = |p: &[u8]| body(p, 1).0 == 1;
+    let shaded = rgb
+        .chunks_exact(3)
+        .zip(lifted.chunks_exact(3))
+        .filter(|(a, b)| !is_body(a) && !is_body(b))
+        .filter(|(a, b)| {
+            let sum = |p: &[u8]| p.iter().map(|&c| c as i32).sum::<i32>();
+            sum(a) + 30 < sum(b)
+        })
+        .count();
+    assert!(shaded > 30, "{shaded} floor pixels in the walker's shadow");
 }
 
 #[test]
@@ -175,4 +238,56 @@ fn a_viewport_outside_the_buffer_or_a_foreign_model_is_an_error() {
     assert!(e.to_string().contains("another model"), "{e}");
     let mut small = vec![0; 10];
     assert!(r.read_rgb(&mut small).is_err());
+}
+
+/// The overlay of a 160 px tile, found as the pixels it changes: under 40% of the tile (issue
+/// 27 #20: it covered ~60%; MuJoCo 2.2 has no font smaller than its normal one), with the label whole, so the text stops short of the
+/// tile's right edge instead of running off it.
+#[test]
+fn a_small_tiles_overlay_covers_a_corner_and_fits() {
+    use super::overlay::{font_scale, lay_out, Status};
+    let _one = GL.lock().unwrap_or_else(|e| e.into_inner());
+    let (w, h) = (160, 160);
+    let m = model(w, h);
+    let gl = GlContext::new(None).unwrap();
+    let mut r = Renderer::new(&m, &gl, Quality::Fast, font_scale(w, h)).unwrap();
+    let mut d = Data::new(&m).unwrap();
+    d.forward().unwrap();
+    let view = CameraKind::Track.view(&d);
+    let plain = frame(&mut r, &mut d, view);
+    let status = Status {
+        label: "charaja-1 final (1M)",
+        steps: 1000,
+        end: " (end)",
+        time: 8.0,
+        speed: -4.71,
+        ret: -3517.2,
+        episode: Some((2, 3)),
+    };
+    let (left, right) = lay_out(&status, w, &|t: &str| r.text_width(t));
+    assert!(left.starts_with("charaja-1"), "{left:?}");
+    r.draw(&mut d, view, full(w, h), Some((&left, &right)))
+        .unwrap();
+    let mut text = vec![0; 3 * w * h];
+    r.read_rgb(&mut text).unwrap();
+    let (mut x1, mut y1, mut n) = (0, 0, 0);
+    for (i, (a, b)) in plain.chunks_exact(3).zip(text.chunks_exact(3)).enumerate() {
+        if a != b {
+            (x1, y1, n) = (x1.max(i % w), y1.max(i / w), n + 1);
+        }
+    }
+    assert!(n > 100, "the overlay changed only {n} pixels");
+    let covered = (x1 + 1) * (y1 + 1);
+    assert!(
+        covered * 10 < 4 * w * h,
+        "the overlay's box reaches ({x1}, {y1}): {}% of the tile",
+        100 * covered / (w * h)
+    );
+    assert!(x1 + 3 < w, "the text runs to x = {x1}, the tile's edge");
+    // The measure the layout used is the font's: the longest line ends where the text does.
+    let widest = r.text_width(&left);
+    assert!(
+        widest <= x1 + 1 && x1 + 1 <= widest + 3 * r.text_width("M"),
+        "lines measured {widest} px, the text ends at {x1}"
+    );
 }

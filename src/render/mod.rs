@@ -14,8 +14,11 @@
 
 pub(crate) mod encode;
 mod episode;
+pub(crate) mod overlay;
 pub(crate) mod scene;
 pub(crate) mod tile;
+pub(crate) mod watch;
+mod window;
 
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
@@ -204,7 +207,7 @@ pub(crate) fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
     model.prepare_offscreen(fw, fh, job.quality)?;
     let model = model;
     let gl = GlContext::new(job.gl)?;
-    let font = if job.width >= 800 { 150 } else { 100 };
+    let font = overlay::font_scale(job.width, job.height);
     let mut renderer = Renderer::new(&model, &gl, job.quality, font)?;
     let encoder = encode::open(format, &job.out, fw, fh, fps)?;
     let mut timing = Timing {
@@ -235,7 +238,9 @@ pub(crate) fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
             for (i, ep) in eps.iter_mut().enumerate() {
                 let view = job.camera.view(ep.data());
                 let counter = (job.episodes > 1).then_some((e, job.episodes));
-                let (l, r) = ep.overlay(&labels[i], counter);
+                let status = ep.status(&labels[i], counter);
+                let (l, r) =
+                    overlay::lay_out(&status, job.width, &|t: &str| renderer.text_width(t));
                 renderer.draw(ep.data_mut(), view, layout.rect(i), Some((&l, &r)))?;
             }
             renderer.finish();
@@ -243,6 +248,7 @@ pub(crate) fn render(job: &RenderJob) -> anyhow::Result<RenderReport> {
             timing.render += (t2 - t).as_secs_f64();
             let mut buf = spare_rx.try_recv().unwrap_or_else(|_| vec![0; 3 * fw * fh]);
             renderer.read_rgb(&mut buf)?;
+            layout.draw_dividers(&mut buf);
             timing.readback += t2.elapsed().as_secs_f64();
             frames += 1;
             anyhow::Ok(frame_tx.send(Frame::Rgb(buf)).is_ok())

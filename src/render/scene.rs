@@ -65,7 +65,8 @@ pub(crate) enum CameraKind {
     /// Follows the torso from the side, as Gymnasium's Walker2d default camera: distance 4,
     /// look-at height 1.15, elevation −20°.
     Track,
-    /// A fixed wide side view of the first ten metres.
+    /// Follows the torso from further away and lower down: about 5 m of floor in a square
+    /// tile, with the whole walker a quarter of the tile's height, centred.
     Wide,
 }
 
@@ -80,10 +81,10 @@ impl CameraKind {
                 elevation: -20.0,
             },
             CameraKind::Wide => View {
-                lookat: [4.0, 0.0, 1.0],
-                distance: 13.0,
+                lookat: [data.qpos()[0], 0.0, 0.8],
+                distance: 6.5,
                 azimuth: 90.0,
-                elevation: -8.0,
+                elevation: -10.0,
             },
         }
     }

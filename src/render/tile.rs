@@ -2,6 +2,8 @@
 //!
 //! Up to three tiles sit side by side in one row (the usual comparisons: 100k / 300k / 1M of a
 //! run, or PPO next to NAC); more fill a near-square grid, row by row from the top left.
+//! A light line two pixels wide divides neighbouring tiles, so two floors never meet at a
+//! seam that reads as one picture.
 
 use crate::mujoco::Rect;
 
@@ -48,6 +50,36 @@ impl Layout {
     }
 }
 
+/// The dividers' colour: light grey, apart from the floor's blue-greys and the sky.
+pub(crate) const DIVIDER: [u8; 3] = [235, 235, 235];
+
+impl Layout {
+    /// Paints the lines between tiles into `rgb`, a whole frame (`[height, width, 3]`, rows
+    /// from the top): the last column of a tile and the first of the next, and likewise rows.
+    pub(crate) fn draw_dividers(&self, rgb: &mut [u8]) {
+        let (fw, fh) = self.frame_size();
+        debug_assert_eq!(rgb.len(), 3 * fw * fh);
+        let mut paint = |x: usize, y: usize| {
+            let i = 3 * (y * fw + x);
+            rgb[i..i + 3].copy_from_slice(&DIVIDER);
+        };
+        for c in 1..self.cols {
+            for x in [c * self.width - 1, c * self.width] {
+                for y in 0..fh {
+                    paint(x, y);
+                }
+            }
+        }
+        for r in 1..self.rows {
+            for y in [r * self.height - 1, r * self.height] {
+                for x in 0..fw {
+                    paint(x, y);
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -78,5 +110,25 @@ mod tests {
                 height: 50
             }
         );
+    }
+
+    #[test]
+    fn dividers_run_between_tiles_and_nowhere_else() {
+        let l = Layout::for_tiles(5, 10, 8);
+        let (fw, fh) = l.frame_size();
+        let mut rgb = vec![0u8; 3 * fw * fh];
+        l.draw_dividers(&mut rgb);
+        let lit = |x: usize, y: usize| rgb[3 * (y * fw + x)] == DIVIDER[0];
+        for y in 0..fh {
+            for x in 0..fw {
+                let on = [9, 10, 19, 20].contains(&x) || [7, 8].contains(&y);
+                assert_eq!(lit(x, y), on, "({x}, {y})");
+            }
+        }
+        // One tile: nothing to divide.
+        let one = Layout::for_tiles(1, 10, 8);
+        let mut rgb = vec![0u8; 3 * 80];
+        one.draw_dividers(&mut rgb);
+        assert!(rgb.iter().all(|&b| b == 0));
     }
 }
