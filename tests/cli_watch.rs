@@ -23,12 +23,18 @@ fn trained() -> Walker {
     w
 }
 
+/// `walker ARGS` in the trained run's temp dir.
+fn walker(w: &Walker, args: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_walker"));
+    c.args(args).current_dir(w.dir.path());
+    c
+}
+
 #[test]
 fn without_a_display_watch_says_so_in_one_line() {
     let w = trained();
     for display in [None, Some(""), Some(":65500")] {
-        let mut cmd = w.command();
-        cmd.args(["watch", FINAL, "--episodes", "1"]);
+        let mut cmd = walker(&w, &["watch", FINAL, "--episodes", "1"]);
         match display {
             None => cmd.env_remove("DISPLAY"),
             Some(d) => cmd.env("DISPLAY", d),
@@ -49,9 +55,7 @@ fn without_a_display_watch_says_so_in_one_line() {
         );
     }
     // A path that is neither a checkpoint nor a run is bad input (2), said before the display.
-    let out = w
-        .command()
-        .args(["watch", "nowhere"])
+    let out = walker(&w, &["watch", "nowhere"])
         .env_remove("DISPLAY")
         .output()
         .unwrap();
@@ -258,10 +262,17 @@ fn watch_shows_the_walker_in_a_window_follows_the_run_and_stops_on_ctrl_c() {
         .unwrap();
     let rx = lines_of(&mut child);
     let mut seen = Vec::new();
-    assert!(
-        wait_for(&rx, "showing ", 180, &mut seen),
-        "no window: {seen:?}"
-    );
+    if !wait_for(&rx, "showing ", 180, &mut seen) {
+        let _ = child.kill();
+        let mut err = String::new();
+        child
+            .stderr
+            .take()
+            .unwrap()
+            .read_to_string(&mut err)
+            .unwrap();
+        panic!("no window on {}: {seen:?}; stderr: {err}", x.display);
+    }
     assert!(
         seen[0].contains("step-") && seen[0].contains("320×240"),
         "{seen:?}"
