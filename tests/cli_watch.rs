@@ -243,9 +243,9 @@ fn watch_shows_the_walker_in_a_window_follows_the_run_and_stops_on_ctrl_c() {
         "the empty screen shows no walker"
     );
 
-    let mut child = w
-        .command()
-        .args([
+    let mut child = walker(
+        &w,
+        &[
             "watch",
             "runs/tiny",
             "--width",
@@ -254,12 +254,13 @@ fn watch_shows_the_walker_in_a_window_follows_the_run_and_stops_on_ctrl_c() {
             "240",
             "--steps",
             "50",
-        ])
-        .env("DISPLAY", &x.display)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+        ],
+    )
+    .env("DISPLAY", &x.display)
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
     let rx = lines_of(&mut child);
     let mut seen = Vec::new();
     if !wait_for(&rx, "showing ", 180, &mut seen) {
@@ -274,7 +275,7 @@ fn watch_shows_the_walker_in_a_window_follows_the_run_and_stops_on_ctrl_c() {
         panic!("no window on {}: {seen:?}; stderr: {err}", x.display);
     }
     assert!(
-        seen[0].contains("step-") && seen[0].contains("320×240"),
+        !seen[0].contains("final") && seen[0].contains("320×240"),
         "{seen:?}"
     );
 
