@@ -88,7 +88,7 @@ fn xwd(bytes: &[u8]) -> Option<Screen> {
     let f = |i| field(i, be);
     let (header, width, height) = (f(0)? as usize, f(4)? as usize, f(5)? as usize);
     let (lsb_pixels, bpp, line) = (f(7)? == 0, f(11)? as usize, f(12)? as usize);
-    let (rmask, gmask, bmask) = (f(15)?, f(16)?, f(17)?);
+    let (rmask, gmask, bmask) = (f(14)?, f(15)?, f(16)?);
     let ncolors = f(19)? as usize;
     if bpp != 32 || width == 0 || height == 0 {
         return None;
