@@ -14,6 +14,7 @@ mod cli_shell;
 mod cli_sweep;
 mod cli_train;
 mod cli_train_eval;
+mod cli_watch;
 mod compat;
 mod docs;
 mod hostile;

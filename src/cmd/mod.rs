@@ -1,5 +1,5 @@
 //! The command line: `walker train`, `walker eval`, `walker gait`, `walker plot`,
-//! `walker bench`, `walker render`, `walker sweep`.
+//! `walker bench`, `walker render`, `walker watch`, `walker sweep`.
 //!
 //! Each command is one file here: its clap `Args` and a `run(args)` that holds everything only
 //! the command line needs (argument checks, printing, Ctrl-C); the library does the work. A new
@@ -22,6 +22,7 @@ mod steps;
 mod sweep;
 mod train;
 mod train_group;
+mod watch;
 
 use clap::{Parser, Subcommand};
 
@@ -59,6 +60,8 @@ pub enum Command {
     Bench(bench::Args),
     /// Render checkpoints walking to an MP4, a GIF or PNG frames, headless.
     Render(render::Args),
+    /// Watch a policy walk in a window, in real time; follows a run's newest checkpoint.
+    Watch(watch::Args),
     /// List or print the built-in configs (`walker config show ppo > my.toml`).
     Config(config::Args),
     /// Print a shell completion script (bash, zsh, fish, ...).
@@ -105,6 +108,7 @@ pub(crate) fn run(command: Command) -> anyhow::Result<()> {
         Command::Export(a) => export::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Render(a) => render::run(a),
+        Command::Watch(a) => watch::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Sweep(a) => sweep::run(a),
         Command::Completions(a) => completions::run(a, cli()),
