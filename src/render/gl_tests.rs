@@ -287,7 +287,7 @@ fn a_small_tiles_overlay_covers_a_corner_and_fits() {
     // The measure the layout used is the font's: the longest line ends where the text does.
     let widest = r.text_width(&left);
     assert!(
-        widest <= x1 + 1 && x1 + 1 <= widest + 3 * r.text_width("M"),
+        widest <= x1 + 1 && x1 < widest + 3 * r.text_width("M"),
         "lines measured {widest} px, the text ends at {x1}"
     );
 }
