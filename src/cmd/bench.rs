@@ -8,9 +8,11 @@ use crate::env::EnvSpec;
 #[derive(Debug, clap::Args)]
 #[command(allow_negative_numbers = true)]
 pub struct Args {
-    /// Total time to spend measuring, in seconds. Thread counts that do not fit in it are left
-    /// out (and the report says so); the learning half does one PPO update, a short training
-    /// run and one NAC update however short the budget (--no-learning skips it).
+    /// Total time to spend measuring, in seconds, half for simulation and half for learning.
+    /// Thread counts that do not fit in it are left out (and the report says so). The learning
+    /// half has a floor that no budget shortens: three PPO updates, a two-update training run
+    /// and three NAC-CG updates of a 6144-step batch, about 11 s on 2 cores (--no-learning
+    /// skips it).
     #[arg(long, default_value_t = 10.0, allow_hyphen_values = true, value_parser = super::bounds::BENCH_SECONDS)]
     pub seconds: f64,
     /// Largest thread count to measure (default: the number of cores).
