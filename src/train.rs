@@ -14,7 +14,7 @@ use anyhow::Context;
 use crate::algo::episode_step;
 use crate::algo::rollout_step::{Learning, RolloutPlan, RolloutStep};
 use crate::algo::{Collect, Iteration};
-use crate::checkpoint::{TensorBag, Walk};
+use crate::checkpoint::{Standby, TensorBag, Walk};
 use crate::config::Plan;
 use crate::env::{EnvPool, EnvState, Share};
 use crate::error::{Interrupted, Unanimous};
@@ -81,6 +81,12 @@ pub(crate) fn checkpoint_dir(run_dir: &Path) -> PathBuf {
 /// between updates: when set, a checkpoint is written and `Interrupted` returned.
 /// `model` is the one `plan.env` names, loaded once by the caller. `team` is the processes
 /// that share the run's envs ([`crate::team`]); its rank 0 alone writes the run directory.
+///
+/// With a `standby` (given on every rank or on none: it costs every rank an exchange per
+/// update), the writing rank keeps the checkpoint of the last completed update in it, as
+/// `interrupted.safetensors`, for a signal handler to write at once: a launcher's SIGKILL may
+/// come before the update in progress ends (`docs/mpi.md` §3). The run's metrics rows take
+/// its lock, and it is cleared however the run ends.
 pub(crate) fn run(
     plan: &Plan,
     model: &Model,
@@ -88,10 +94,12 @@ pub(crate) fn run(
     reporter: &mut dyn Reporter,
     stop: &AtomicBool,
     team: &Team,
+    standby: Option<&Standby>,
 ) -> anyhow::Result<TrainSummary> {
     // A resumed state is checked whole before anything is written; every rank goes on only
     // if every rank's state loaded and rank 0 could set up the run directory.
     let loaded = team.agree(start(plan, resume, team.is_root(), reporter), |_| 0)?;
+    let _disarm = standby.map(Disarm);
     std::thread::scope(|scope| -> anyhow::Result<TrainSummary> {
         let (seed, envs) = (plan.config.run.seed, plan.config.run.envs);
         let share = Share::of(team.rank(), team.size(), envs);
@@ -103,9 +111,12 @@ pub(crate) fn run(
             }
             None => TrainState::new(plan, pool.obs_dim(), pool.act_dim()),
         };
-        let mut out = Outputs::open(plan, &st, resume.is_some(), team.is_root())?;
+        let mut out = Outputs::open(plan, &st, resume.is_some(), team.is_root(), standby)?;
         let mut rollouts = RolloutStep::default();
         let (wall_base, started) = (st.counters.wall_seconds, Instant::now());
+        if let Some(standby) = standby {
+            keep(&mut st, &mut pool, plan, team, &out.ckpt_dir, standby)?;
+        }
         while st.counters.env_steps < plan.step_budget {
             // The one exchange of every update: the ranks stop together and still agree.
             let update = st.counters.update;
@@ -118,7 +129,16 @@ pub(crate) fn run(
             let wall = wall_base + started.elapsed().as_secs_f64();
             st.record(&it, plan.config.run.return_window, wall);
             let row = out.report(&st, &it, plan, reporter)?;
-            out.checkpoint(&mut st, &mut pool, &row, plan, team)?;
+            let best = out.best(&mut st, &row, plan);
+            // Kept before the update's own checkpoints are written, which may take long.
+            if let Some(standby) = standby {
+                keep(&mut st, &mut pool, plan, team, &out.ckpt_dir, standby)?;
+            }
+            out.checkpoint(&mut st, &mut pool, best, plan, team)?;
+        }
+        // Past the last update a signal only stops the run: nothing older is written.
+        if let Some(standby) = standby {
+            standby.clear();
         }
         let final_checkpoint = save(&mut st, &mut pool, plan, &out.ckpt_dir, "final", team)?;
         Ok(TrainSummary {
@@ -185,18 +205,26 @@ fn step(
 
 /// Where a run writes as it goes (rank 0 only: the others keep no files), and what it has
 /// written: the rows, the last checkpoint, the warnings passed on.
-struct Outputs {
+struct Outputs<'s> {
     writers: Option<(MetricsWriter, EventWriter)>,
+    /// Whose lock a metrics row takes ([`run`]).
+    standby: Option<&'s Standby>,
     ckpt_dir: PathBuf,
     rows: Vec<MetricsRow>,
     last_saved: Option<PathBuf>,
     warnings: Warnings,
 }
 
-impl Outputs {
+impl<'s> Outputs<'s> {
     /// Opens the run's metrics and TensorBoard files on the rank that `writes`; a resumed run
     /// keeps the rows up to its checkpoint's update.
-    fn open(plan: &Plan, st: &TrainState, resumed: bool, writes: bool) -> anyhow::Result<Outputs> {
+    fn open(
+        plan: &Plan,
+        st: &TrainState,
+        resumed: bool,
+        writes: bool,
+        standby: Option<&'s Standby>,
+    ) -> anyhow::Result<Outputs<'s>> {
         let run_dir = &plan.run_dir;
         let columns = st.learner.columns();
         let writers = if writes {
@@ -213,6 +241,7 @@ impl Outputs {
         };
         Ok(Outputs {
             writers,
+            standby,
             ckpt_dir: checkpoint_dir(run_dir),
             rows: Vec::new(),
             last_saved: None,
@@ -235,6 +264,7 @@ impl Outputs {
         let row = st.metrics_row(&it.update, it.steps as usize, sim, comm, learn);
         let done = st.counters.env_steps >= plan.step_budget;
         if let Some((metrics, events)) = &mut self.writers {
+            let _hold = self.standby.map(Standby::hold);
             metrics.push(&row, done)?;
             events.push(&row)?;
         }
@@ -243,19 +273,28 @@ impl Outputs {
         Ok(row)
     }
 
-    /// `best` when the recent return is the run's best over a full window; `step-<steps>`
-    /// every `[run] checkpoint_every` updates but the last.
+    /// Whether the recent return is the run's best over a full window; if so it is recorded.
+    fn best(&self, st: &mut TrainState, row: &MetricsRow, plan: &Plan) -> bool {
+        let full = st.recent.len() == plan.config.run.return_window;
+        let best = row.return_mean > st.counters.best_return && full;
+        if best {
+            st.counters.best_return = row.return_mean;
+        }
+        best
+    }
+
+    /// `best` when [`Outputs::best`] said so; `step-<steps>` every `[run] checkpoint_every`
+    /// updates but the last.
     fn checkpoint(
         &mut self,
         st: &mut TrainState,
         pool: &mut EnvPool<'_>,
-        row: &MetricsRow,
+        best: bool,
         plan: &Plan,
         team: &Team,
     ) -> anyhow::Result<()> {
         let run = &plan.config.run;
-        if row.return_mean > st.counters.best_return && st.recent.len() == run.return_window {
-            st.counters.best_return = row.return_mean;
+        if best {
             self.last_saved = Some(save(st, pool, plan, &self.ckpt_dir, "best", team)?);
         }
         let every = run.checkpoint_every;
@@ -360,7 +399,10 @@ fn set_up(plan: &Plan, resumed: bool, reporter: &mut dyn Reporter) -> anyhow::Re
 
 /// Writes a checkpoint of the whole state as `<dir>/<name>.safetensors`: every rank sends its
 /// envs, rank 0 writes. A failure here is the run's (disk full, a non-finite number), not the
-/// user's input.
+/// user's input. It takes no lock of a `standby`: an atomic write of another file cannot
+/// tear the standby's, and one cut short by the process's end leaves only a temporary file,
+/// which the resumed run removes; holding the lock through its fsync could make the signal's
+/// write miss its deadline.
 fn save(
     st: &mut TrainState,
     pool: &mut EnvPool<'_>,
@@ -370,18 +412,60 @@ fn save(
     team: &Team,
 ) -> anyhow::Result<PathBuf> {
     let path = dir.join(format!("{name}.safetensors"));
+    if let Some(mut bag) = whole_state(st, pool, plan, team, &path)? {
+        bag.save(&path)
+            .map_err(|e| cannot_write(&path, &e.reason))?;
+    }
+    Ok(path)
+}
+
+/// The whole state as a checkpoint's tensors, on rank 0 (`None` on the others): every rank
+/// sends its envs. `path` names the checkpoint in errors.
+fn whole_state(
+    st: &mut TrainState,
+    pool: &mut EnvPool<'_>,
+    plan: &Plan,
+    team: &Team,
+    path: &Path,
+) -> anyhow::Result<Option<TensorBag>> {
     let rngs = &mut st.collector.action_rngs;
     let mut envs = crate::env::gather_envs(team, pool.share(), pool.states()?, rngs);
     if !team.is_root() {
-        return Ok(path);
+        return Ok(None);
     }
     let mut bag = TensorBag::new();
-    let written = st
-        .walk(&mut Walk::saving(&mut bag), plan, &mut envs)
-        .and_then(|()| bag.save(&path));
-    written
-        .map_err(|e| anyhow::anyhow!("cannot write checkpoint {}: {}", path.display(), e.reason))?;
-    Ok(path)
+    st.walk(&mut Walk::saving(&mut bag), plan, &mut envs)
+        .map_err(|e| cannot_write(path, &e.reason))?;
+    Ok(Some(bag))
+}
+
+fn cannot_write(path: &Path, reason: &str) -> anyhow::Error {
+    anyhow::anyhow!("cannot write checkpoint {}: {reason}", path.display())
+}
+
+/// Keeps the checkpoint of the state now, the last completed update, in `standby` as
+/// `<dir>/interrupted.safetensors` (on rank 0; every rank sends its envs).
+fn keep(
+    st: &mut TrainState,
+    pool: &mut EnvPool<'_>,
+    plan: &Plan,
+    team: &Team,
+    dir: &Path,
+    standby: &Standby,
+) -> anyhow::Result<()> {
+    let path = dir.join("interrupted.safetensors");
+    if let Some(mut bag) = whole_state(st, pool, plan, team, &path)? {
+        standby.keep(path, bag.file_bytes());
+    }
+    Ok(())
+}
+
+/// Clears a run's standby however the run ends.
+struct Disarm<'a>(&'a Standby);
+impl Drop for Disarm<'_> {
+    fn drop(&mut self) {
+        self.0.clear();
+    }
 }
 
 #[cfg(test)]

@@ -514,3 +514,139 @@ fn a_failing_rank_ends_the_job_with_one_message() {
     assert!(err.contains("error: rank 0 on "), "{err}");
     assert!(err.contains("cannot write checkpoint"), "{err}");
 }
+
+/// A NAC-CG config whose update takes seconds (the value network's 300 epochs over the
+/// batch: 2–3 s on a quiet 2-core machine), so that a signal finds the ranks in the middle of
+/// one; 512 steps per update, a step checkpoint after every update.
+const SLOW_NAC: &str = "algo = \"nac\"\n[env]\nmax_episode_steps = 120\n[run]\nname = \"one\"\n\
+    seed = 7\nenvs = 2\ntotal_steps = 10000000\ncheckpoint_every = 1\nreturn_window = 5\n\
+    [policy]\nhidden = [16]\nvalue_hidden = [256, 256]\n[nac]\nvariant = \"cg\"\n\
+    steps_per_env = 256\nkl_target = 0.002\n[nac.cg]\nvalue_epochs = 300\nvalue_minibatches = 2\n";
+
+/// Rows in a run's metrics.csv.
+fn rows(run_dir: &Path) -> usize {
+    std::fs::read_to_string(run_dir.join("metrics.csv"))
+        .map_or(0, |t| t.lines().count().saturating_sub(1))
+}
+
+/// A signal to `mpirun` while the ranks are in the middle of a multi-second NAC update: the
+/// job ends within seconds, rank 0 having written `interrupted.safetensors` of the last
+/// completed update, which resumes to the bits of an uninterrupted run.
+///
+/// - SIGTERM (scancel, a batch time limit) and SIGINT (Ctrl-C): mpirun passes SIGTERM on to
+///   the ranks a second later and SIGKILL a second after that, so rank 0 writes the update
+///   it keeps in memory at once and exits 130, without waiting for the update in progress.
+///   mpirun itself ends with 1: Open MPI's mpirun exits 1 whenever it was signalled, whatever
+///   its ranks returned.
+/// - SIGUSR1, which mpirun forwards to the ranks without ending the job: the ranks finish the
+///   update in progress, stop together, and every rank exits 130, so mpirun does too.
+#[test]
+fn a_signal_to_mpirun_mid_update_checkpoints_the_last_completed_update() {
+    if !mpi_built() {
+        return;
+    }
+    // The uninterrupted run: 2 updates, one process, a checkpoint after each.
+    let w = Walker::new(&["train", "-c", "c.toml", "--name", "ref", "--steps", "1024"])
+        .file("c.toml", SLOW_NAC);
+    let (mut w, _, _) = w.status(0);
+    // The uninterrupted run's checkpoint after `steps` steps.
+    let reference = |w: &Walker, steps: u64| {
+        let ckpt = if steps == 1024 {
+            "final".to_string()
+        } else {
+            format!("step-{steps:012}")
+        };
+        tensors(&w.path(&format!("runs/ref/checkpoints/{ckpt}.safetensors")))
+    };
+    for (signal, code) in [("TERM", 1), ("INT", 1), ("USR1", 130)] {
+        let run_dir = w.path("runs/one");
+        let _ = std::fs::remove_dir_all(&run_dir);
+        let mut child = mpirun(&w, 2, &["train", "-c", "c.toml", "--threads", "1"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start mpirun");
+        // SIGTERM and SIGINT in the second update, SIGUSR1 in the first.
+        let started = |run: &Path| match signal {
+            "USR1" => run.join("config.toml").exists(),
+            _ => rows(run) >= 1,
+        };
+        let deadline = Instant::now() + Duration::from_secs(300);
+        while !started(&run_dir) {
+            assert!(
+                Instant::now() < deadline,
+                "SIG{signal}: the job never got going"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        // Into the update, which takes seconds.
+        std::thread::sleep(Duration::from_millis(300));
+        let done = rows(&run_dir);
+        let sent = Instant::now();
+        Command::new("kill")
+            .args([&format!("-{signal}"), &child.id().to_string()])
+            .status()
+            .unwrap();
+        while child.try_wait().unwrap().is_none() {
+            assert!(
+                sent.elapsed() < Duration::from_secs(300),
+                "SIG{signal}: mpirun still runs 5 minutes after the signal"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        eprintln!(
+            "SIG{signal}: mpirun ended {:.2} s after the signal with {:?}",
+            sent.elapsed().as_secs_f64(),
+            out.status.code()
+        );
+        assert_eq!(out.status.code(), Some(code), "SIG{signal}:\n{err}");
+        assert!(
+            err.contains("interrupted: checkpoint written"),
+            "SIG{signal}:\n{err}"
+        );
+        let ckpt = run_dir.join("checkpoints/interrupted.safetensors");
+        let bag = walker::checkpoint::TensorBag::load(&ckpt).expect("interrupted checkpoint loads");
+        let steps = bag.meta_num::<u64>("env_steps").unwrap();
+        if signal == "USR1" {
+            // The update in progress was finished.
+            assert_eq!(steps, 512 * (done as u64 + 1), "SIG{signal}");
+        } else {
+            // Written mid-update: the update in progress never ended.
+            assert_eq!(
+                rows(&run_dir),
+                done,
+                "SIG{signal}: the update in progress ended"
+            );
+            assert_eq!(steps, 512 * done as u64, "SIG{signal}");
+        }
+        assert!(steps <= 512, "SIG{signal}: stopped at {steps} steps");
+        assert_eq!(
+            tensors(&ckpt),
+            tensors(&run_dir.join(format!("checkpoints/step-{steps:012}.safetensors"))),
+            "SIG{signal}: the interrupted checkpoint is the last completed update's"
+        );
+        // One more update from it, on one process: the uninterrupted run's bits.
+        let more = (steps + 512).to_string();
+        let resume = [
+            "train",
+            "--resume",
+            "runs/one/checkpoints/interrupted.safetensors",
+        ];
+        w = w
+            .again(&[&resume[..], &["--steps", &more]].concat())
+            .status(0)
+            .0;
+        assert_eq!(
+            tensors(&run_dir.join("checkpoints/final.safetensors")),
+            reference(&w, steps + 512),
+            "SIG{signal}: resumed from {steps} steps"
+        );
+        assert_eq!(
+            deterministic_metrics(&run_dir.join("metrics.csv")),
+            deterministic_metrics(&w.path("runs/ref/metrics.csv")),
+            "SIG{signal}: the resumed run's metrics"
+        );
+    }
+}

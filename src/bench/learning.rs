@@ -135,6 +135,7 @@ pub(super) fn run(
         &mut crate::train::Silent,
         &AtomicBool::new(false),
         &crate::team::Team::solo(),
+        None,
     );
     let _ = std::fs::remove_dir_all(&out);
     let nac = nac_update(spec, threads, &out);

@@ -202,6 +202,7 @@ pub(crate) fn run(team: &Team, seconds: f64, threads: Option<usize>) -> anyhow::
                 &mut crate::train::Silent,
                 &AtomicBool::new(false),
                 team,
+                None,
             );
             if team.is_root() {
                 let _ = std::fs::remove_dir_all(&out);

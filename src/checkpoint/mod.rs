@@ -14,9 +14,11 @@ use safetensors::SafeTensors;
 
 mod counters;
 mod guard;
+mod standby;
 mod walk;
 pub(crate) use counters::{check_counters, Steps};
 pub(crate) use guard::{refuse_clobber, RUN_MARKER};
+pub(crate) use standby::Standby;
 pub(crate) use walk::{Dim, Walk};
 
 /// The `format` metadata value that marks a walker checkpoint.
@@ -264,11 +266,16 @@ impl TensorBag {
         TensorBag::from_bytes(&bytes, path)
     }
 
-    /// Writes the bag to `path` atomically.
-    pub fn save(&mut self, path: &Path) -> Result<(), CheckpointError> {
+    /// The bytes of the checkpoint file: the bag marked with walker's format.
+    pub fn file_bytes(&mut self) -> Vec<u8> {
         self.set_meta("format", FORMAT);
         self.set_meta("format_version", FORMAT_VERSION);
-        write_atomic(path, &self.to_bytes()).map_err(|e| CheckpointError {
+        self.to_bytes()
+    }
+
+    /// Writes the bag to `path` atomically.
+    pub fn save(&mut self, path: &Path) -> Result<(), CheckpointError> {
+        write_atomic(path, &self.file_bytes()).map_err(|e| CheckpointError {
             path: path.to_path_buf(),
             reason: format!("cannot write it: {e}"),
         })

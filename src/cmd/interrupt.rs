@@ -1,8 +1,20 @@
-//! Ctrl-C: a flag that the training loop polls between updates, so that it checkpoints and
-//! stops instead of dying mid-write.
+//! Ctrl-C and SIGTERM (SIGHUP too): a flag that the training loop polls between updates, so
+//! that it checkpoints and stops instead of dying mid-write; and, for a run that keeps its
+//! last completed update ready ([`standby`]), that checkpoint written at once.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+
+use crate::checkpoint::Standby;
+
+/// The checkpoint an MPI job's writing rank keeps of its last completed update. A launcher
+/// gives a signalled job a deadline (`mpirun` sends SIGKILL a second after its SIGTERM,
+/// `docs/mpi.md` §3) that a long update would miss, so the handler writes this one instead of
+/// waiting for the loop, and ends the process with 130.
+pub(super) fn standby() -> &'static Standby {
+    static STANDBY: Standby = Standby::new();
+    &STANDBY
+}
 
 /// Set by Ctrl-C; the training loop checkpoints and stops when it sees it.
 pub(super) fn flag() -> Arc<AtomicBool> {
@@ -12,8 +24,68 @@ pub(super) fn flag() -> Arc<AtomicBool> {
         let f = flag.clone();
         // If a handler cannot be installed, Ctrl-C just kills the process as usual; periodic
         // checkpoints still bound the loss.
-        let _ = ctrlc::set_handler(move || f.store(true, Ordering::SeqCst));
+        let _ = ctrlc::set_handler(move || {
+            f.store(true, Ordering::SeqCst);
+            standby().write_then(write_now);
+        });
         flag
     })
     .clone()
+}
+
+/// Ends the process once the standby checkpoint is on disk; if it could not be written, says
+/// so and leaves the stop to the loop (the flag is set).
+fn write_now(path: &std::path::Path, written: std::io::Result<()>) {
+    use std::io::Write;
+    let line = match &written {
+        Ok(()) => format!(
+            "stopped by a signal: {}\n",
+            crate::error::Interrupted(format!(
+                "checkpoint written to {} (the last completed update); continue with `walker \
+                 train --resume {}`",
+                path.display(),
+                path.display()
+            ))
+        ),
+        Err(e) => format!(
+            "error: cannot write checkpoint {}: {e}; stopping after the update in progress\n",
+            path.display()
+        ),
+    };
+    // One write, so that the line is not torn among other ranks' output (`print_error`).
+    let _ = std::io::stderr().lock().write_all(line.as_bytes());
+    if written.is_ok() {
+        std::process::exit(130);
+    }
+}
+
+/// SIGUSR1 and SIGUSR2 stop a run after the update in progress, as Ctrl-C does for one
+/// process, with no deadline. `mpirun` forwards both to every rank and lets the job end on
+/// its own (SIGTERM and SIGINT it answers by ending the job itself, and then exits 1 whatever
+/// the ranks did), so this is the signal that ends an MPI job with exit 130; a batch system
+/// sends it ahead of a time limit (`sbatch --signal`, `docs/mpi.md` §3).
+///
+/// Call it before any thread starts: the two signals are blocked in this thread, so in every
+/// thread started later (MPI's among them), and one thread takes them with `sigwait`.
+pub(super) fn watch_user_signals() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(watch);
+}
+
+fn watch() {
+    use nix::sys::signal::{SigSet, Signal};
+    let mut set = SigSet::empty();
+    set.add(Signal::SIGUSR1);
+    set.add(Signal::SIGUSR2);
+    // If they cannot be blocked, the signals keep their default action (the process ends) and
+    // periodic checkpoints bound the loss.
+    if set.thread_block().is_err() {
+        return;
+    }
+    let stop = flag();
+    std::thread::spawn(move || {
+        while set.wait().is_ok() {
+            stop.store(true, Ordering::SeqCst);
+        }
+    });
 }

@@ -52,6 +52,8 @@ pub struct Args {
 }
 
 pub(crate) fn run(a: Args) -> anyhow::Result<()> {
+    // First, before MPI's threads start (they inherit the blocked signals).
+    super::interrupt::watch_user_signals();
     let team = Team::join(crate::cmd::exit_code)?;
     if let Some(spec) = &a.seeds {
         let group = super::train_group::Request {
@@ -197,8 +199,12 @@ fn train(
     resume: Option<&checkpoint::TensorBag>,
 ) -> anyhow::Result<()> {
     let stop = super::interrupt::flag();
+    // Under a launcher, a signal may be followed by SIGKILL before the update ends: keep the
+    // last completed one ready to write (`train::run`). One process stops between updates.
+    let standby = (team.size() > 1).then(super::interrupt::standby);
     if !team.is_root() {
-        crate::train::run(plan, model, resume, &mut crate::train::Silent, &stop, team)?;
+        let silent = &mut crate::train::Silent;
+        crate::train::run(plan, model, resume, silent, &stop, team, standby)?;
         return Ok(());
     }
     let start = resume
@@ -218,7 +224,7 @@ fn train(
             eprintln!("{note}");
         }
     }
-    let result = crate::train::run(plan, model, resume, &mut bar, &stop, team);
+    let result = crate::train::run(plan, model, resume, &mut bar, &stop, team, standby);
     bar.finish();
     let summary = result?;
     for line in super::progress::done_lines(&summary) {

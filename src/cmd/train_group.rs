@@ -395,6 +395,7 @@ fn one_after_another(todo: Vec<Job>, stop: &AtomicBool) -> Vec<SeedResult> {
             &mut bar,
             stop,
             &solo,
+            None,
         );
         bar.finish();
         say_outcome(job.seed, &r);
@@ -434,6 +435,7 @@ fn side_by_side(todo: Vec<Job>, jobs: usize, stop: &AtomicBool, say: bool) -> Ve
                     &mut lines,
                     stop,
                     &Team::solo(),
+                    None,
                 );
                 if say {
                     say_outcome(job.seed, &r);
