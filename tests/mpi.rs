@@ -566,10 +566,14 @@ fn a_signal_to_mpirun_mid_update_checkpoints_the_last_completed_update() {
             .stderr(Stdio::piped())
             .spawn()
             .expect("start mpirun");
-        // SIGTERM and SIGINT in the second update, SIGUSR1 in the first.
+        // SIGTERM and SIGINT in the second update, SIGUSR1 in the first. The first update's
+        // step checkpoint is written after rank 0 kept it in memory, which waits for the
+        // slower rank to finish that update too.
         let started = |run: &Path| match signal {
             "USR1" => run.join("config.toml").exists(),
-            _ => rows(run) >= 1,
+            _ => run
+                .join("checkpoints/step-000000000512.safetensors")
+                .exists(),
         };
         let deadline = Instant::now() + Duration::from_secs(300);
         while !started(&run_dir) {
