@@ -206,6 +206,7 @@ pub(super) fn run(
         &mut crate::train::Silent,
         &AtomicBool::new(false),
         &crate::team::Team::solo(),
+        None,
     );
     let pool_after = measure_pool();
     let _ = std::fs::remove_dir_all(&out);
