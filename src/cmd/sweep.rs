@@ -683,6 +683,7 @@ fn run_jobs(todo: Vec<Job>, jobs: usize, stop: &AtomicBool, say: bool) -> Vec<Jo
                     &mut Lines(who.clone()),
                     stop,
                     &Team::solo(),
+                    None,
                 )
                 .map(|_| ());
                 if let (true, Err(e)) = (say, &r) {
