@@ -38,10 +38,10 @@ pub enum Stream {
     Direction = 7,
     /// Bootstrap resamples of experiment statistics (index = resample index).
     Bootstrap = 8,
-    /// The seed of the envs that evaluate a policy during training (index 0).
-    TrainingEval = 9,
     /// A hyperparameter sweep's draws (index = trial number).
-    Sweep = 10,
+    Sweep = 9,
+    /// The seed of the envs that evaluate a policy during training (index 0).
+    TrainingEval = 10,
 }
 
 /// xoshiro256++; normal deviates by Box–Muller (one per two uniforms, none cached, so a stream's

@@ -120,8 +120,10 @@ fn census(s: &Screen) -> (usize, usize, usize) {
     let (mut tan, mut sky) = (0, 0);
     for p in s.rgb.chunks_exact(3) {
         let (r, g, b) = (p[0] as i32, p[1] as i32, p[2] as i32);
-        tan += (r > b + 60 && r > 90 && g > b) as usize;
-        sky += (b > r + 40 && b > 120) as usize;
+        // As lit in `fast` (sky gradient, shadows): the right leg's tan reads about
+        // (99, 73, 45) in the light, the sky above the horizon about (65, 90, 122).
+        tan += (r > b + 40 && r > 60 && g > b) as usize;
+        sky += (b > r + 40 && b > 100) as usize;
         colours.insert([p[0], p[1], p[2]]);
     }
     (tan, sky, colours.len())
@@ -286,13 +288,13 @@ fn watch_shows_the_walker_in_a_window_follows_the_run_and_stops_on_ctrl_c() {
         let s = screenshot(&x);
         assert_eq!((s.width, s.height), (480, 360));
         (tan, sky, colours) = census(&s);
-        if tan > 100 && sky > 5000 && colours > 50 {
+        if tan > 100 && sky > 2000 && colours > 50 {
             break;
         }
         std::thread::sleep(Duration::from_millis(300));
     }
     assert!(
-        tan > 100 && sky > 5000 && colours > 50,
+        tan > 100 && sky > 2000 && colours > 50,
         "the screen shows {tan} walker and {sky} sky pixels in {colours} colours"
     );
 

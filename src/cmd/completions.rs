@@ -87,15 +87,24 @@ mod tests {
     /// Issue 27 #17: `--config` completed files only, not the built-in names.
     #[test]
     fn issue_27_17_config_completes_builtin_names() {
+        // Every command that takes `--config` (train, sweep) offers the names, for it and -c.
+        let commands = super::super::Cli::command()
+            .get_subcommands()
+            .filter(|c| c.get_arguments().any(|a| a.get_id() == "config"))
+            .count();
+        assert!(commands >= 2, "train and sweep take --config");
         let bash = script(Shell::Bash);
         assert_eq!(
             bash.matches("compgen -W \"ppo nac nac-linear ppo-shared ars fd-gait\"")
                 .count(),
-            2,
+            2 * commands,
             "--config and -c"
         );
         let zsh = script(Shell::Zsh);
-        assert_eq!(zsh.matches("built-in config\\:(ppo nac").count(), 2);
+        assert_eq!(
+            zsh.matches("built-in config\\:(ppo nac").count(),
+            2 * commands
+        );
         let fish = script(Shell::Fish);
         assert!(fish.contains("-l config -r -a \"ppo nac"), "{fish}");
     }

@@ -47,7 +47,11 @@ pub(crate) fn lay_out(
     if width < COMPACT_BELOW {
         let room = width.saturating_sub(margin);
         let mut lines = wrap(s.label, room, measure);
-        let stats = format!("R {:.0} {:+.1} m/s{}", s.ret, s.speed, s.end);
+        // One short line at 160 px: the unit joined to its number, and the episode's end
+        // (fell, end) only where it fits on that line.
+        let bare = format!("R {:.0} {:+.1}m/s", s.ret, s.speed);
+        let stats = format!("{bare}{}", s.end);
+        let stats = if measure(&stats) <= room { stats } else { bare };
         lines.extend(wrap(&stats, room, measure));
         return (lines.join("\n"), String::new());
     }
@@ -169,7 +173,7 @@ mod tests {
     #[test]
     fn narrow_tiles_get_the_label_and_one_short_line() {
         let (left, right) = lay_out(&status("ppo 100k"), 160, &seven);
-        assert_eq!(left, "ppo 100k\nR 385 -1.3 m/s (fell)");
+        assert_eq!(left, "ppo 100k\nR 385 -1.3m/s (fell)");
         assert!(right.is_empty());
         assert_eq!(font_scale(160, 160), 100);
         assert_eq!(font_scale(480, 480), 100);
