@@ -18,31 +18,33 @@ fn q(obs: &[f64], j: usize) -> (f64, f64) {
 }
 
 /// A Raibert-style hopper on the right leg. The left leg is held folded (hip −0.3, knee −2.2
-/// rad: the foot well off the floor). While the right foot is down the hip holds the torso's
-/// pitch and the knee gives way while the body falls and thrusts while it rises; in the air the
-/// hip places the foot ahead by the speed (and its error from a target speed) and the knee
-/// straightens for landing; the thrust also pushes with the ankle. The gains were found by a
-/// random search on this model.
+/// rad, the ankle raising the toe: the foot well off the floor). While the right foot is down
+/// the hip holds the torso's pitch, and the knee straightens against the fall and thrusts while
+/// the body rises, pushing with the ankle; in the air the hip places the foot by the speed (and
+/// its error from a target speed) and the knee bends to clear the floor. It drifts backwards at
+/// about 0.4 m/s. The gains were found by a seeded random search on this model (every one of 60
+/// starts hops for 250 steps); the earlier gains fell at the first landing, and a C loop over
+/// MuJoCo 2.2.2 with them, from the same state, took the same steps bit for bit.
 fn hopper() -> Box<Act<'static>> {
-    const PITCH_GAIN: f64 = 5.802;
-    const PITCH_DAMPING: f64 = 0.424;
-    const PITCH: f64 = -0.25;
-    const SPEED: f64 = 0.55;
-    const SPEED_GAIN: f64 = 0.112;
-    const THRUST: f64 = 0.698;
-    const KNEE_STANCE: f64 = -0.139;
-    const KNEE_FLIGHT: f64 = -0.486;
-    const PUSH: f64 = 0.358;
-    const ANKLE: f64 = -0.014;
+    const PITCH_GAIN: f64 = 1.421;
+    const PITCH: f64 = -0.054;
+    const SPEED: f64 = 0.581;
+    const SPEED_GAIN: f64 = 0.15;
+    const THRUST: f64 = 0.627;
+    const KNEE_STANCE: f64 = 0.0;
+    const KNEE_FLIGHT: f64 = -0.383;
+    const PUSH: f64 = 0.333;
+    const ANKLE: f64 = -0.038;
+    const LEFT_ANKLE: f64 = 0.363;
     Box::new(|obs: &[f64], _: usize, last: &Sample, a: &mut [f64]| {
-        let (pitch, pitch_v, vx, vz) = (obs[1], obs[10], obs[8], obs[9]);
-        for (j, target) in [(3, -0.3), (4, -2.2), (5, 0.0)] {
+        let (pitch, vx, vz) = (obs[1], obs[8], obs[9]);
+        for (j, target) in [(3, -0.3), (4, -2.2), (5, LEFT_ANKLE)] {
             let (x, v) = q(obs, j);
             a[j] = pd(x, v, target, 2.0, 0.1);
         }
         let ((hip, hip_v), (knee, knee_v), (ankle, ankle_v)) = (q(obs, 0), q(obs, 1), q(obs, 2));
         if last.contact[0] {
-            a[0] = (PITCH_GAIN * (PITCH - pitch) - PITCH_DAMPING * pitch_v).clamp(-1.0, 1.0);
+            a[0] = (PITCH_GAIN * (PITCH - pitch)).clamp(-1.0, 1.0);
             if vz > 0.0 {
                 a[1] = THRUST;
                 a[2] = PUSH;
@@ -115,14 +117,11 @@ fn figures_of(
     (t.figures(), per)
 }
 
-// Known failure, left for the next session: this controller, run on MuJoCo 2.2.2 from C with
-// the same model, gains, frame skip, contact rule and termination, hops on its right leg in
-// 20 of 20 starts, but here every episode falls at its first landing (about 14 steps), as the
-// C run does when its controller never sees the foot's contact. The cause is not found yet.
 #[test]
-#[ignore = "the scripted hopper falls at its first landing here; see the comment above"]
 fn scripted_one_leg_hopper_is_a_one_leg_hop() {
-    let (f, _) = figures_of(hopper, 250, 3, 2);
+    let (f, per) = figures_of(hopper, 250, 3, 2);
+    // Every episode hops to its step limit.
+    assert!(per.iter().all(|e| e.2 == 250), "{per:?}");
     let class = GaitClass::of(&f);
     assert_eq!(class, GaitClass::OneLegHop, "{f:#?}");
     let [right, left] = &f.feet;
