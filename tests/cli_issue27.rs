@@ -244,3 +244,55 @@ fn issue_27_eval_profile_writes_png() {
     );
     assert!(!w.path("prof.jpg").exists());
 }
+
+/// The README tour again (session 13), each rough edge pinned.
+///
+/// Help on an 80-column terminal wraps to it (clap printed lines of up to 190 columns); piped
+/// help keeps each paragraph on one line, for `grep`. The terminal is `script`'s pty
+/// (util-linux, in every Debian).
+#[test]
+fn issue_27_tour_help_fits_the_terminal() {
+    let bin = env!("CARGO_BIN_EXE_walker");
+    for cmd in ["", "train", "eval", "render", "bench"] {
+        let line = format!("stty cols 80 rows 40; {bin} {cmd} --help");
+        let out = std::process::Command::new("script")
+            .args(["-qec", &line, "/dev/null"])
+            .env("NO_COLOR", "1")
+            .output()
+            .expect("run script(1)");
+        assert!(out.status.success(), "{out:?}");
+        let text = String::from_utf8_lossy(&out.stdout);
+        let plain = strip_ansi(&text);
+        assert!(plain.contains("Usage: walker"), "{plain}");
+        for l in plain.lines() {
+            let l = l.trim_end_matches('\r');
+            assert!(
+                l.chars().count() <= 80,
+                "walker {cmd} --help on 80 columns: {l}"
+            );
+        }
+    }
+    let (_, help, _) = Walker::new(&["train", "--help"]).status(0);
+    assert!(
+        help.contains("writes a run directory with config, metrics, curve and checkpoints\n"),
+        "{help}"
+    );
+}
+
+/// Drops the terminal's escape sequences (`ESC [ … letter`).
+fn strip_ansi(s: &str) -> String {
+    let mut out = String::new();
+    let mut chars = s.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for d in chars.by_ref() {
+                if d.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}

@@ -491,7 +491,9 @@ mod tests {
     /// The help text shows each range, from this table.
     #[test]
     fn help_shows_every_range() {
-        let mut cli = document(super::super::Cli::command());
+        // Unwrapped, as piped help is (`cmd::cli`): a range must not be split across lines.
+        let mut cli = document(super::super::Cli::command().term_width(0));
+        cli.build();
         for b in ALL {
             let sub = cli.find_subcommand_mut(b.cmd()).unwrap();
             let help = sub.render_long_help().to_string();

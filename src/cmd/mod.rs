@@ -86,10 +86,18 @@ pub fn version() -> &'static str {
 }
 
 /// The command line's definition, with [`version`] for `--version` and every flag's range in
-/// its help ([`bounds::document`]).
+/// its help ([`bounds::document`]). Help on a terminal wraps to its width (at most 100
+/// columns); piped help keeps each paragraph on one line, for `grep` (issue 27 #10).
 fn cli() -> clap::Command {
     use clap::CommandFactory;
-    bounds::document(Cli::command().version(version()))
+    use std::io::IsTerminal;
+    let cli = Cli::command().version(version());
+    let cli = if std::io::stdout().is_terminal() {
+        cli
+    } else {
+        cli.term_width(0)
+    };
+    bounds::document(cli)
 }
 
 /// Parses the command line.
