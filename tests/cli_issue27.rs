@@ -296,3 +296,151 @@ fn strip_ansi(s: &str) -> String {
     }
     out
 }
+
+/// The rounding note fits 80 columns even with long numbers (it was 85–87 for the tour's
+/// `--steps 20000` and NAC's), and a group prints it too, its start in two short lines.
+#[test]
+fn issue_27_tour_rounding_note_fits_80_columns() {
+    let big = TINY.replace("steps_per_env = 64", "steps_per_env = 8192");
+    let (w, _, err) = Walker::new(&["train", "--config", "big.toml", "--steps", "16383"])
+        .file("big.toml", &big)
+        .status(0);
+    assert!(
+        err.contains(
+            "note: total_steps 16383 rounded up to 16384 (whole updates of 16384 steps)\n"
+        ),
+        "{err}"
+    );
+    for line in err.lines() {
+        assert!(line.chars().count() <= 80, "{line}");
+    }
+    let (_, _, err) = w
+        .again(&[
+            "train",
+            "--config",
+            "tiny.toml",
+            "--seeds",
+            "1,2",
+            "--name",
+            "g",
+            "--steps",
+            "200",
+        ])
+        .file("tiny.toml", TINY)
+        .status(0);
+    assert!(
+        err.starts_with(
+            "training 2 seeds of ppo into runs/g, 1 at a time\n\
+             each seed trains for 2 updates of 128 steps, on 1 thread\n\
+             note: total_steps 200 rounded up to 256 (whole updates of 128 steps)\n"
+        ),
+        "{err}"
+    );
+    // But for the lines that name a seed's checkpoint by its path.
+    for line in err.lines().filter(|l| !l.contains("safetensors")) {
+        assert!(line.chars().count() <= 80, "{line}");
+    }
+}
+
+/// A run directory where a checkpoint file is wanted (`render`, `export`, `train --resume`)
+/// names the file to give (it said "not a regular file"); render's errors spell its flag as
+/// its help does (`--output`, not `--out`); export confirms as the others do, briefly.
+#[test]
+fn issue_27_tour_run_directories_flags_and_confirmations() {
+    let (w, _, _) = Walker::new(&["train", "--config", "tiny.toml"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    let want = "a directory, not a checkpoint file; give one of its checkpoints, e.g. \
+                runs/tiny/checkpoints/final.safetensors";
+    let cases: [&[&str]; 3] = [
+        &["render", "runs/tiny", "-o", "v.gif"],
+        &["export", "runs/tiny", "-o", "p.onnx"],
+        &["train", "--resume", "runs/tiny"],
+    ];
+    let mut w = w;
+    for args in cases {
+        let (w2, _, err) = w.again(args).status(2);
+        assert!(err.contains(want), "{args:?}: {err}");
+        w = w2;
+    }
+    std::fs::create_dir(w.path("junk")).unwrap();
+    std::fs::write(w.path("junk/notes.txt"), "mine").unwrap();
+    let ckpt = "runs/tiny/checkpoints/final.safetensors";
+    let (w, _, err) = w
+        .again(&["render", ckpt, "-o", "junk", "--steps", "2"])
+        .status(2);
+    assert!(err.starts_with("error: --output junk: "), "{err}");
+    let (_, _, err) = w.again(&["export", ckpt, "-o", "p.onnx"]).status(0);
+    assert!(
+        err.starts_with("wrote p.onnx: the 17 -> 16 -> 16 -> 6 policy, ")
+            && err.ends_with(" bytes\n"),
+        "{err}"
+    );
+}
+
+/// `walker gait`'s table fits 80 columns, but for the lines that show a checkpoint's path
+/// (its header was 148 columns, its last line 136), and has no trailing blanks.
+#[test]
+fn issue_27_tour_gait_table_fits_80_columns() {
+    let (w, _, _) = Walker::new(&["train", "--config", "tiny.toml"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    let (_, out, _) = w.again(&["gait", "runs/tiny", "-n", "2"]).status(0);
+    assert!(out.contains("phase lag"), "{out}");
+    for line in out.lines().filter(|l| !l.contains("safetensors")) {
+        assert!(line.chars().count() <= 80, "{line}");
+        assert_eq!(line, line.trim_end(), "trailing blanks");
+    }
+}
+
+/// docs/commands.md's synopsis names every flag of every command (it lacked train's `--set`).
+#[test]
+fn issue_27_tour_commands_page_lists_every_flag() {
+    let page =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/commands.md")).unwrap();
+    let synopsis: Vec<&str> = page
+        .lines()
+        .skip_while(|l| !l.starts_with("    walker "))
+        .take_while(|l| l.starts_with("    "))
+        .collect();
+    assert!(synopsis.len() > 10, "{synopsis:?}");
+    let mut lines_of: std::collections::BTreeMap<&str, String> = Default::default();
+    let mut current = "";
+    for l in &synopsis {
+        let words: Vec<&str> = l.split_whitespace().collect();
+        if words.first() == Some(&"walker") {
+            current = words[1];
+        } else if words.first() == Some(&"mpirun") {
+            current = "";
+        }
+        lines_of.entry(current).or_default().push_str(l);
+    }
+    for cmd in [
+        "train", "eval", "gait", "render", "watch", "plot", "export", "sweep", "bench",
+    ] {
+        let (_, help, _) = Walker::new(&[cmd, "--help"]).status(0);
+        let text = &lines_of[cmd];
+        for l in help
+            .lines()
+            .map(str::trim_start)
+            .filter(|l| l.starts_with('-'))
+        {
+            let head = l.split("  ").next().unwrap_or(l);
+            let mut flags = head.split([',', ' ']).filter(|w| w.starts_with('-'));
+            let (first, second) = (flags.next().unwrap(), flags.next());
+            let long = second.unwrap_or(first);
+            if ["--help", "--version", "--mpi"].contains(&long) {
+                continue;
+            }
+            let short = second.map(|_| first);
+            let named = |f: &str| {
+                text.split(|c: char| !(c.is_ascii_alphanumeric() || c == '-'))
+                    .any(|w| w == f)
+            };
+            assert!(
+                named(long) || short.is_some_and(named),
+                "docs/commands.md's synopsis of walker {cmd} lacks {long}"
+            );
+        }
+    }
+}

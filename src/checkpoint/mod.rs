@@ -207,6 +207,9 @@ impl TensorBag {
         let meta = f
             .metadata()
             .map_err(|e| err(format!("cannot read it: {e}")))?;
+        if meta.is_dir() {
+            return Err(err(directory_hint(path)));
+        }
         if !meta.is_file() {
             return Err(err("not a regular file".into()));
         }
@@ -390,6 +393,25 @@ mod fault {
                 eprintln!("WALKER_FAULT: aborting at {p:?}");
                 std::process::abort();
             }
+        }
+    }
+}
+
+/// What to say when a directory is given where a checkpoint file is wanted (`walker render`,
+/// `export` and `train --resume` take a file; `eval`, `gait` and `watch` also take a run
+/// directory): name the file to give instead when there is one (issue 27).
+fn directory_hint(dir: &Path) -> String {
+    let finals = [
+        dir.join("checkpoints/final.safetensors"),
+        dir.join("final.safetensors"),
+    ];
+    match finals.iter().find(|f| f.is_file()) {
+        Some(f) => format!(
+            "a directory, not a checkpoint file; give one of its checkpoints, e.g. {}",
+            f.display()
+        ),
+        None => {
+            "a directory, not a checkpoint file (a .safetensors file that training wrote)".into()
         }
     }
 }

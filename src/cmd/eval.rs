@@ -290,7 +290,10 @@ fn run_groups(a: &Args, targets: Vec<Target>, threads: usize) -> anyhow::Result<
         } else {
             "deterministic"
         };
-        println!("{mode} actions");
+        println!(
+            "{} episodes per run, {mode} actions, seed {}",
+            a.episodes, a.seed
+        );
         print!("{}", r.text());
         match &a.profile {
             Some(p) => println!("wrote {}: performance profiles", p.display()),

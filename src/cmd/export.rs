@@ -53,13 +53,13 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     crate::checkpoint::write_atomic(&a.output, &bytes)
         .with_context(|| format!("cannot write {}", a.output.display()))?;
     let layers: Vec<String> = export.layers.iter().map(|l| l.n_out.to_string()).collect();
+    // Worded as the other commands' confirmations, and short (issue 27 #10 and #18).
     eprintln!(
-        "exported {} ({} -> {} policy, {} bytes) to {}",
-        a.checkpoint.display(),
+        "wrote {}: the {} -> {} policy, {} bytes",
+        a.output.display(),
         export.obs_dim(),
         layers.join(" -> "),
         bytes.len(),
-        a.output.display()
     );
     Ok(())
 }

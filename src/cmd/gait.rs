@@ -70,9 +70,10 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&results)?);
         return Ok(());
     }
+    // Every line fits 80 columns but the checkpoint's own path (issue 27 #10).
     println!(
-        "{} deterministic episodes per checkpoint, seed {}; right | left, SI = symmetry index \
-         (0 symmetric, 2 one-sided); docs/gait.md defines every figure",
+        "{} deterministic episodes per checkpoint, seed {}\n\
+         SI: symmetry index (0 symmetric, 2 one-sided); docs/gait.md defines each figure",
         a.episodes, a.seed
     );
     for r in &results {
@@ -102,22 +103,24 @@ fn block(r: &GaitResult) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "\n{} ({}): {}, {} at {:+.2} m/s",
+        "\n{}: {}, {} at {:+.2} m/s\n  {}",
         crate::render::label(&r.checkpoint, r.env_steps),
-        r.checkpoint.display(),
         r.class.name(),
         f.direction,
-        f.speed
+        f.speed,
+        r.checkpoint.display(),
     );
     let _ = writeln!(
         s,
-        "  {} episodes, mean return {:.1}, mean length {:.0} steps; fell in {} ({} before a stride)",
+        "  {} episodes, mean return {:.1}, mean length {:.0} steps\n  fell in {} ({} before a \
+         stride)",
         f.episodes, f.mean_return, f.mean_length, f.fell, f.fell_before_a_stride
     );
     let _ = writeln!(s, "  {:<24}{:>8}{:>8}{:>8}", "", "right", "left", "SI");
     let mut row = |name: &str, r: String, l: String, si: Option<f64>| {
         let si = si.map_or(String::new(), |v| format!("{v:.2}"));
-        let _ = writeln!(s, "  {name:<24}{r:>8}{l:>8}{si:>8}");
+        let line = format!("  {name:<24}{r:>8}{l:>8}{si:>8}");
+        let _ = writeln!(s, "{}", line.trim_end());
     };
     row(
         "contact fraction",
@@ -178,7 +181,8 @@ fn block(r: &GaitResult) -> String {
     });
     let _ = writeln!(
         s,
-        "  stride {stride}; duty factor {}; double support {:.2}, flight {:.2}, other contact {:.2}; phase lag {lag}",
+        "  stride {stride}; duty factor {}\n  double support {:.2}, flight {:.2}, other contact \
+         {:.2}\n  phase lag {lag}",
         opt(f.duty_factor),
         f.double_support,
         f.flight,

@@ -55,17 +55,8 @@ fn threads(n: usize) -> String {
 pub(super) fn start_lines(plan: &Plan, start_steps: u64, ranks: usize) -> Vec<String> {
     let run = &plan.config.run;
     let budget = plan.step_budget;
-    let batch = plan.batch as u64;
     let whole_episodes = plan.config.algo.algo() == crate::config::Algo::Fd;
-    let length = if whole_episodes {
-        format!("to {budget} env steps in iterations of whole episodes (up to {batch} steps each)")
-    } else {
-        let left = budget.saturating_sub(start_steps).div_ceil(batch);
-        format!(
-            "for {left} update{} of {batch} steps",
-            if left == 1 { "" } else { "s" }
-        )
-    };
+    let length = length(plan, start_steps);
     let from = if start_steps > 0 {
         format!(", from {start_steps} to {budget} env steps")
     } else {
@@ -102,14 +93,32 @@ pub(super) fn start_lines(plan: &Plan, start_steps: u64, ranks: usize) -> Vec<St
         };
         lines.push(format!("evaluating {when}: {what} best.safetensors"));
     }
-    if !whole_episodes && budget > run.total_steps {
-        lines.push(format!(
-            "note: total_steps {} rounded up to {budget}, a whole number of updates of {batch} \
-             steps",
-            run.total_steps
-        ));
-    }
+    lines.extend(rounding_note(plan));
     lines
+}
+
+/// How long a run trains from `start_steps`: `for 10 updates of 2048 steps`, or a policy
+/// search's `to 20480 env steps in iterations of whole episodes (…)`.
+pub(super) fn length(plan: &Plan, start_steps: u64) -> String {
+    let (budget, batch) = (plan.step_budget, plan.batch as u64);
+    if plan.config.algo.algo() == crate::config::Algo::Fd {
+        format!("to {budget} env steps in iterations of whole episodes (up to {batch} steps each)")
+    } else {
+        let left = budget.saturating_sub(start_steps).div_ceil(batch);
+        format!(
+            "for {left} update{} of {batch} steps",
+            if left == 1 { "" } else { "s" }
+        )
+    }
+}
+
+/// The note when `total_steps` was rounded up to whole updates, in under 80 columns.
+pub(super) fn rounding_note(plan: &Plan) -> Option<String> {
+    let (budget, batch, asked) = (plan.step_budget, plan.batch, plan.config.run.total_steps);
+    let whole_episodes = plan.config.algo.algo() == crate::config::Algo::Fd;
+    (!whole_episodes && budget > asked).then(|| {
+        format!("note: total_steps {asked} rounded up to {budget} (whole updates of {batch} steps)")
+    })
 }
 
 /// The lines that close a run: what it reached, and how to evaluate it (issue 27 #10: one
@@ -130,8 +139,10 @@ pub(super) fn done_lines(summary: &crate::train::TrainSummary) -> Vec<String> {
     }
     let mut lines = vec![done];
     if let Some(best) = summary.best_eval_return {
+        let best_file = summary.final_checkpoint.with_file_name("best.safetensors");
         lines.push(format!(
-            "best evaluation return {best:.1}: checkpoints/best.safetensors"
+            "best evaluation return {best:.1}: {}",
+            best_file.display()
         ));
     }
     if let Some(line) = &summary.learner_summary {

@@ -118,7 +118,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
             QualityArg::Full => Quality::Full,
         },
         gl: gl_backend(a.gl)?,
-        out_flag: "--out",
+        out_flag: "--output",
         // Ctrl-C stops the render and removes its partial output (exit 130).
         stop: Some(super::interrupt::flag()),
     };
@@ -158,17 +158,19 @@ pub(super) fn print_report(r: &RenderReport) {
             );
         }
     }
+    // Three short lines, not one of 150 columns (issue 27 #10).
     println!(
-        "speed: {:.0} frames/s ({} frames in {:.2} s): physics+policy {:.2} s, render {:.2} s, \
-         readback {:.2} s; encode {:.2} s on its own thread; setup {:.2} s",
+        "speed: {:.0} frames/s ({} frames in {:.2} s; setup {:.2} s)\n  \
+         physics+policy {:.2} s, render {:.2} s, readback {:.2} s\n  \
+         encode {:.2} s, on its own thread beside them",
         r.frames_per_second(),
         r.frames,
         t.wall,
+        t.setup,
         t.simulate,
         t.render,
         t.readback,
         t.encode,
-        t.setup
     );
 }
 

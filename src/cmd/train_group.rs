@@ -183,18 +183,22 @@ pub(super) fn run(a: Request, team: &Team) -> anyhow::Result<()> {
         } else {
             String::new()
         };
+        // Two short lines, and the note a single run prints (issue 27 #10 and #12).
         eprintln!(
-            "training {} seed{} of {} ({} updates of {} steps each, {} at a time{ranks_note}, {} thread{} each) into {}",
+            "training {} seed{} of {} into {}, {} at a time{ranks_note}\n\
+             each seed trains {}, on {} thread{}",
             total,
             if total == 1 { "" } else { "s" },
             j.plan.config.algo_name(),
-            j.plan.updates,
-            j.plan.batch,
+            group_dir.display(),
             jobs,
+            super::progress::length(&j.plan, 0),
             j.plan.threads,
             if j.plan.threads == 1 { "" } else { "s" },
-            group_dir.display()
         );
+        if let Some(note) = super::progress::rounding_note(&j.plan) {
+            eprintln!("{note}");
+        }
     }
     let stop = super::interrupt::flag();
     let results = if jobs == 1 && ranks == 1 {

@@ -167,7 +167,14 @@ impl Report {
             .chain(std::iter::once("optimality gap".len()))
             .max()
             .unwrap_or(0);
-        writeln!(out, "{}", self.caption()).expect("writing to a String");
+        // Two lines of under 80 columns on a terminal (issue 27 #10); Markdown keeps one.
+        writeln!(
+            out,
+            "Evaluation return over runs × {} episodes; optimality gap below {};\n\
+             [95% CI] from the stratified bootstrap ({} resamples, seed {}).",
+            self.episodes, self.target, self.resamples, self.seed
+        )
+        .expect("writing to a String");
         let head = format!(
             "{:<w$} {:>4}  {:<cw$}  {:<cw$}  {:<cw$}  {:<cw$}",
             "group", "runs", "IQM", "mean", "median", "optimality gap"
@@ -317,6 +324,14 @@ mod tests {
         );
         let text = r.text();
         assert!(text.contains("P(high > low) = 1.00 [1.00, 1.00]"), "{text}");
+        // The caption takes two lines that fit 80 columns (issue 27 #10).
+        for line in text.lines().take(2) {
+            assert!(line.chars().count() <= 80, "{line}");
+        }
+        assert!(
+            text.lines().nth(1).unwrap().starts_with("[95% CI] from"),
+            "{text}"
+        );
         assert!(
             r.markdown().contains("| high | 2 | **11** ["),
             "{}",
