@@ -370,6 +370,23 @@ fn issue_27_tour_run_directories_flags_and_confirmations() {
         .again(&["render", ckpt, "-o", "junk", "--steps", "2"])
         .status(2);
     assert!(err.starts_with("error: --output junk: "), "{err}");
+    // Its report fits 80 columns, but for the tiles' labels (the `speed:` line was 150).
+    let (w, out, _) = w
+        .again(&[
+            "render", ckpt, "-o", "tour.mp4", "--steps", "3", "--width", "32",
+        ])
+        .status(0);
+    assert!(
+        out.starts_with("wrote tour.mp4: 3 frames of 32×480 at 125 fps"),
+        "{out}"
+    );
+    assert!(
+        out.contains("\nspeed: ") && out.contains("\n  physics+policy "),
+        "{out}"
+    );
+    for line in out.lines() {
+        assert!(line.chars().count() <= 80, "{line}");
+    }
     let (_, _, err) = w.again(&["export", ckpt, "-o", "p.onnx"]).status(0);
     assert!(
         err.starts_with("wrote p.onnx: the 17 -> 16 -> 16 -> 6 policy, ")

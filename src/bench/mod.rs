@@ -171,7 +171,7 @@ pub(crate) fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::R
             ));
             break;
         }
-        progress(&format!("raw mj_step and the pool, {t} thread(s)"));
+        progress(&format!("raw mj_step and the pool, {}", threads_word(t)));
         // Alternate the two so that a noisy neighbour slows both alike; median of three each.
         let (mut raw, mut pool, mut env) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..3 {
@@ -199,8 +199,9 @@ pub(crate) fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::R
     let policy_pool = match policy {
         Some((path, p)) => {
             progress(&format!(
-                "the pool under {}, {threads} thread(s)",
-                path.display()
+                "the pool under {}, {}",
+                path.display(),
+                threads_word(threads)
             ));
             let (mut under, mut random, mut lengths) = (Vec::new(), Vec::new(), Vec::new());
             for _ in 0..3 {
@@ -273,12 +274,30 @@ pub(crate) fn run(o: &BenchOptions, mut progress: impl FnMut(&str)) -> anyhow::R
     })
 }
 
+/// `1 thread`, `2 threads` (it said `1 thread(s)`).
+fn threads_word(n: usize) -> String {
+    format!("{n} thread{}", if n == 1 { "" } else { "s" })
+}
+
+/// MuJoCo's version number as its releases are named: `222` → `2.2.2`, as `walker --version`
+/// prints it (the JSON keeps the number).
+fn version_name(v: &str) -> String {
+    match v.parse::<u32>() {
+        Ok(n) => format!("{}.{}.{}", n / 100, n / 10 % 10, n % 10),
+        Err(_) => v.to_string(),
+    }
+}
+
 impl std::fmt::Display for BenchReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
             "walker bench: MuJoCo {}, {} dt={} s, frame_skip {}, {} cores",
-            self.mujoco_version, self.integrator, self.timestep, self.frame_skip, self.cores
+            version_name(&self.mujoco_version),
+            self.integrator,
+            self.timestep,
+            self.frame_skip,
+            self.cores
         )?;
         writeln!(f)?;
         writeln!(
@@ -440,14 +459,18 @@ mod tests {
         assert_eq!(
             heard,
             [
-                "raw mj_step and the pool, 1 thread(s)",
-                "raw mj_step and the pool, 2 thread(s)",
-                "raw mj_step and the pool, 3 thread(s)",
+                "raw mj_step and the pool, 1 thread",
+                "raw mj_step and the pool, 2 threads",
+                "raw mj_step and the pool, 3 threads",
                 "reset"
             ]
         );
         // The table prints the same figures: raw/frame_skip is the raw rate over frame_skip.
         let text = r.to_string();
+        assert!(
+            text.starts_with("walker bench: MuJoCo 2.2.2, RK4"),
+            "{text}"
+        );
         for row in &r.threads {
             let line = format!(
                 "{:>7}  {:>13.0}  {:>14.0}  {:>26.0}  {:>8.3}",

@@ -138,7 +138,7 @@ pub(super) fn print_report(r: &RenderReport) {
         );
     }
     println!(
-        "wrote {}: {} frames of {}×{} at {} fps ({:.2} s of video), rendered with {}",
+        "wrote {}: {} frames of {}×{} at {} fps ({:.2} s of video) with {}",
         r.out.display(),
         r.frames,
         r.width,
