@@ -209,10 +209,13 @@ impl Tally {
         });
         let ns = self.strides[0].0 + self.strides[1].0;
         let stride = mean((ns, self.strides[0].1 + self.strides[1].1));
-        let stance_all = mean((
-            self.stance[0].0 + self.stance[1].0,
-            self.stance[0].1 + self.stance[1].1,
-        ));
+        // The stances of the feet that stride: a foot that never steps (down all episode, or
+        // never down) has no stride cycle to be a fraction of, and its one long stance made β
+        // exceed 1 (1.12 for a 6k-step PPO policy whose left foot stays down).
+        let striding = |leg: usize| self.strides[leg].0 > 0;
+        let stance_all = mean((0..2).filter(|&l| striding(l)).fold((0, 0.0), |(n, t), l| {
+            (n + self.stance[l].0, t + self.stance[l].1)
+        }));
         // A foot never down has stance time 0 (it is as asymmetric as can be).
         let stance_or_zero = |leg: usize| feet[leg].stance_seconds.unwrap_or(0.0);
         let (c, s, k) = self.phase;
@@ -469,6 +472,22 @@ mod tests {
         }
         let m = t.figures().phase_lag.unwrap().mean;
         assert!(!(1e-9..=1.0 - 1e-9).contains(&m), "{m}");
+    }
+
+    /// The pooled duty factor leaves out a foot that never strides: the right foot steps
+    /// (touchdowns at 1, 7, 13: strides of 6 samples, stances of 3, β = 0.5) while the left
+    /// stays down for all 16 samples. Pooling the left's one stance made it (9 + 16) / 4 / 6 =
+    /// 1.04, more than a whole stride in stance.
+    #[test]
+    fn duty_factor_leaves_out_a_foot_that_never_strides() {
+        let t = trace(".###...###...###", "################", 0.01, End::Limit);
+        let mut tally = Tally::default();
+        tally.add(&t);
+        let f = tally.figures();
+        assert_eq!((f.feet[0].strides, f.feet[1].strides), (2, 0));
+        close(f.feet[0].duty_factor.unwrap(), 0.5);
+        assert_eq!(f.feet[1].duty_factor, None);
+        close(f.duty_factor.unwrap(), 0.5);
     }
 
     /// Gaps shorter than 20 ms between two stances are bounces; a gap at either end is not.
