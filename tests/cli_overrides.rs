@@ -60,9 +60,13 @@ fn set_errors_name_the_flag() {
         assert!(!err.contains("config <built-in"), "{set}: {err}");
         assert!(!w.path("runs").exists(), "{set}");
     }
+    // With --resume only the keys a resumed run reads afresh may change (issue 31).
     let (_, _, err) =
-        Walker::new(&["train", "--resume", "x.safetensors", "--set", "ppo.lr=1"]).status(2);
-    assert!(err.contains("--resume"), "{err}");
+        Walker::new(&["train", "--resume", "x.safetensors", "--set", "run.envs=4"]).status(2);
+    assert!(
+        err.contains("--resume") && err.contains("`run.envs` cannot change mid-run"),
+        "{err}"
+    );
 }
 
 /// Issue 27 #5: `--steps 0` was blamed on line 11 of the built-in config.

@@ -141,6 +141,95 @@ fn resume_from_a_periodic_checkpoint_reproduces_the_run() {
     );
 }
 
+/// Issue 31: `train --resume --set` changes each key a resumed run reads afresh, and the value
+/// is used from the next update on: the rows to the checkpoint stay the run's, the policy and
+/// value weights after it differ from a plain resume's, `config.toml` and the later
+/// checkpoints record the value (a plain resume from one of them ends where the changed run
+/// ends), and `ppo.lr` is seen exactly: the annealed rate of update u of U is lr · (1 − (u−1)/U).
+/// A key that cannot change mid-run is refused, naming it and the keys that can, before the
+/// checkpoint is read.
+#[test]
+fn resume_takes_each_changeable_key() {
+    // 4 updates of 128 steps, a step checkpoint after each but the last.
+    let cfg = TINY.replace("checkpoint_every = 2", "checkpoint_every = 1");
+    let (mut w, _, _) = Walker::new(&["train", "--config", "c.toml"])
+        .file("c.toml", &cfg)
+        .status(0);
+    let run = "runs/tiny";
+    let (plain_rows, plain_final) = (
+        deterministic_metrics(&w.path(&format!("{run}/metrics.csv"))),
+        tensors(&w.path(&format!("{run}/checkpoints/final.safetensors"))),
+    );
+    let half = format!("{run}/checkpoints/step-000000000256.safetensors");
+    let later = format!("{run}/checkpoints/step-000000000384.safetensors");
+    for (key, value) in [
+        ("ppo.lr", 1e-3),
+        // Small enough to bind in a tiny run's few minibatch steps.
+        ("ppo.clip", 1e-4),
+        ("ppo.ent_coef", 0.1),
+        ("ppo.vf_coef", 2.0),
+        ("ppo.max_grad_norm", 0.05),
+    ] {
+        let set = format!("{key}={value:?}");
+        w = w
+            .again(&["train", "--resume", &half, "--set", &set])
+            .status(0)
+            .0;
+        let rows = deterministic_metrics(&w.path(&format!("{run}/metrics.csv")));
+        assert_eq!(rows[..2], plain_rows[..2], "{key}");
+        let changed = tensors(&w.path(&format!("{run}/checkpoints/final.safetensors")));
+        let weights = |t: &[(String, Vec<u8>)]| -> Vec<Vec<u8>> {
+            t.iter()
+                .filter(|(n, _)| n.starts_with("policy.") || n.starts_with("value."))
+                .map(|(_, b)| b.clone())
+                .collect()
+        };
+        assert!(!weights(&changed).is_empty());
+        assert!(
+            weights(&changed) != weights(&plain_final),
+            "{key} had no effect"
+        );
+        let config: toml::Table = std::fs::read_to_string(w.path(&format!("{run}/config.toml")))
+            .unwrap()
+            .parse()
+            .unwrap();
+        let (section, name) = key.split_once('.').unwrap();
+        assert_eq!(config[section][name].as_float(), Some(value), "{key}");
+        if key == "ppo.lr" {
+            let lr = w.metrics_column("lr");
+            assert_eq!(lr[2..], [value * 0.5, value * 0.25]);
+        }
+        // The later checkpoint carries the value: resumed plainly it ends the same.
+        std::fs::remove_file(w.path(&format!("{run}/checkpoints/final.safetensors"))).unwrap();
+        w = w.again(&["train", "--resume", &later]).status(0).0;
+        assert_eq!(
+            tensors(&w.path(&format!("{run}/checkpoints/final.safetensors"))),
+            changed,
+            "{key}"
+        );
+    }
+    for set in ["run.envs=4", "ppo.epochs=3", "policy.hidden=[4]"] {
+        let (again, _, err) = w
+            .again(&["train", "--resume", "missing.safetensors", "--set", set])
+            .status(2);
+        w = again;
+        let key = set.split('=').next().unwrap();
+        assert!(
+            err.contains(&format!("`{key}` cannot change mid-run"))
+                && err.contains("ppo.lr, ppo.clip, ppo.ent_coef, ppo.vf_coef, ppo.max_grad_norm"),
+            "{set}: {err}"
+        );
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+    }
+    let (_, _, err) = w
+        .again(&["train", "--resume", &half, "--seed", "4"])
+        .status(2);
+    assert!(
+        err.contains("only --steps, --threads and --set of ppo.lr"),
+        "{err}"
+    );
+}
+
 #[test]
 fn ctrl_c_writes_a_checkpoint_and_exits_130() {
     let cfg = TINY.replace("total_steps = 512", "total_steps = 100000000");

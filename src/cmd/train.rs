@@ -14,7 +14,8 @@ pub struct Args {
     /// config list`). Default: the built-in ppo.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
-    /// Continue a run exactly from one of its checkpoints (its config is used).
+    /// Continue a run exactly from one of its checkpoints (its config is used; `--set` may
+    /// change ppo.lr, ppo.clip, ppo.ent_coef, ppo.vf_coef or ppo.max_grad_norm).
     #[arg(long, conflicts_with = "config")]
     pub resume: Option<PathBuf>,
     /// Override `run.seed`.
@@ -161,21 +162,32 @@ fn prepare(a: &Args) -> anyhow::Result<Prepared> {
     };
     let (plan, model, resume) = match &a.resume {
         Some(ckpt) => {
-            if a.seed.is_some()
-                || a.out.is_some()
-                || a.name.is_some()
-                || a.model.is_some()
-                || !a.set.is_empty()
-            {
-                return Err(UsageError(
-                    "--resume continues the checkpoint's own run: only --steps and --threads may change".into(),
-                )
+            if a.seed.is_some() || a.out.is_some() || a.name.is_some() || a.model.is_some() {
+                return Err(UsageError(format!(
+                    "--resume continues the checkpoint's own run: only --steps, --threads and \
+                     --set of {} may change",
+                    config::RESUMABLE.join(", ")
+                ))
                 .into());
+            }
+            // A changed key is refused before the checkpoint is read if it cannot change.
+            let changes = a
+                .set
+                .iter()
+                .map(|s| config::Flag::set(s))
+                .collect::<Result<Vec<_>, _>>()?;
+            for f in &changes {
+                config::resumable(f.key()).map_err(|why| {
+                    UsageError(format!(
+                        "{} with --resume: {why}; start a new run with --config to change it",
+                        f.text()
+                    ))
+                })?;
             }
             let bag = checkpoint::TensorBag::load(ckpt)?;
             // Continue in the run directory the checkpoint lives in.
             let home = config::RunHome::Existing(crate::run_dir::of_resumed(ckpt)?);
-            let (plan, model) = config::from_checkpoint(&bag, &overrides, home)?;
+            let (plan, model) = config::resumed_with(&bag, &overrides, &changes, home)?;
             (plan, model, Some(bag))
         }
         None => {

@@ -336,6 +336,26 @@ impl Flag {
         })
     }
 
+    /// `value` at `key`, set as `--set` sets it, its errors blamed on `origin` (e.g. `trial 3
+    /// of space s.toml`).
+    pub(crate) fn value(key: &str, value: &toml::Value, origin: &str) -> Flag {
+        Flag {
+            key: key.to_string(),
+            text: format!("{origin}: {key} = {value}"),
+            value: Some(value.clone()),
+        }
+    }
+
+    /// The key path it sets.
+    pub(crate) fn key(&self) -> &str {
+        &self.key
+    }
+
+    /// The flag as the user wrote it, e.g. `--set ppo.lr=1e-4`.
+    pub(crate) fn text(&self) -> &str {
+        &self.text
+    }
+
     /// Whether an error about `key` is this flag's: the same key, or one inside or around it.
     fn covers(&self, key: &str) -> bool {
         self.key == key
@@ -418,12 +438,14 @@ impl Source {
     /// the file is), errors about them blamed on `origin`, e.g. `trial 3 of sweep s.toml`.
     pub(crate) fn with_values(mut self, values: &[(String, toml::Value)], origin: &str) -> Source {
         for (key, value) in values {
-            self.flags.push(Flag {
-                key: key.clone(),
-                text: format!("{origin}: {key} = {value}"),
-                value: Some(value.clone()),
-            });
+            self.flags.push(Flag::value(key, value, origin));
         }
+        self
+    }
+
+    /// The same text with `flags` applied when it is parsed.
+    fn with_flags(mut self, flags: &[Flag]) -> Source {
+        self.flags.extend(flags.iter().cloned());
         self
     }
 
@@ -769,7 +791,59 @@ pub(crate) fn from_checkpoint(
     overrides: &Overrides,
     home: RunHome,
 ) -> anyhow::Result<(Plan, Model)> {
-    let (config, source) = embedded(bag)?;
+    resumed_with(bag, overrides, &[], home)
+}
+
+/// The keys a resumed run may change (`walker train --resume --set`, and population-based
+/// training's explore step, docs/sweep.md §7). A resumed run builds its learner afresh from
+/// its config and loads only the learner's state (Adam's moments, the shuffle stream) from
+/// the checkpoint, and each of these is read from the learner's config at every update, so
+/// the next update after the resume uses the new value: `ppo.lr` is the rate before
+/// annealing (with `anneal_lr` the update at progress p uses `lr · (1 − p)` of the whole
+/// run), `ppo.clip` the surrogate's and the value loss's ε, `ppo.ent_coef` and
+/// `ppo.vf_coef` the loss's coefficients, `ppo.max_grad_norm` the gradient clip.
+/// `tests/cli_train.rs` (`resume_takes_each_changeable_key`) checks each. Every other key is
+/// refused: shapes and counters the checkpoint fixes (`run.envs`, `ppo.steps_per_env`,
+/// `[policy]`, `[env]`), and keys not checked to take effect mid-run.
+pub(crate) const RESUMABLE: &[&str] = &[
+    "ppo.lr",
+    "ppo.clip",
+    "ppo.ent_coef",
+    "ppo.vf_coef",
+    "ppo.max_grad_norm",
+];
+
+/// Why `key` cannot change when a run resumes, if it cannot ([`RESUMABLE`]).
+pub(crate) fn resumable(key: &str) -> Result<(), String> {
+    if RESUMABLE.contains(&key) {
+        return Ok(());
+    }
+    Err(format!(
+        "`{key}` cannot change mid-run; a resumed run may change only {} (the keys it reads \
+         afresh from its config)",
+        RESUMABLE.join(", ")
+    ))
+}
+
+/// [`from_checkpoint`], with `changes` set on the embedded config as `--set` sets them, each
+/// one of the [`RESUMABLE`] keys (any other is refused, naming it and the allowed ones).
+/// Without changes the plan is the checkpoint's own run, bit for bit.
+pub(crate) fn resumed_with(
+    bag: &TensorBag,
+    overrides: &Overrides,
+    changes: &[Flag],
+    home: RunHome,
+) -> anyhow::Result<(Plan, Model)> {
+    for f in changes {
+        resumable(f.key())
+            .map_err(|why| crate::error::UsageError(format!("{}: {why}", f.text())))?;
+    }
+    let (mut config, mut source) = embedded(bag)?;
+    if !changes.is_empty() {
+        source = source.with_flags(changes);
+        config = source.parse()?;
+        config.policy.precision.get_or_insert(Precision::F64);
+    }
     let written_total = config.run.total_steps;
     // A total below what the run has done would train nothing and rewrite its checkpoints
     // with a total their counters are past (issue 28).
