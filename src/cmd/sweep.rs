@@ -7,7 +7,9 @@
 //! by Ctrl-C or killed resumes by running the same command, and `--jobs` or `mpirun -np K`
 //! change only how many trainings run at once, never a value, a decision or a result. Under
 //! MPI every rank replays the same search and trains every K-th training of each stage; rank
-//! 0 writes the sweep's own files.
+//! 0 writes the sweep's own files. Population-based training's copies are the one thing a
+//! replay cannot read back from the trials' files, so `sweep.json` records each generation's
+//! once they are made, and a resumed sweep does not make them again.
 
 use std::collections::VecDeque;
 use std::io::Read;
@@ -18,12 +20,13 @@ use std::sync::Mutex;
 use anyhow::Context;
 
 use crate::checkpoint::TensorBag;
-use crate::config::{self, Config, Overrides, Plan, RunHome, Source};
+use crate::config::{self, Config, Flag, Overrides, Plan, RunHome, Source};
 use crate::error::{Interrupted, Quiet, UsageError};
 use crate::metrics::MetricsRow;
 use crate::mujoco::Model;
 use crate::sweep::halving;
-use crate::sweep::record::{number, Record, Rung, Score, Trial};
+use crate::sweep::pbt::{self, MAX_GENERATIONS};
+use crate::sweep::record::{number, Generation, PbtSettings, Record, Rung, Score, Segment, Trial};
 use crate::sweep::sampler::{self, Observation};
 use crate::sweep::space::{Params, SamplerKind, SchedulerKind, Space, MAX_TRIALS};
 use crate::team::Team;
@@ -162,8 +165,16 @@ fn set_up(a: &Args, cores: Option<usize>) -> anyhow::Result<Sweep> {
     let total = base.run.total_steps;
     let budgets = match s.scheduler {
         SchedulerKind::Halving => halving::budgets(s.min_steps, s.reduction_factor, total),
-        _ => vec![total],
+        SchedulerKind::Pbt => pbt_budgets(s, &plan, &fail)?,
+        SchedulerKind::None => vec![total],
     };
+    if s.scheduler == SchedulerKind::Pbt && trials < 2 {
+        return Err(fail(format!(
+            "scheduler = \"pbt\" with {trials} trial: a population needs at least 2 members \
+             (one to copy, one to be copied); ask for more trials"
+        ))
+        .into());
+    }
     let train_seeds: Vec<u64> = (0..s.seeds_per_trial as u64)
         .map(|k| base.run.seed.wrapping_add(k))
         .collect();
@@ -221,6 +232,42 @@ fn set_up(a: &Args, cores: Option<usize>) -> anyhow::Result<Sweep> {
         }
     }
     Ok(sweep)
+}
+
+/// PBT's generations' ends for the base plan's budget, checked: at least two generations (else
+/// no member ever copies), at most [`MAX_GENERATIONS`].
+fn pbt_budgets(
+    s: &crate::sweep::space::Settings,
+    plan: &Plan,
+    fail: &dyn Fn(String) -> UsageError,
+) -> anyhow::Result<Vec<u64>> {
+    let batch = plan.batch as u64;
+    let full = plan
+        .config
+        .algo
+        .learner()
+        .step_budget(plan.config.run.total_steps, plan.batch);
+    let ends = pbt::boundaries(s.interval, batch, full);
+    if ends.len() < 2 {
+        return Err(fail(format!(
+            "[sweep] interval = {}: a generation of {} steps (whole updates of {batch}) is the \
+             whole budget of {full} steps, so no member would ever copy another; give an \
+             interval below {full}",
+            s.interval,
+            s.interval.div_ceil(batch).max(1).saturating_mul(batch)
+        ))
+        .into());
+    }
+    if ends.len() > MAX_GENERATIONS {
+        return Err(fail(format!(
+            "[sweep] interval = {}: more than {MAX_GENERATIONS} generations of the budget of \
+             {full} steps; give an interval of at least {}",
+            s.interval,
+            full.div_ceil(MAX_GENERATIONS as u64)
+        ))
+        .into());
+    }
+    Ok(ends)
 }
 
 /// The space file's text and its name for messages.
@@ -321,7 +368,12 @@ fn search(sw: &Sweep, team: &Team, a: &Args) -> anyhow::Result<()> {
                         .collect::<Vec<_>>()
                         .join(", ")
                 ),
-                _ => format!("{} steps each", sw.budgets[0]),
+                SchedulerKind::Pbt => format!(
+                    "population-based training in {} generations of {} steps",
+                    sw.budgets.len(),
+                    sw.budgets[0]
+                ),
+                SchedulerKind::None => format!("{} steps each", sw.budgets[0]),
             },
             sw.train_seeds.len(),
             if sw.train_seeds.len() == 1 { "" } else { "s" },
@@ -331,6 +383,57 @@ fn search(sw: &Sweep, team: &Team, a: &Args) -> anyhow::Result<()> {
     team.wait_for_all();
     let stop = super::interrupt::flag();
     let mut record = Record::new(&sw.name, s, sw.train_seeds.clone(), sw.budgets.clone());
+    if s.scheduler == SchedulerKind::Pbt {
+        record.pbt = Some(PbtSettings {
+            generation_steps: sw.budgets[0],
+            quantile: s.quantile,
+            resample_probability: s.resample_probability,
+        });
+        population(sw, team, &stop, &mut record, root)?;
+    } else {
+        trials_and_rungs(sw, team, &stop, &mut record, root)?;
+    }
+    record.status = "done";
+    save(sw, &mut record, root)?;
+    if !root {
+        return Ok(());
+    }
+    let best = record.best.expect("a finished sweep has a best trial");
+    let best_path = write_best(sw, &record.trials[best], &record)?;
+    let plots = crate::sweep::plot::write_all(&record, &sw.space, &sw.dir.join("plots"), &a.plots)?;
+    print!("{}", record.table(a.markdown));
+    let b = &record.trials[best];
+    let last = b.scores.last().expect("scored");
+    eprintln!(
+        "best: {} ({} = {} at {} steps); its config: {}",
+        b.dir,
+        record.objective,
+        number(last.objective),
+        last.steps,
+        best_path.display()
+    );
+    eprintln!(
+        "record: {}; plots: {} in {}",
+        sw.dir.join("sweep.json").display(),
+        plots.len(),
+        sw.dir.join("plots").display()
+    );
+    eprintln!(
+        "judge it on fresh seeds: walker train -c {} --seeds 101-110, then walker eval",
+        best_path.display()
+    );
+    Ok(())
+}
+
+/// The trials, batch by batch, then the rungs of halving (if any).
+fn trials_and_rungs(
+    sw: &Sweep,
+    team: &Team,
+    stop: &AtomicBool,
+    record: &mut Record,
+    root: bool,
+) -> anyhow::Result<()> {
+    let s = &sw.space.settings;
     let mut history: Vec<Observation> = Vec::new();
     // The batches of proposals: all at once, but TPE's startup trials, then `batch` at a time.
     let mut starts = vec![0];
@@ -353,7 +456,7 @@ fn search(sw: &Sweep, team: &Team, a: &Args) -> anyhow::Result<()> {
             .iter()
             .flat_map(|(i, p)| sw.train_seeds.iter().map(move |&seed| (*i, p, seed)))
             .collect::<Vec<_>>();
-        let scores = train_stage(sw, team, &units, sw.budgets[0], &stop)?;
+        let scores = train_stage(sw, team, &units, sw.budgets[0], stop)?;
         for ((i, params), score) in batch.into_iter().zip(scores) {
             history.push((params.clone(), score.objective));
             record.trials.push(Trial {
@@ -361,9 +464,10 @@ fn search(sw: &Sweep, team: &Team, a: &Args) -> anyhow::Result<()> {
                 dir: sw.trial_dir(i),
                 params,
                 scores: vec![score],
+                schedule: Vec::new(),
             });
         }
-        save(sw, &mut record, root)?;
+        save(sw, record, root)?;
     }
     let mut alive: Vec<usize> = (0..sw.trials).collect();
     for k in 1..sw.budgets.len() {
@@ -397,46 +501,173 @@ fn search(sw: &Sweep, team: &Team, a: &Args) -> anyhow::Result<()> {
                 sw.train_seeds.iter().map(move |&seed| (i, p, seed))
             })
             .collect();
-        let scores = train_stage(sw, team, &units, sw.budgets[k], &stop)?;
+        let scores = train_stage(sw, team, &units, sw.budgets[k], stop)?;
         for (&i, score) in alive.iter().zip(scores) {
             record.trials[i].scores.push(score);
         }
-        save(sw, &mut record, root)?;
+        save(sw, record, root)?;
     }
     record.rungs.push(Rung {
         steps: *sw.budgets.last().expect("one budget at least"),
         trials: alive,
         promoted: Vec::new(),
     });
-    record.status = "done";
-    save(sw, &mut record, root)?;
-    if !root {
-        return Ok(());
+    Ok(())
+}
+
+/// Population-based training (docs/sweep.md §7): the population trains to each generation's
+/// end; there the bottom quantile copies the top's checkpoints and explores
+/// ([`pbt::exploit_explore`]), and every member trains on by `train --resume` with its
+/// values set. A generation an earlier run of the command recorded in `sweep.json` had its
+/// copies made: the replay checks that it decides the same, and does not copy again.
+fn population(
+    sw: &Sweep,
+    team: &Team,
+    stop: &AtomicBool,
+    record: &mut Record,
+    root: bool,
+) -> anyhow::Result<()> {
+    let path = sw.dir.join("sweep.json");
+    let before = recorded_generations(&path)?;
+    let mut params: Vec<Params> = (0..sw.trials)
+        .map(|i| sampler::propose(&sw.space, i, &[]))
+        .collect();
+    record.trials = params
+        .iter()
+        .enumerate()
+        .map(|(i, p)| Trial {
+            trial: i,
+            dir: sw.trial_dir(i),
+            params: p.clone(),
+            scores: Vec::new(),
+            schedule: vec![Segment {
+                steps: 0,
+                copied: None,
+                params: p.clone(),
+            }],
+        })
+        .collect();
+    for (g, &budget) in sw.budgets.iter().enumerate() {
+        let units: Vec<(usize, &Params, u64)> = params
+            .iter()
+            .enumerate()
+            .flat_map(|(i, p)| sw.train_seeds.iter().map(move |&seed| (i, p, seed)))
+            .collect();
+        let scores = train_stage(sw, team, &units, budget, stop)?;
+        let objectives: Vec<f64> = scores.iter().map(|sc| sc.objective).collect();
+        for (t, score) in record.trials.iter_mut().zip(scores) {
+            t.scores.push(score);
+        }
+        if g + 1 == sw.budgets.len() {
+            break;
+        }
+        let (ranking, exploits) = pbt::exploit_explore(&sw.space, g, &objectives, &params);
+        let generation = Generation {
+            generation: g,
+            steps: budget,
+            ranking,
+            exploits,
+        };
+        match before.get(g) {
+            Some(made) if *made == generation => {}
+            Some(_) => {
+                return Err(UsageError(format!(
+                    "{} records other copies at generation {g} than its trials' metrics give \
+                     now: the trials' files were changed since; start the sweep afresh with \
+                     another --name",
+                    path.display()
+                ))
+                .into())
+            }
+            None if root => copy(sw, &generation)?,
+            None => {}
+        }
+        for m in &generation.exploits {
+            params[m.member] = m.params.clone();
+            let t = &mut record.trials[m.member];
+            t.params = m.params.clone();
+            t.schedule.push(Segment {
+                steps: budget,
+                copied: Some(m.from),
+                params: m.params.clone(),
+            });
+        }
+        if root {
+            for m in &generation.exploits {
+                let values: Vec<String> = m
+                    .params
+                    .iter()
+                    .map(|(k, v)| format!("{k} = {}", crate::sweep::record::value_text(v)))
+                    .collect();
+                eprintln!(
+                    "generation {g} ({budget} steps): trial {} copies trial {}, then {}",
+                    m.member,
+                    m.from,
+                    values.join(", ")
+                );
+            }
+        }
+        record.generations.push(generation);
+        save(sw, record, root)?;
+        // Every rank trains on only once rank 0 has made the copies.
+        team.wait_for_all();
     }
-    let best = record.best.expect("a finished sweep has a best trial");
-    let best_path = write_best(sw, &record.trials[best], &record)?;
-    let plots = crate::sweep::plot::write_all(&record, &sw.space, &sw.dir.join("plots"), &a.plots)?;
-    print!("{}", record.table(a.markdown));
-    let b = &record.trials[best];
-    let last = b.scores.last().expect("scored");
-    eprintln!(
-        "best: {} ({} = {} at {} steps); its config: {}",
-        b.dir,
-        record.objective,
-        number(last.objective),
-        last.steps,
-        best_path.display()
-    );
-    eprintln!(
-        "record: {}; plots: {} in {}",
-        sw.dir.join("sweep.json").display(),
-        plots.len(),
-        sw.dir.join("plots").display()
-    );
-    eprintln!(
-        "judge it on fresh seeds: walker train -c {} --seeds 101-110, then walker eval",
-        best_path.display()
-    );
+    Ok(())
+}
+
+/// The generations an earlier run of the sweep recorded in `path` (none if it has no file).
+fn recorded_generations(path: &Path) -> anyhow::Result<Vec<Generation>> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(Vec::new());
+    };
+    let bad = |why: String| {
+        UsageError(format!(
+            "{} cannot be read back ({why}); it records which copies population-based \
+             training made, so the sweep cannot resume without it: start it afresh with \
+             another --name",
+            path.display()
+        ))
+    };
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    match v.get("generations") {
+        None => Ok(Vec::new()),
+        Some(g) => serde_json::from_value(g.clone()).map_err(|e| bad(e.to_string()).into()),
+    }
+}
+
+/// Makes a generation's copies (rank 0): each copying member's run (each of its seeds) gets
+/// the copied member's checkpoint at the generation's end, byte for byte, as its
+/// `final.safetensors`, which becomes its latest. The copied members have not trained on
+/// yet, so making the copies again after a kill makes the same bytes.
+fn copy(sw: &Sweep, generation: &Generation) -> anyhow::Result<()> {
+    for m in &generation.exploits {
+        for &seed in &sw.train_seeds {
+            let (from, to) = (sw.unit_dir(m.from, seed), sw.unit_dir(m.member, seed));
+            let (steps, src) = latest(&from)?
+                .with_context(|| format!("{} holds no checkpoint to copy", from.display()))?;
+            if steps != generation.steps {
+                anyhow::bail!(
+                    "{} is at {steps} env steps, not at generation {}'s end ({} steps)",
+                    src.display(),
+                    generation.generation,
+                    generation.steps
+                );
+            }
+            let bytes =
+                std::fs::read(&src).with_context(|| format!("cannot read {}", src.display()))?;
+            let dst = crate::train::checkpoint_dir(&to).join("final.safetensors");
+            crate::checkpoint::write_atomic(&dst, &bytes)
+                .with_context(|| format!("cannot write {}", dst.display()))?;
+            match latest(&to)? {
+                Some((s, p)) if s == steps && p == dst => {}
+                other => anyhow::bail!(
+                    "{}'s latest checkpoint is {other:?}, not the copy {}",
+                    to.display(),
+                    dst.display()
+                ),
+            }
+        }
+    }
     Ok(())
 }
 
@@ -481,6 +712,15 @@ fn write_best(sw: &Sweep, best: &Trial, record: &Record) -> anyhow::Result<PathB
             .join(", "),
         plan.config.to_toml()
     );
+    let text = if record.pbt.is_some() {
+        format!(
+            "# population-based training: these are {}'s values at the end; it trained with\n\
+             # the schedule in sweep.json, so its run is in {0}/, not this config from scratch.\n{text}",
+            best.dir
+        )
+    } else {
+        text
+    };
     let path = sw.dir.join("best.toml");
     crate::checkpoint::write_atomic(&path, text.as_bytes())
         .with_context(|| format!("cannot write {}", path.display()))?;
@@ -507,7 +747,8 @@ fn train_stage(
         if n % team.size() != team.rank() {
             continue;
         }
-        if let Some(job) = job(sw, i, seed, plan, model)? {
+        let changes = (sw.space.settings.scheduler == SchedulerKind::Pbt).then_some(params);
+        if let Some(job) = job(sw, i, seed, plan, model, changes)? {
             todo.push(job);
         }
     }
@@ -539,19 +780,39 @@ fn train_stage(
 }
 
 /// The training that brings trial `i`'s seed to `plan.step_budget`: none if a checkpoint is
-/// there already, a resume from its latest checkpoint, or a fresh run.
-fn job(sw: &Sweep, i: usize, seed: u64, plan: Plan, model: Model) -> anyhow::Result<Option<Job>> {
+/// there already, a resume from its latest checkpoint, or a fresh run. Under PBT the resume
+/// sets the member's current values (`changes`), run directory and name, as `walker train
+/// --resume --set` does: its latest checkpoint may be a copy of another member's.
+fn job(
+    sw: &Sweep,
+    i: usize,
+    seed: u64,
+    plan: Plan,
+    model: Model,
+    changes: Option<&Params>,
+) -> anyhow::Result<Option<Job>> {
     let dir = plan.run_dir.clone();
     let until = plan.step_budget;
     match latest(&dir)? {
         Some((steps, _)) if steps >= until => Ok(None),
         Some((_, ckpt)) => {
             let bag = TensorBag::load(&ckpt)?;
-            let o = Overrides {
+            let mut o = Overrides {
                 threads: sw.threads,
                 ..Overrides::default()
             };
-            let (mut plan, model) = config::from_checkpoint(&bag, &o, RunHome::Existing(dir))?;
+            let mut flags = Vec::new();
+            if let Some(params) = changes {
+                o.out = dir.parent().map(Path::to_path_buf);
+                o.name = dir.file_name().map(|n| n.to_string_lossy().into_owned());
+                let origin = format!("trial {i} of space {}", sw.space_name);
+                flags = params
+                    .iter()
+                    .map(|(k, v)| Flag::value(k, v, &origin))
+                    .collect();
+            }
+            let home = RunHome::Existing(dir);
+            let (mut plan, model) = config::resumed_with(&bag, &o, &flags, home)?;
             plan.step_budget = until;
             Ok(Some(Job {
                 trial: i,
@@ -563,8 +824,12 @@ fn job(sw: &Sweep, i: usize, seed: u64, plan: Plan, model: Model) -> anyhow::Res
         }
         None => {
             if dir.exists() {
-                // A training killed before its first checkpoint: start it again.
-                if !dir.join(crate::run_dir::MARKER).is_file() {
+                // A training killed before its first checkpoint: start it again. One killed
+                // while writing its marker left the directory with only that write's
+                // temporary file.
+                crate::checkpoint::remove_stale_temps(&dir);
+                let empty = std::fs::read_dir(&dir).is_ok_and(|mut d| d.next().is_none());
+                if !empty && !dir.join(crate::run_dir::MARKER).is_file() {
                     return Err(UsageError(format!(
                         "{} is in the way of trial {i} and is not a run walker made; move it away",
                         dir.display()

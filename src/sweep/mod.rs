@@ -1,5 +1,6 @@
 //! Hyperparameter search: a space of config keys, samplers that propose trials (grid, random,
-//! TPE), successive halving, and the sweep's record, table and figures (docs/sweep.md).
+//! TPE), successive halving, population-based training, and the sweep's record, table and
+//! figures (docs/sweep.md).
 //!
 //! Nothing here trains: `walker sweep` (`crate::cmd`) runs the trials as ordinary runs and
 //! hands their objectives back. Every decision is a function of the space, the sweep's seed
@@ -7,6 +8,7 @@
 //! same decisions however many trials train at once.
 
 pub(crate) mod halving;
+pub(crate) mod pbt;
 pub(crate) mod plot;
 pub(crate) mod record;
 pub(crate) mod sampler;

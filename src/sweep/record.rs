@@ -4,8 +4,9 @@
 //! The record holds nothing that depends on the machine or the clock (no wall times, no
 //! absolute paths), so the same sweep gives the same bytes for any `--jobs` or ranks.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
+use super::pbt::Exploit;
 use super::space::{Direction, Params, SamplerKind, SchedulerKind, Settings};
 
 /// A trial's objective at one rung: the mean over its seeds, and each seed's.
@@ -18,13 +19,47 @@ pub(crate) struct Score {
     pub seeds: Vec<f64>,
 }
 
-/// One trial: its directory (relative to the sweep's), its values and its scores by rung.
+/// One trial: its directory (relative to the sweep's), its values and its scores by rung
+/// (under PBT: a member, its current values, its scores by generation and its schedule).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub(crate) struct Trial {
     pub trial: usize,
     pub dir: String,
     pub params: Params,
     pub scores: Vec<Score>,
+    /// PBT: the values the member trained with from each env step on, and whom it copied
+    /// there (none at step 0).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub schedule: Vec<Segment>,
+}
+
+/// PBT: from `steps` on, a member trained with `params`, on the checkpoint it copied from
+/// member `copied` (if it copied).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub(crate) struct Segment {
+    pub steps: u64,
+    pub copied: Option<usize>,
+    pub params: Params,
+}
+
+/// PBT: one generation's end — the members ranked there, and who copied whom. Its presence in
+/// `sweep.json` says the copies were made (a resumed sweep does not make them again).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub(crate) struct Generation {
+    pub generation: usize,
+    pub steps: u64,
+    /// Members best first by their objective at `steps`.
+    pub ranking: Vec<usize>,
+    pub exploits: Vec<Exploit>,
+}
+
+/// PBT's settings, as sweep.json records them.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub(crate) struct PbtSettings {
+    /// A generation's env steps (the interval rounded up to whole updates).
+    pub generation_steps: u64,
+    pub quantile: f64,
+    pub resample_probability: f64,
 }
 
 /// What a rung of successive halving trained and whom it promoted.
@@ -49,10 +84,16 @@ pub(crate) struct Record {
     pub seeds_per_trial: usize,
     /// The `run.seed`s every trial trains.
     pub train_seeds: Vec<u64>,
-    /// The rungs' budgets (one, the full budget, without halving).
+    /// The rungs' budgets (one, the full budget, without halving; the generations' ends
+    /// under PBT).
     pub budgets: Vec<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pbt: Option<PbtSettings>,
     pub trials: Vec<Trial>,
     pub rungs: Vec<Rung>,
+    /// PBT: every generation's end but the last, in order.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub generations: Vec<Generation>,
     /// Trials best first: the furthest rung first, then by objective there, then trial order.
     pub ranking: Vec<usize>,
     pub best: Option<usize>,
@@ -72,8 +113,10 @@ impl Record {
             seeds_per_trial: s.seeds_per_trial,
             train_seeds,
             budgets,
+            pbt: None,
             trials: Vec::new(),
             rungs: Vec::new(),
+            generations: Vec::new(),
             ranking: Vec::new(),
             best: None,
         }
@@ -206,6 +249,7 @@ mod tests {
                     seeds: vec![objective],
                 })
                 .collect(),
+            schedule: Vec::new(),
         }
     }
 

@@ -50,7 +50,7 @@ pub(crate) enum SchedulerKind {
     None,
     /// Synchronous successive halving (docs/sweep.md §3).
     Halving,
-    /// Population-based training (not built yet; refused with a message).
+    /// Population-based training (docs/sweep.md §7).
     Pbt,
 }
 
@@ -109,6 +109,13 @@ pub(crate) struct Settings {
     pub min_steps: u64,
     /// Halving: η, the budget's factor from rung to rung and the fraction 1/η kept. Default 3.
     pub reduction_factor: u64,
+    /// PBT: env steps of a generation (rounded up to whole updates). Default 100_000.
+    pub interval: u64,
+    /// PBT: the fraction of the population that copies, and that is copied from. Default 0.25.
+    pub quantile: f64,
+    /// PBT: the chance that an explored key is drawn afresh from its domain rather than
+    /// multiplied by 0.8 or 1.2. Default 0.25.
+    pub resample_probability: f64,
 }
 
 impl Default for Settings {
@@ -127,6 +134,9 @@ impl Default for Settings {
             grid_points: 3,
             min_steps: 100_000,
             reduction_factor: 3,
+            interval: 100_000,
+            quantile: 0.25,
+            resample_probability: 0.25,
         }
     }
 }
@@ -460,12 +470,30 @@ impl Space {
                 s.objective
             )));
         }
+        range("interval", s.interval, 1, 1_000_000_000_000)?;
+        if !(s.quantile > 0.0 && s.quantile <= 0.5) {
+            return Err(fail(format!(
+                "[sweep] quantile = {}: give a fraction in (0, 0.5] (the bottom quantile copies \
+                 the top one, so the two may not overlap)",
+                s.quantile
+            )));
+        }
+        if !(0.0..=1.0).contains(&s.resample_probability) {
+            return Err(fail(format!(
+                "[sweep] resample_probability = {}: give a probability in [0, 1]",
+                s.resample_probability
+            )));
+        }
         if s.scheduler == SchedulerKind::Pbt {
-            return Err(fail(
-                "[sweep] scheduler = \"pbt\": population-based training is not built in this \
-                 version of walker; use \"halving\" or \"none\""
-                    .into(),
-            ));
+            // Every key is changed mid-run, by `train --resume` with the key set.
+            for key in domains.keys() {
+                crate::config::resumable(key).map_err(|why| {
+                    fail(format!(
+                        "key `{key}`: scheduler = \"pbt\" changes its keys mid-run, and {why}; \
+                         sweep `{key}` with \"halving\" or \"none\""
+                    ))
+                })?;
+            }
         }
         Ok(Space {
             settings: file.sweep,
@@ -634,9 +662,34 @@ mod tests {
                 "[1, 10000]",
             ),
             (
-                "[sweep]\nscheduler = \"pbt\"\n[space]\n\"ppo.lr\" = { choice = [1e-4] }",
-                "pbt",
-                "not built",
+                "[sweep]\nscheduler = \"pbt\"\n[space]\n\"ppo.epochs\" = { choice = [1, 2] }",
+                "`ppo.epochs` cannot change mid-run",
+                "ppo.lr, ppo.clip, ppo.ent_coef, ppo.vf_coef, ppo.max_grad_norm",
+            ),
+            (
+                "[sweep]\nquantile = 0.6\n[space]\n\"ppo.lr\" = { choice = [1e-4] }",
+                "quantile = 0.6",
+                "(0, 0.5]",
+            ),
+            (
+                "[sweep]\nquantile = 0.0\n[space]\n\"ppo.lr\" = { choice = [1e-4] }",
+                "quantile = 0",
+                "(0, 0.5]",
+            ),
+            (
+                "[sweep]\nquantile = nan\n[space]\n\"ppo.lr\" = { choice = [1e-4] }",
+                "quantile = NaN",
+                "(0, 0.5]",
+            ),
+            (
+                "[sweep]\nresample_probability = 1.5\n[space]\n\"ppo.lr\" = { choice = [1e-4] }",
+                "resample_probability = 1.5",
+                "[0, 1]",
+            ),
+            (
+                "[sweep]\ninterval = 0\n[space]\n\"ppo.lr\" = { choice = [1e-4] }",
+                "interval = 0",
+                "[1, 1000000000000]",
             ),
         ];
         for (text, key, why) in cases {
