@@ -537,12 +537,19 @@ fn walk(dir: &std::path::Path) -> Vec<String> {
 }
 
 /// A PBT space is refused before anything trains when it holds a key that cannot change
-/// mid-run, has one member, or an interval that gives one generation or too many; one line
-/// each, naming the key or setting and the fix.
+/// mid-run or a domain with a value the config refuses (exploring may reach any), has one
+/// member, or an interval that gives one generation or too many; one line each, naming the
+/// key or setting and the fix.
 #[test]
 fn bad_pbt_spaces_are_refused_before_training() {
     // (a line added to [space], the interval, flags, the words of the one error line)
-    let cases: [(&str, u64, &[&str], &[&str]); 5] = [
+    let cases: [(&str, u64, &[&str], &[&str]); 6] = [
+        (
+            "\"ppo.vf_coef\" = { uniform = [-1.0, 1.0] }",
+            256,
+            &[],
+            &["may try any value", "ppo.vf_coef = -1.0", "must be"],
+        ),
         (
             "\"ppo.epochs\" = { choice = [1, 2] }",
             256,

@@ -219,6 +219,9 @@ fn set_up(a: &Args, cores: Option<usize>) -> anyhow::Result<Sweep> {
         jobs,
         inputs,
     };
+    if sweep.space.settings.scheduler == SchedulerKind::Pbt {
+        explorable(&sweep)?;
+    }
     let path = sweep.dir.join("inputs.toml");
     if let Ok(before) = std::fs::read_to_string(&path) {
         if before != sweep.inputs {
@@ -268,6 +271,37 @@ fn pbt_budgets(
         .into());
     }
     Ok(ends)
+}
+
+/// PBT explores the whole of every key's domain mid-run, so each end of a numeric domain and
+/// every choice must pass the config's checks (on the base config) before anything trains:
+/// the checks are ranges, so the values between two good ends are good too.
+fn explorable(sw: &Sweep) -> anyhow::Result<()> {
+    use crate::sweep::space::Domain;
+    for (key, domain) in &sw.space.keys {
+        let values = match *domain {
+            Domain::Uniform(a, b) | Domain::LogUniform(a, b) => {
+                vec![toml::Value::Float(a), toml::Value::Float(b)]
+            }
+            Domain::IntUniform(a, b) | Domain::LogInt(a, b) => {
+                vec![toml::Value::Integer(a), toml::Value::Integer(b)]
+            }
+            Domain::Choice(ref v) => v.clone(),
+        };
+        for value in values {
+            let origin = format!(
+                "space {}: scheduler = \"pbt\" may try any value of the domain of",
+                sw.space_name
+            );
+            let source = sw
+                .source
+                .clone()
+                .with_values(&[(key.clone(), value)], &origin);
+            let config = source.parse()?.with(&sw.base_overrides);
+            config::prepare(config, &source, RunHome::Existing(PathBuf::new()))?;
+        }
+    }
+    Ok(())
 }
 
 /// The space file's text and its name for messages.
