@@ -543,7 +543,7 @@ fn walk(dir: &std::path::Path) -> Vec<String> {
 #[test]
 fn bad_pbt_spaces_are_refused_before_training() {
     // (a line added to [space], the interval, flags, the words of the one error line)
-    let cases: [(&str, u64, &[&str], &[&str]); 6] = [
+    let cases: [(&str, u64, &[&str], &[&str]); 7] = [
         (
             "\"ppo.vf_coef\" = { uniform = [-1.0, 1.0] }",
             256,
@@ -573,7 +573,16 @@ fn bad_pbt_spaces_are_refused_before_training() {
             &["--steps", "256"],
             &["interval = 256", "no member would ever copy"],
         ),
-        ("", 1, &["--steps", "2e6"], &["more than 10000 generations"]),
+        ("", 1, &["--steps", "2e6"], &["more than 1000 generations"]),
+        (
+            "",
+            256,
+            &["--trials", "500", "--steps", "128000"],
+            &[
+                "500 members × 1 seeds × 500 generations",
+                "more than 100000",
+            ],
+        ),
     ];
     for (extra, interval, args, words) in cases {
         let space = PBT.replace("interval = 256", &format!("interval = {interval}")) + extra + "\n";

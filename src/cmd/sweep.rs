@@ -175,6 +175,17 @@ fn set_up(a: &Args, cores: Option<usize>) -> anyhow::Result<Sweep> {
         ))
         .into());
     }
+    // Under PBT each member's seed trains once a generation (a resume after the first).
+    let trainings = trials * s.seeds_per_trial * budgets.len();
+    if s.scheduler == SchedulerKind::Pbt && trainings > MAX_TRAININGS {
+        return Err(fail(format!(
+            "{trials} members × {} seeds × {} generations is {trainings} trainings, more than \
+             {MAX_TRAININGS}; give fewer trials or a longer interval",
+            s.seeds_per_trial,
+            budgets.len()
+        ))
+        .into());
+    }
     let train_seeds: Vec<u64> = (0..s.seeds_per_trial as u64)
         .map(|k| base.run.seed.wrapping_add(k))
         .collect();

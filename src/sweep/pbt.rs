@@ -17,8 +17,8 @@ use crate::rng::{Rng, Stream};
 /// stream (a trial's index is its number, below `MAX_TRIALS`).
 const GENERATION_STREAM: u64 = 1 << 32;
 
-/// The most generations one sweep trains.
-pub(crate) const MAX_GENERATIONS: usize = 10_000;
+/// The most generations one sweep trains (sweep.json, rewritten at each, grows with them).
+pub(crate) const MAX_GENERATIONS: usize = 1000;
 
 /// The generations' ends in env steps: every `interval` rounded up to whole updates of
 /// `batch` steps, while below `total` (itself whole updates), then `total`.
