@@ -24,7 +24,7 @@ fn q(obs: &[f64], j: usize) -> (f64, f64) {
 /// its error from a target speed) and the knee bends to clear the floor. It drifts backwards at
 /// about 0.4 m/s. The gains were found by a seeded random search on this model (every one of 60
 /// starts hops for 250 steps); the earlier gains fell at the first landing, and a C loop over
-/// MuJoCo 2.2.2 with them, from the same state, took the same steps bit for bit.
+/// MuJoCo 2.2.2 with them, from the same state, took the same steps to every printed digit.
 fn hopper() -> Box<Act<'static>> {
     const PITCH_GAIN: f64 = 1.421;
     const PITCH: f64 = -0.054;
