@@ -103,7 +103,8 @@ pub(crate) fn run(
     // A resumed state is checked whole before anything is written; every rank goes on only
     // if every rank's state loaded and rank 0 could set up the run directory.
     let loaded = team.agree(start(plan, resume, team.is_root(), reporter), |_| 0)?;
-    let _disarm = standby.map(Disarm);
+    let standby_path = checkpoint_dir(&plan.run_dir).join(INTERRUPTED);
+    let _disarm = standby.map(|s| Disarm(s, &standby_path));
     std::thread::scope(|scope| -> anyhow::Result<TrainSummary> {
         let (seed, envs) = (plan.config.run.seed, plan.config.run.envs);
         let share = Share::of(team.rank(), team.size(), envs);
@@ -143,7 +144,7 @@ pub(crate) fn run(
         }
         // Past the last update a signal only stops the run: nothing older is written.
         if let Some(standby) = standby {
-            standby.clear();
+            standby.clear(&standby_path);
         }
         let final_checkpoint = save(&mut st, &mut pool, plan, &out.ckpt_dir, "final", team)?;
         let best_eval = st.counters.best_eval_return;
@@ -506,18 +507,21 @@ fn keep(
     dir: &Path,
     standby: &Standby,
 ) -> anyhow::Result<()> {
-    let path = dir.join("interrupted.safetensors");
+    let path = dir.join(INTERRUPTED);
     if let Some(mut bag) = whole_state(st, pool, plan, team, &path)? {
         standby.keep(path, bag.file_bytes());
     }
     Ok(())
 }
 
-/// Clears a run's standby however the run ends.
-struct Disarm<'a>(&'a Standby);
+/// The file a standby checkpoint is written to, in the run's checkpoints directory.
+const INTERRUPTED: &str = "interrupted.safetensors";
+
+/// Clears a run's standby checkpoint (the one kept for this path) however the run ends.
+struct Disarm<'a>(&'a Standby, &'a Path);
 impl Drop for Disarm<'_> {
     fn drop(&mut self) {
-        self.0.clear();
+        self.0.clear(self.1);
     }
 }
 

@@ -699,3 +699,259 @@ fn a_signal_to_mpirun_mid_update_checkpoints_the_last_completed_update() {
         );
     }
 }
+
+/// `walker mpirun` over TCP with `k` ranks, as [`mpirun`] starts them, running `args`.
+fn launcher(w: &Walker, k: usize, args: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_walker"));
+    c.args([
+        "mpirun",
+        "--oversubscribe",
+        "--mca",
+        "btl",
+        "tcp,self",
+        "-np",
+        &k.to_string(),
+        "--",
+    ])
+    .args(args)
+    .current_dir(w.dir.path())
+    .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+    .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1");
+    c
+}
+
+/// Waits until `ready` holds, failing after `secs` seconds with `what`.
+fn wait_until(what: &str, secs: u64, ready: impl Fn() -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    while !ready() {
+        assert!(Instant::now() < deadline, "{what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Sends `signal` (`TERM`, `INT`, ...) to `pid`.
+fn signal(signal: &str, pid: u32) {
+    let sent = Command::new("kill")
+        .args([&format!("-{signal}"), &pid.to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+}
+
+/// Waits at most `secs` seconds for `child` to end; its exit code and stderr.
+fn ended(mut child: std::process::Child, secs: u64) -> (Option<i32>, String) {
+    let since = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        assert!(
+            since.elapsed() < Duration::from_secs(secs),
+            "the job still runs {secs} s after the signal"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out = child.wait_with_output().unwrap();
+    eprintln!(
+        "the job ended {:.2} s after the signal with {:?}",
+        since.elapsed().as_secs_f64(),
+        out.status.code()
+    );
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    (out.status.code(), err)
+}
+
+/// SIGTERM to `walker mpirun` (what `scancel` and a batch time limit send): the launcher asks
+/// the ranks through mpirun's SIGUSR1 to stop after the update in progress, they checkpoint
+/// it, and the launcher exits 130. The checkpoint resumes on one process to the final tensors
+/// and metrics of a run never stopped, bit for bit.
+#[test]
+fn a_sigterm_to_walker_mpirun_stops_the_job_cleanly_with_130() {
+    if !mpi_built() {
+        return;
+    }
+    // Short NAC-CG updates of 512 steps, a checkpoint after each.
+    let config = SLOW_NAC
+        .replace("value_hidden = [256, 256]", "value_hidden = [16]")
+        .replace("value_epochs = 300\n", "");
+    let (w, _, _) = Walker::new(&["train", "-c", "c.toml", "--name", "ref", "--steps", "4096"])
+        .file("c.toml", &config)
+        .status(0);
+    let child = launcher(&w, 2, &["train", "-c", "c.toml", "--threads", "1"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start walker mpirun");
+    let run_dir = w.path("runs/one");
+    let first = run_dir.join("checkpoints/step-000000000512.safetensors");
+    wait_until("the job never got going", 120, || first.exists());
+    signal("TERM", child.id());
+    let (code, err) = ended(child, 120);
+    assert_eq!(code, Some(130), "{err}");
+    assert!(
+        err.contains("walker mpirun: SIGTERM: the ranks stop after the update in progress"),
+        "{err}"
+    );
+    assert!(err.contains("interrupted: checkpoint written"), "{err}");
+    let ckpt = run_dir.join("checkpoints/interrupted.safetensors");
+    let bag = walker::checkpoint::TensorBag::load(&ckpt).expect("interrupted checkpoint loads");
+    let steps = bag.meta_num::<u64>("env_steps").unwrap();
+    assert!((1024..4096).contains(&steps), "stopped at {steps} steps");
+    assert_eq!(
+        steps,
+        512 * rows(&run_dir) as u64,
+        "the update in progress was finished"
+    );
+    let resume = [
+        "train",
+        "--resume",
+        "runs/one/checkpoints/interrupted.safetensors",
+    ];
+    let (w, _, _) = w
+        .again(&[&resume[..], &["--steps", "4096"]].concat())
+        .status(0);
+    assert_eq!(
+        tensors(&run_dir.join("checkpoints/final.safetensors")),
+        tensors(&w.path("runs/ref/checkpoints/final.safetensors")),
+        "resumed from {steps} steps"
+    );
+    assert_eq!(
+        deterministic_metrics(&run_dir.join("metrics.csv")),
+        deterministic_metrics(&w.path("runs/ref/metrics.csv"))
+    );
+}
+
+/// A second signal to `walker mpirun` soon after the first stops the job now, in the middle
+/// of a NAC update of seconds: rank 0 writes the last completed update it keeps in memory,
+/// and the launcher exits 130 (mpirun itself exits 1 on that path).
+#[test]
+fn a_second_signal_to_walker_mpirun_stops_the_job_now() {
+    if !mpi_built() {
+        return;
+    }
+    let w = Walker::new(&[]).file("c.toml", SLOW_NAC);
+    let child = launcher(&w, 2, &["train", "-c", "c.toml", "--threads", "1"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start walker mpirun");
+    let run_dir = w.path("runs/one");
+    let first = run_dir.join("checkpoints/step-000000000512.safetensors");
+    wait_until("the job never got going", 300, || first.exists());
+    // Into the second update, which takes seconds.
+    std::thread::sleep(Duration::from_millis(300));
+    let done = rows(&run_dir);
+    signal("TERM", child.id());
+    std::thread::sleep(Duration::from_millis(200));
+    signal("INT", child.id());
+    let (code, err) = ended(child, 120);
+    assert_eq!(code, Some(130), "{err}");
+    assert!(err.contains("SIGINT: the ranks stop now"), "{err}");
+    assert!(err.contains("interrupted: checkpoint written"), "{err}");
+    assert_eq!(rows(&run_dir), done, "the update in progress ended");
+    let ckpt = run_dir.join("checkpoints/interrupted.safetensors");
+    let bag = walker::checkpoint::TensorBag::load(&ckpt).expect("interrupted checkpoint loads");
+    let steps = bag.meta_num::<u64>("env_steps").unwrap();
+    assert_eq!(steps, 512 * done as u64);
+    assert_eq!(
+        tensors(&ckpt),
+        tensors(&run_dir.join(format!("checkpoints/step-{steps:012}.safetensors"))),
+        "the interrupted checkpoint is the last completed update's"
+    );
+}
+
+/// `walker mpirun` says what is missing, in one line with exit 2: `--` before the command; the
+/// `mpi` feature; `mpirun` on the PATH (and the package that has it).
+#[test]
+fn walker_mpirun_says_what_is_missing() {
+    let (w, _, err) = Walker::new(&["mpirun", "-np", "2", "train"]).status(2);
+    assert!(err.contains("put `--` between"), "{err}");
+    let empty = w.path("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let out = w
+        .again(&["mpirun", "-np", "2", "--", "train"])
+        .command()
+        .env("PATH", &empty)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    if cfg!(feature = "mpi") {
+        assert!(
+            err.contains("not on PATH") && err.contains("openmpi-bin"),
+            "{err}"
+        );
+    } else {
+        assert!(err.contains("--features mpi"), "{err}");
+    }
+}
+
+/// Issue 28: `--seeds` under mpirun keeps each running seed's last completed update in
+/// memory, so a SIGTERM to mpirun in the middle of the seeds' multi-second NAC updates writes
+/// each seed's `interrupted.safetensors` at once; the same command again (here through
+/// `walker mpirun`) resumes the group, and a resumed seed ends as its run trained alone.
+#[test]
+fn a_sigterm_during_a_seed_group_checkpoints_each_running_seed_at_once() {
+    if !mpi_built() {
+        return;
+    }
+    let args = [
+        "train",
+        "-c",
+        "c.toml",
+        "--seeds",
+        "1-2",
+        "--name",
+        "g",
+        "--steps",
+        "1536",
+        "--threads",
+        "1",
+    ];
+    let w = Walker::new(&[]).file("c.toml", SLOW_NAC);
+    let child = mpirun(&w, 2, &args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start mpirun");
+    let group = w.path("runs/g");
+    let seed = |s: u64| group.join(format!("seed-{s}"));
+    let first = |s: u64| seed(s).join("checkpoints/step-000000000512.safetensors");
+    wait_until("the seeds never got going", 300, || {
+        first(1).exists() && first(2).exists()
+    });
+    std::thread::sleep(Duration::from_millis(300));
+    let done = [rows(&seed(1)), rows(&seed(2))];
+    signal("TERM", child.id());
+    let (code, err) = ended(child, 120);
+    assert_eq!(code, Some(1), "mpirun's own code after a SIGTERM:\n{err}");
+    for s in [1, 2] {
+        let run = seed(s);
+        assert_eq!(
+            rows(&run),
+            done[s as usize - 1],
+            "seed {s}: the update ended"
+        );
+        let ckpt = run.join("checkpoints/interrupted.safetensors");
+        let bag = walker::checkpoint::TensorBag::load(&ckpt).expect("seed's checkpoint loads");
+        let steps = bag.meta_num::<u64>("env_steps").unwrap();
+        assert_eq!(steps, 512 * done[s as usize - 1] as u64, "seed {s}");
+        assert_eq!(
+            tensors(&ckpt),
+            tensors(&run.join(format!("checkpoints/step-{steps:012}.safetensors"))),
+            "seed {s}: the interrupted checkpoint is the last completed update's"
+        );
+    }
+    let (code, err) = run(&mut launcher(&w, 2, &args));
+    assert_eq!(code, Some(0), "{err}");
+    assert!(err.contains("seed 1: resuming from"), "{err}");
+    assert!(err.contains("group summary"), "{err}");
+    let (w, _, _) = w
+        .again(&[
+            "train", "-c", "c.toml", "--seed", "1", "--steps", "1536", "--name", "solo",
+        ])
+        .status(0);
+    assert_eq!(
+        tensors(&seed(1).join("checkpoints/final.safetensors")),
+        tensors(&w.path("runs/solo/checkpoints/final.safetensors")),
+        "seed 1 resumed"
+    );
+}

@@ -33,28 +33,40 @@ pub(super) fn flag() -> Arc<AtomicBool> {
     .clone()
 }
 
-/// Ends the process once the standby checkpoint is on disk; if it could not be written, says
-/// so and leaves the stop to the loop (the flag is set).
-fn write_now(path: &std::path::Path, written: std::io::Result<()>) {
+/// Ends the process once every standby checkpoint is on disk; if one could not be written,
+/// says so and leaves the stop to the loops (the flag is set).
+fn write_now(written: &[(&std::path::Path, std::io::Result<()>)]) {
     use std::io::Write;
-    let line = match &written {
-        Ok(()) => format!(
+    let mut text = String::new();
+    for (path, result) in written {
+        if let Err(e) = result {
+            text += &format!(
+                "error: cannot write checkpoint {}: {e}; stopping after the update in progress\n",
+                path.display()
+            );
+        }
+    }
+    let ok = text.is_empty();
+    if ok {
+        let paths: Vec<String> = written
+            .iter()
+            .map(|(p, _)| p.display().to_string())
+            .collect();
+        let how = match &paths[..] {
+            [one] => format!("continue with `walker train --resume {one}`"),
+            _ => "run the same command again to resume them".to_string(),
+        };
+        text = format!(
             "stopped by a signal: {}\n",
             crate::error::Interrupted(format!(
-                "checkpoint written to {} (the last completed update); continue with `walker \
-                 train --resume {}`",
-                path.display(),
-                path.display()
+                "checkpoint written to {} (the last completed update); {how}",
+                paths.join(", ")
             ))
-        ),
-        Err(e) => format!(
-            "error: cannot write checkpoint {}: {e}; stopping after the update in progress\n",
-            path.display()
-        ),
-    };
+        );
+    }
     // One write, so that the line is not torn among other ranks' output (`print_error`).
-    let _ = std::io::stderr().lock().write_all(line.as_bytes());
-    if written.is_ok() {
+    let _ = std::io::stderr().lock().write_all(text.as_bytes());
+    if ok {
         std::process::exit(130);
     }
 }

@@ -1,5 +1,5 @@
 //! The command line: `walker train`, `walker eval`, `walker gait`, `walker plot`,
-//! `walker bench`, `walker render`, `walker watch`, `walker sweep`.
+//! `walker bench`, `walker render`, `walker watch`, `walker sweep`, `walker mpirun`.
 //!
 //! Each command is one file here: its clap `Args` and a `run(args)` that holds everything only
 //! the command line needs (argument checks, printing, Ctrl-C); the library does the work. A new
@@ -15,6 +15,7 @@ mod export;
 mod gait;
 mod interrupt;
 mod man;
+mod mpirun;
 mod plot;
 mod progress;
 mod render;
@@ -58,6 +59,9 @@ pub enum Command {
     Sweep(sweep::Args),
     /// Measure simulation and learning speed against raw MuJoCo on this machine.
     Bench(bench::Args),
+    /// Start an MPI job of this walker (`walker mpirun -np 4 -- train …`) that a SIGTERM,
+    /// SIGINT or SIGHUP stops cleanly: after the update in progress, checkpointed, exit 130.
+    Mpirun(mpirun::Args),
     /// Render checkpoints walking to an MP4, a GIF or PNG frames, headless.
     Render(render::Args),
     /// Watch a policy walk in a window, in real time; follows a run's newest checkpoint.
@@ -110,6 +114,7 @@ pub(crate) fn run(command: Command) -> anyhow::Result<()> {
         Command::Render(a) => render::run(a),
         Command::Watch(a) => watch::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Mpirun(a) => mpirun::run(a, cli()),
         Command::Sweep(a) => sweep::run(a),
         Command::Completions(a) => completions::run(a, cli()),
         Command::Config(a) => config::run(a),

@@ -12,7 +12,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Mutex;
 
 use super::progress::ProgressReporter;
-use crate::checkpoint::TensorBag;
+use crate::checkpoint::{Standby, TensorBag};
 use crate::config::{self, Overrides, Plan, RunHome};
 use crate::error::{Interrupted, Quiet, UsageError};
 use crate::experiment::group::{self, Progress};
@@ -200,7 +200,10 @@ pub(super) fn run(a: Request, team: &Team) -> anyhow::Result<()> {
     let results = if jobs == 1 && ranks == 1 {
         one_after_another(todo, &stop)
     } else {
-        side_by_side(todo, jobs, &stop, ranks == 1)
+        // Under a launcher, a signal may be followed by SIGKILL before a seed's update ends:
+        // each running seed keeps its last completed update ready to write (`train::run`).
+        let standby = (ranks > 1).then(super::interrupt::standby);
+        side_by_side(todo, jobs, &stop, ranks == 1, standby)
     };
     if ranks > 1 {
         return settle_ranks(team, results, &group_dir, algo);
@@ -409,8 +412,15 @@ fn one_after_another(todo: Vec<Job>, stop: &AtomicBool) -> Vec<SeedResult> {
 }
 
 /// `jobs` seeds at a time, each on its own thread with its share of the cores; `say` each
-/// seed's outcome as it ends (not under MPI, where rank 0 says them all).
-fn side_by_side(todo: Vec<Job>, jobs: usize, stop: &AtomicBool, say: bool) -> Vec<SeedResult> {
+/// seed's outcome as it ends (not under MPI, where rank 0 says them all). With a `standby`,
+/// each running seed keeps its last completed update in it.
+fn side_by_side(
+    todo: Vec<Job>,
+    jobs: usize,
+    stop: &AtomicBool,
+    say: bool,
+    standby: Option<&Standby>,
+) -> Vec<SeedResult> {
     let queue = Mutex::new(VecDeque::from(todo));
     let results = Mutex::new(Vec::new());
     std::thread::scope(|s| {
@@ -435,7 +445,7 @@ fn side_by_side(todo: Vec<Job>, jobs: usize, stop: &AtomicBool, say: bool) -> Ve
                     &mut lines,
                     stop,
                     &Team::solo(),
-                    None,
+                    standby,
                 );
                 if say {
                     say_outcome(job.seed, &r);
