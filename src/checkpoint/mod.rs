@@ -14,10 +14,12 @@ use safetensors::SafeTensors;
 
 mod counters;
 mod guard;
+mod newest;
 mod standby;
 mod walk;
 pub(crate) use counters::{check_counters, Steps};
 pub(crate) use guard::{refuse_clobber, RUN_MARKER};
+pub(crate) use newest::{newest, MostSteps, WrittenLast};
 pub(crate) use standby::Standby;
 pub(crate) use walk::{Dim, Walk};
 

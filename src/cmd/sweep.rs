@@ -838,7 +838,8 @@ fn job(
 ) -> anyhow::Result<Option<Job>> {
     let dir = plan.run_dir.clone();
     let until = plan.step_budget;
-    match latest(&dir)? {
+    let most = crate::checkpoint::MostSteps { with_final: true };
+    match crate::checkpoint::newest(&crate::train::checkpoint_dir(&dir), most)? {
         Some((steps, _)) if steps >= until => Ok(None),
         Some((_, ckpt)) => {
             let bag = TensorBag::load(&ckpt)?;
@@ -893,36 +894,6 @@ fn job(
             }))
         }
     }
-}
-
-/// The checkpoint of `run_dir` with the most env steps (periodic, interrupted or final), and
-/// its env steps.
-fn latest(run_dir: &Path) -> anyhow::Result<Option<(u64, PathBuf)>> {
-    let dir = crate::train::checkpoint_dir(run_dir);
-    let Ok(entries) = std::fs::read_dir(&dir) else {
-        return Ok(None);
-    };
-    let mut best: Option<(u64, PathBuf)> = None;
-    for entry in entries {
-        let path = entry?.path();
-        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        let steps = if let Some(n) = name
-            .strip_prefix("step-")
-            .and_then(|n| n.strip_suffix(".safetensors"))
-        {
-            n.parse::<u64>().ok()
-        } else if name == "interrupted.safetensors" || name == "final.safetensors" {
-            Some(TensorBag::load(&path)?.meta_num::<u64>("env_steps")?)
-        } else {
-            None
-        };
-        if let Some(s) = steps {
-            if best.as_ref().is_none_or(|(b, _)| s > *b) {
-                best = Some((s, path));
-            }
-        }
-    }
-    Ok(best)
 }
 
 /// The objective of the run in `run_dir` at the update where it reached `until` env steps:

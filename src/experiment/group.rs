@@ -9,7 +9,6 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use serde::Serialize;
 
-use crate::checkpoint::TensorBag;
 use crate::config::Config;
 use crate::error::UsageError;
 use crate::train::checkpoint_dir;
@@ -42,31 +41,9 @@ pub(crate) fn progress(run_dir: &Path) -> anyhow::Result<Progress> {
     if last.is_file() {
         return Ok(Progress::Finished(last));
     }
-    let mut best: Option<(u64, PathBuf)> = None;
-    let entries = match std::fs::read_dir(&dir) {
-        Ok(e) => e,
-        Err(_) => return Ok(Progress::Fresh),
-    };
-    for entry in entries {
-        let path = entry?.path();
-        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        let steps = if let Some(n) = name
-            .strip_prefix("step-")
-            .and_then(|n| n.strip_suffix(".safetensors"))
-        {
-            n.parse::<u64>().ok()
-        } else if name == "interrupted.safetensors" {
-            Some(TensorBag::load(&path)?.meta_num::<u64>("env_steps")?)
-        } else {
-            None
-        };
-        if let Some(s) = steps {
-            if best.as_ref().is_none_or(|(b, _)| s > *b) {
-                best = Some((s, path));
-            }
-        }
-    }
-    Ok(best.map_or(Progress::Fresh, |(_, p)| Progress::Stopped(p)))
+    let latest =
+        crate::checkpoint::newest(&dir, crate::checkpoint::MostSteps { with_final: false })?;
+    Ok(latest.map_or(Progress::Fresh, |(_, p)| Progress::Stopped(p)))
 }
 
 /// True if `dir` is a run directory (it has metrics or checkpoints).

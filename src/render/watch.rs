@@ -109,22 +109,12 @@ fn modified(p: &Path) -> Option<SystemTime> {
     std::fs::metadata(p).and_then(|m| m.modified()).ok()
 }
 
-/// The checkpoint in `dir` written last (`*.safetensors`, not the hidden temporary files of a
-/// write in progress), with its modification time. Ties go to the later name, so `step-N`
-/// files in order and `final` after them.
+/// The checkpoint in `dir` written last (`checkpoint::WrittenLast`: any `*.safetensors` but
+/// the hidden temporary files of a write in progress; ties to the later name, so `step-N`
+/// files in order and `final` after them), with its modification time.
 pub(crate) fn newest_checkpoint(dir: &Path) -> Option<(PathBuf, SystemTime)> {
-    std::fs::read_dir(dir)
-        .ok()?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.extension().is_some_and(|x| x == "safetensors")
-                && !p
-                    .file_name()
-                    .is_some_and(|n| n.to_string_lossy().starts_with('.'))
-        })
-        .filter_map(|p| Some((modified(&p)?, p)))
-        .max_by(|(ta, a), (tb, b)| ta.cmp(tb).then_with(|| a.cmp(b)))
-        .map(|(t, p)| (p, t))
+    let newest = crate::checkpoint::newest(dir, crate::checkpoint::WrittenLast).ok()?;
+    newest.map(|((t, _), p)| (p, t))
 }
 
 /// One loaded checkpoint and how it is named.
