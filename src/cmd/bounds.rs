@@ -74,8 +74,9 @@ impl Number for f64 {
 /// The range of one flag of one command: `min ≤ value ≤ max`, and why it ends there.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Bound<T> {
-    /// The command (`bench`) and the flag's id (`seconds`, written `--seconds`).
-    pub(crate) cmd: &'static str,
+    /// The commands (`bench`; several for a flag they share) and the flag's id (`seconds`,
+    /// written `--seconds`).
+    pub(crate) cmds: &'static [&'static str],
     pub(crate) flag: &'static str,
     pub(crate) min: T,
     pub(crate) max: T,
@@ -138,7 +139,7 @@ impl<T: Number> TypedValueParser for Bound<T> {
 
 /// A bound, whatever its number type, for [`document`] and the tests.
 pub(crate) trait Documented: Sync {
-    fn cmd(&self) -> &'static str;
+    fn cmds(&self) -> &'static [&'static str];
     fn flag(&self) -> &'static str;
     /// `range 1..10000: why`, for the help text.
     fn text(&self) -> String;
@@ -151,8 +152,8 @@ pub(crate) trait Documented: Sync {
 }
 
 impl<T: Number> Documented for Bound<T> {
-    fn cmd(&self) -> &'static str {
-        self.cmd
+    fn cmds(&self) -> &'static [&'static str] {
+        self.cmds
     }
     fn flag(&self) -> &'static str {
         self.flag
@@ -171,14 +172,14 @@ impl<T: Number> Documented for Bound<T> {
 }
 
 const fn bound<T>(
-    cmd: &'static str,
+    cmds: &'static [&'static str],
     flag: &'static str,
     min: T,
     max: T,
     why: &'static str,
 ) -> Bound<T> {
     Bound {
-        cmd,
+        cmds,
         flag,
         min,
         max,
@@ -189,7 +190,7 @@ const fn bound<T>(
 const SEED: &str = "any 64-bit seed";
 
 pub(crate) const BENCH_SECONDS: Bound<f64> = bound(
-    "bench",
+    &["bench"],
     "seconds",
     0.3,
     3600.0,
@@ -197,45 +198,45 @@ pub(crate) const BENCH_SECONDS: Bound<f64> = bound(
      plenty for any machine",
 );
 pub(crate) const BENCH_THREADS: Bound<usize> = bound(
-    "bench",
+    &["bench"],
     "threads",
     1,
     256,
     "every count from 1 up is measured in turn, each with its share of --seconds",
 );
 pub(crate) const BENCH_ENVS: Bound<usize> = bound(
-    "bench",
+    &["bench"],
     "envs",
     1,
     1024,
     "one simulation each, stepped in every measurement; more than a machine's pool needs",
 );
-pub(crate) const BENCH_SEED: Bound<u64> = bound("bench", "seed", 0, u64::MAX, SEED);
+pub(crate) const BENCH_SEED: Bound<u64> = bound(&["bench"], "seed", 0, u64::MAX, SEED);
 
 pub(crate) const EVAL_EPISODES: Bound<usize> = bound(
-    "eval",
+    &["eval"],
     "episodes",
     1,
     10_000,
     "each episode is a simulation run side by side",
 );
-pub(crate) const EVAL_SEED: Bound<u64> = bound("eval", "seed", 0, u64::MAX, SEED);
+pub(crate) const EVAL_SEED: Bound<u64> = bound(&["eval"], "seed", 0, u64::MAX, SEED);
 pub(crate) const EVAL_RESAMPLES: Bound<usize> = bound(
-    "eval",
+    &["eval"],
     "resamples",
     1,
     100_000,
     "each resample redraws every score; 2000 give intervals to a few percent",
 );
 pub(crate) const EVAL_TARGET: Bound<f64> = bound(
-    "eval",
+    &["eval"],
     "target",
     -1e9,
     1e9,
     "a return; no episode of 10⁹ steps exists",
 );
 pub(crate) const EVAL_THREADS: Bound<usize> = bound(
-    "eval",
+    &["eval"],
     "threads",
     1,
     1024,
@@ -243,16 +244,16 @@ pub(crate) const EVAL_THREADS: Bound<usize> = bound(
 );
 
 pub(crate) const GAIT_EPISODES: Bound<usize> = bound(
-    "gait",
+    &["gait"],
     "episodes",
     1,
     1000,
     "each episode runs whole and is sampled every env step; 1000 pin a gait's figures to well \
      under a percent",
 );
-pub(crate) const GAIT_SEED: Bound<u64> = bound("gait", "seed", 0, u64::MAX, SEED);
+pub(crate) const GAIT_SEED: Bound<u64> = bound(&["gait"], "seed", 0, u64::MAX, SEED);
 pub(crate) const GAIT_THREADS: Bound<usize> = bound(
-    "gait",
+    &["gait"],
     "threads",
     1,
     1024,
@@ -260,52 +261,54 @@ pub(crate) const GAIT_THREADS: Bound<usize> = bound(
 );
 
 pub(crate) const PLOT_RESAMPLES: Bound<usize> = bound(
-    "plot",
+    &["plot"],
     "resamples",
     1,
     100_000,
     "each resample redraws every run at every point; 2000 give bands to a few percent",
 );
-pub(crate) const PLOT_SEED: Bound<u64> = bound("plot", "seed", 0, u64::MAX, SEED);
+pub(crate) const PLOT_SEED: Bound<u64> = bound(&["plot"], "seed", 0, u64::MAX, SEED);
 
 pub(crate) const RENDER_EPISODES: Bound<usize> = bound(
-    "render",
+    &["render"],
     "episodes",
     1,
     100,
     "played one after another in one video",
 );
-pub(crate) const RENDER_SEED: Bound<u64> = bound("render", "seed", 0, u64::MAX, SEED);
-pub(crate) const RENDER_STEPS: Bound<usize> = bound(
-    "render",
+/// `--seed` of the episodes `walker render` films and `walker watch` shows.
+pub(crate) const PLAY_SEED: Bound<u64> = bound(&["render", "watch"], "seed", 0, u64::MAX, SEED);
+/// `--steps` of those episodes.
+pub(crate) const PLAY_STEPS: Bound<usize> = bound(
+    &["render", "watch"],
     "steps",
     1,
     100_000,
     "env steps per episode; 100000 is over 13 minutes of Walker2d",
 );
 pub(crate) const RENDER_SECONDS: Bound<f64> = bound(
-    "render",
+    &["render"],
     "seconds",
     0.01,
     800.0,
     "simulated seconds per episode, as --steps 100000 at 0.008 s a step",
 );
 pub(crate) const RENDER_WIDTH: Bound<usize> = bound(
-    "render",
+    &["render"],
     "width",
     16,
     4096,
     "pixels of one checkpoint's picture; 16 is the least that shows anything",
 );
 pub(crate) const RENDER_HEIGHT: Bound<usize> = bound(
-    "render",
+    &["render"],
     "height",
     16,
     4096,
     "pixels of one checkpoint's picture; 16 is the least that shows anything",
 );
 pub(crate) const RENDER_FPS: Bound<f64> = bound(
-    "render",
+    &["render"],
     "fps",
     0.1,
     240.0,
@@ -314,22 +317,14 @@ pub(crate) const RENDER_FPS: Bound<f64> = bound(
 );
 
 pub(crate) const WATCH_EPISODES: Bound<usize> = bound(
-    "watch",
+    &["watch"],
     "episodes",
     1,
     1_000_000,
     "shown one after another; without it, until the window is closed",
 );
-pub(crate) const WATCH_SEED: Bound<u64> = bound("watch", "seed", 0, u64::MAX, SEED);
-pub(crate) const WATCH_STEPS: Bound<usize> = bound(
-    "watch",
-    "steps",
-    1,
-    100_000,
-    "env steps per episode; 100000 is over 13 minutes of Walker2d",
-);
 pub(crate) const WATCH_SPEED: Bound<f64> = bound(
-    "watch",
+    &["watch"],
     "speed",
     0.05,
     20.0,
@@ -337,14 +332,14 @@ pub(crate) const WATCH_SPEED: Bound<f64> = bound(
      renderer keeps up with",
 );
 pub(crate) const WATCH_WIDTH: Bound<usize> = bound(
-    "watch",
+    &["watch"],
     "width",
     16,
     4096,
     "pixels of the window; 16 is the least that shows anything",
 );
 pub(crate) const WATCH_HEIGHT: Bound<usize> = bound(
-    "watch",
+    &["watch"],
     "height",
     16,
     4096,
@@ -352,7 +347,7 @@ pub(crate) const WATCH_HEIGHT: Bound<usize> = bound(
 );
 
 pub(crate) const TRAIN_JOBS: Bound<usize> = bound(
-    "train",
+    &["train"],
     "jobs",
     1,
     256,
@@ -360,14 +355,14 @@ pub(crate) const TRAIN_JOBS: Bound<usize> = bound(
 );
 
 pub(crate) const SWEEP_TRIALS: Bound<usize> = bound(
-    "sweep",
+    &["sweep"],
     "trials",
     1,
     crate::sweep::space::MAX_TRIALS,
     "trials of one sweep, each a training run",
 );
 pub(crate) const SWEEP_JOBS: Bound<usize> = bound(
-    "sweep",
+    &["sweep"],
     "jobs",
     1,
     256,
@@ -391,15 +386,13 @@ pub(crate) const ALL: &[&dyn Documented] = &[
     &PLOT_RESAMPLES,
     &PLOT_SEED,
     &RENDER_EPISODES,
-    &RENDER_SEED,
-    &RENDER_STEPS,
+    &PLAY_SEED,
+    &PLAY_STEPS,
     &RENDER_SECONDS,
     &RENDER_WIDTH,
     &RENDER_HEIGHT,
     &RENDER_FPS,
     &WATCH_EPISODES,
-    &WATCH_SEED,
-    &WATCH_STEPS,
     &WATCH_SPEED,
     &WATCH_WIDTH,
     &WATCH_HEIGHT,
@@ -423,9 +416,12 @@ const CONFIG_CHECKED: &[(&str, &str)] = &[
 /// `cli` with every bounded flag's range in its help: `[range …]` on the short line, the
 /// reason too with `--help` and in the man page.
 pub(crate) fn document(mut cli: clap::Command) -> clap::Command {
-    for b in ALL {
+    for (b, cmd) in ALL
+        .iter()
+        .flat_map(|b| b.cmds().iter().map(move |c| (b, c)))
+    {
         let text = b.text();
-        cli = cli.mut_subcommand(b.cmd(), |sub| {
+        cli = cli.mut_subcommand(cmd, |sub| {
             sub.mut_arg(b.flag(), |arg| {
                 // The range goes on the one-line help; a flag with a long help gets it there
                 // too. A flag without one keeps `--help` compact (issue 27 #14).
@@ -470,7 +466,7 @@ mod tests {
         for (cmd, flag) in &found {
             let n = ALL
                 .iter()
-                .filter(|b| b.cmd() == cmd && b.flag() == flag)
+                .filter(|b| b.cmds().contains(&cmd.as_str()) && b.flag() == flag)
                 .count();
             let config = CONFIG_CHECKED.contains(&(cmd.as_str(), flag.as_str()));
             assert!(
@@ -479,12 +475,13 @@ mod tests {
             );
         }
         for b in ALL {
-            assert!(
-                found.iter().any(|(c, f)| c == b.cmd() && f == b.flag()),
-                "bound for walker {} --{} names no numeric flag",
-                b.cmd(),
-                b.flag()
-            );
+            for cmd in b.cmds() {
+                assert!(
+                    found.iter().any(|(c, f)| c == cmd && f == b.flag()),
+                    "bound for walker {cmd} --{} names no numeric flag",
+                    b.flag()
+                );
+            }
         }
     }
 
@@ -493,14 +490,11 @@ mod tests {
     fn help_shows_every_range() {
         let mut cli = document(super::super::Cli::command());
         for b in ALL {
-            let sub = cli.find_subcommand_mut(b.cmd()).unwrap();
-            let help = sub.render_long_help().to_string();
-            assert!(
-                help.contains(&b.text()),
-                "{} --{}:\n{help}",
-                b.cmd(),
-                b.flag()
-            );
+            for cmd in b.cmds() {
+                let sub = cli.find_subcommand_mut(cmd).unwrap();
+                let help = sub.render_long_help().to_string();
+                assert!(help.contains(&b.text()), "{cmd} --{}:\n{help}", b.flag());
+            }
         }
     }
 

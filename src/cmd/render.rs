@@ -20,17 +20,15 @@ pub struct Args {
     /// Episodes per checkpoint, one after another.
     #[arg(long, short = 'n', default_value_t = 1, value_parser = super::bounds::RENDER_EPISODES)]
     pub episodes: usize,
-    /// Seed of the episodes' reset noise (and actions with --stochastic), as in `walker eval`.
-    #[arg(long, default_value_t = 0, value_parser = super::bounds::RENDER_SEED)]
-    pub seed: u64,
-    /// Sample actions from the policy instead of taking its mean.
-    #[arg(long)]
-    pub stochastic: bool,
-    /// At most this many env steps per episode (default: until it ends; 1000 for Walker2d).
-    #[arg(long, conflicts_with = "seconds", value_parser = super::bounds::RENDER_STEPS)]
-    pub steps: Option<usize>,
+    #[command(flatten)]
+    pub episode: Episode,
     /// At most this many simulated seconds per episode (0.008 s per env step for Walker2d).
-    #[arg(long, allow_hyphen_values = true, value_parser = super::bounds::RENDER_SECONDS)]
+    #[arg(
+        long,
+        allow_hyphen_values = true,
+        conflicts_with = "steps",
+        value_parser = super::bounds::RENDER_SECONDS
+    )]
     pub seconds: Option<f64>,
     /// Width of one checkpoint's picture, in pixels.
     #[arg(long, default_value_t = 480, value_parser = super::bounds::RENDER_WIDTH)]
@@ -41,15 +39,52 @@ pub struct Args {
     /// Frames per second (default: real time; one frame per env step for MP4 and PNG, 25 for GIF).
     #[arg(long, allow_hyphen_values = true, value_parser = super::bounds::RENDER_FPS)]
     pub fps: Option<f64>,
+    #[command(flatten)]
+    pub look: Look,
+}
+
+/// Which episode plays: the flags `walker render` and `walker watch` share.
+#[derive(Debug, clap::Args)]
+pub struct Episode {
+    /// Seed of the episodes' reset noise (and actions with --stochastic), as in `walker eval`.
+    #[arg(long, default_value_t = 0, value_parser = super::bounds::PLAY_SEED)]
+    pub seed: u64,
+    /// Sample actions from the policy instead of taking its mean.
+    #[arg(long)]
+    pub stochastic: bool,
+    /// At most this many env steps per episode (default: until it ends; 1000 for Walker2d).
+    #[arg(long, value_parser = super::bounds::PLAY_STEPS)]
+    pub steps: Option<usize>,
+}
+
+/// How the frames are drawn: the flags `walker render` and `walker watch` share.
+#[derive(Debug, clap::Args)]
+pub struct Look {
     /// Camera: `track` follows the torso from the side; `wide` follows it from further away.
     #[arg(long, value_enum, default_value_t = CameraArg::Track)]
     pub camera: CameraArg,
     /// `fast`: no shadows, reflections, skybox or multisampling; `full`: all of them.
     #[arg(long, value_enum, default_value_t = QualityArg::Fast)]
     pub quality: QualityArg,
-    /// Headless OpenGL (default: $MUJOCO_GL if set, else EGL, then OSMesa if libEGL is missing).
+    /// Headless OpenGL for drawing the frames (default: $MUJOCO_GL if set, else EGL, then
+    /// OSMesa if libEGL is missing).
     #[arg(long, value_enum)]
     pub gl: Option<GlArg>,
+}
+
+impl Look {
+    /// The camera, quality and OpenGL backend these flags ask for.
+    pub(super) fn resolve(&self) -> Result<(CameraKind, Quality, Option<GlBackend>), UsageError> {
+        let camera = match self.camera {
+            CameraArg::Track => CameraKind::Track,
+            CameraArg::Wide => CameraKind::Wide,
+        };
+        let quality = match self.quality {
+            QualityArg::Fast => Quality::Fast,
+            QualityArg::Full => Quality::Full,
+        };
+        Ok((camera, quality, gl_backend(self.gl)?))
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -97,27 +132,22 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     const WALKER_DT: f64 = 0.008;
     let max_steps = match a.seconds {
         Some(s) => Some(((s / WALKER_DT).round() as usize).max(1)),
-        None => a.steps,
+        None => a.episode.steps,
     };
+    let (camera, quality, gl) = a.look.resolve()?;
     let job = RenderJob {
         checkpoints: a.checkpoints,
         out: a.out,
         episodes: a.episodes,
-        seed: a.seed,
-        stochastic: a.stochastic,
+        seed: a.episode.seed,
+        stochastic: a.episode.stochastic,
         max_steps,
         width: a.width,
         height: a.height,
         fps: a.fps,
-        camera: match a.camera {
-            CameraArg::Track => CameraKind::Track,
-            CameraArg::Wide => CameraKind::Wide,
-        },
-        quality: match a.quality {
-            QualityArg::Fast => Quality::Fast,
-            QualityArg::Full => Quality::Full,
-        },
-        gl: gl_backend(a.gl)?,
+        camera,
+        quality,
+        gl,
         out_flag: "--out",
         // Ctrl-C stops the render and removes its partial output (exit 130).
         stop: Some(super::interrupt::flag()),

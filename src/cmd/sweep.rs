@@ -35,9 +35,10 @@ use crate::train::Reporter;
 #[derive(Debug, clap::Args)]
 #[command(allow_negative_numbers = true)]
 pub struct Args {
-    /// The base config: a TOML file or a built-in config's name. Default: the built-in ppo.
-    #[arg(long, short)]
-    pub config: Option<PathBuf>,
+    /// The base config and its overrides (`--threads` in all, shared by the --jobs; `--steps`
+    /// each trial's full budget).
+    #[command(flatten)]
+    pub run: super::train::RunFlags,
     /// The space file: `[sweep]` settings and `[space]` keys, e.g. configs/sweeps/ppo.toml.
     #[arg(long)]
     pub space: PathBuf,
@@ -47,21 +48,9 @@ pub struct Args {
     /// Trainings side by side, sharing the threads. Results do not depend on it.
     #[arg(long, default_value_t = 1, value_parser = super::bounds::SWEEP_JOBS)]
     pub jobs: usize,
-    /// Threads in all (0 = one per core), shared by the --jobs.
-    #[arg(long)]
-    pub threads: Option<usize>,
-    /// Override the base config's `run.total_steps`: each trial's full budget.
-    #[arg(long, value_parser = super::steps::parse_steps)]
-    pub steps: Option<u64>,
-    /// Directory that holds the sweep (default: the base config's `run.out`).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
     /// The sweep's name: it lives in `<out>/<name>/` (default: the space file's name).
     #[arg(long)]
     pub name: Option<String>,
-    /// Set a key of the base config, e.g. `--set run.envs=4` (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub set: Vec<String>,
     /// Print the ranked table as markdown.
     #[arg(long)]
     pub markdown: bool,
@@ -96,7 +85,7 @@ struct Sweep {
 
 pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     let team = Team::join(super::exit_code)?;
-    let cores = (team.size() > 1 && a.threads.is_none()).then(|| team.cores_here());
+    let cores = (team.size() > 1 && a.run.threads.is_none()).then(|| team.cores_here());
     let sweep = team.agree(set_up(&a, cores), |s| {
         crate::team::fnv1a(s.inputs.clone().into_bytes())
     })?;
@@ -114,12 +103,13 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
 
 /// Reads and checks the base config and the space, and the sweep directory's inputs.
 fn set_up(a: &Args, cores: Option<usize>) -> anyhow::Result<Sweep> {
+    let r = &a.run;
     let base_overrides = Overrides {
-        total_steps: a.steps,
+        total_steps: r.steps,
         ..Overrides::default()
     };
-    let source = super::config::source(a.config.as_deref())?
-        .with_sets(&a.set)?
+    let source = super::config::source(r.config.as_deref())?
+        .with_sets(&r.set)?
         .overridden(&base_overrides);
     let base = source.parse()?.with(&base_overrides);
     // The base config is planned once, so its own errors come first and its resolved keys
@@ -202,12 +192,12 @@ fn set_up(a: &Args, cores: Option<usize>) -> anyhow::Result<Sweep> {
         ))
         .into());
     }
-    let dir = a.out.clone().unwrap_or(base.run.out.clone()).join(&name);
+    let dir = r.out.clone().unwrap_or(base.run.out.clone()).join(&name);
     let jobs = a.jobs.max(1);
     let threads = if jobs > 1 {
-        Some((cores.unwrap_or_else(|| crate::parallel::threads_or_cores(a.threads)) / jobs).max(1))
+        Some((cores.unwrap_or_else(|| crate::parallel::threads_or_cores(r.threads)) / jobs).max(1))
     } else {
-        a.threads.or(cores)
+        r.threads.or(cores)
     };
     let mut neutral = plan.config.clone();
     neutral.run.threads = 0;
@@ -838,8 +828,7 @@ fn job(
 ) -> anyhow::Result<Option<Job>> {
     let dir = plan.run_dir.clone();
     let until = plan.step_budget;
-    let most = crate::checkpoint::MostSteps { with_final: true };
-    match crate::checkpoint::newest(&crate::train::checkpoint_dir(&dir), most)? {
+    match latest(&dir)? {
         Some((steps, _)) if steps >= until => Ok(None),
         Some((_, ckpt)) => {
             let bag = TensorBag::load(&ckpt)?;
@@ -894,6 +883,13 @@ fn job(
             }))
         }
     }
+}
+
+/// The checkpoint of `run_dir` with the most env steps (periodic, interrupted or final), and
+/// its env steps.
+fn latest(run_dir: &Path) -> anyhow::Result<Option<(u64, PathBuf)>> {
+    let most = crate::checkpoint::MostSteps { with_final: true };
+    crate::checkpoint::newest(&crate::train::checkpoint_dir(run_dir), most)
 }
 
 /// The objective of the run in `run_dir` at the update where it reached `until` env steps:

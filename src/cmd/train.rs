@@ -10,10 +10,8 @@ use crate::{checkpoint, config};
 #[derive(Debug, clap::Args)]
 #[command(allow_negative_numbers = true)]
 pub struct Args {
-    /// TOML config file, or the name of a built-in config (ppo, nac, nac-linear, ppo-shared, ars, fd-gait; see `walker
-    /// config list`). Default: the built-in ppo.
-    #[arg(long, short)]
-    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub run: RunFlags,
     /// Continue a run exactly from one of its checkpoints (its config is used; `--set` may
     /// change ppo.lr, ppo.clip, ppo.ent_coef, ppo.vf_coef or ppo.max_grad_norm).
     #[arg(long, conflicts_with = "config")]
@@ -21,16 +19,6 @@ pub struct Args {
     /// Override `run.seed`.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Override `run.threads` (0 = one per core).
-    #[arg(long)]
-    pub threads: Option<usize>,
-    /// Override `run.total_steps` (with --resume: the new total to train to), e.g. 1000000,
-    /// 1_000_000 or 1e6.
-    #[arg(long, value_parser = super::steps::parse_steps)]
-    pub steps: Option<u64>,
-    /// Override `run.out`, the directory that holds run directories.
-    #[arg(long)]
-    pub out: Option<PathBuf>,
     /// Override `run.name`.
     #[arg(long)]
     pub name: Option<String>,
@@ -46,8 +34,28 @@ pub struct Args {
     /// after another, each with every thread). Results do not depend on it.
     #[arg(long, requires = "seeds", default_value_t = 1, value_parser = super::bounds::TRAIN_JOBS)]
     pub jobs: usize,
+}
+
+/// The config a command trains runs with, and what it overrides: the flags `walker train` and
+/// `walker sweep` share.
+#[derive(Debug, clap::Args)]
+pub struct RunFlags {
+    /// TOML config file, or the name of a built-in config (ppo, nac, nac-linear, ppo-shared, ars, fd-gait; see `walker
+    /// config list`). Default: the built-in ppo.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Override `run.threads` (0 = one per core); runs side by side (--jobs) share them.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Override `run.total_steps`: each run's budget, or a resumed run's new total, e.g.
+    /// 1000000, 1_000_000 or 1e6.
+    #[arg(long, value_parser = super::steps::parse_steps)]
+    pub steps: Option<u64>,
+    /// Override `run.out`, the directory that holds run directories (and groups and sweeps).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Set any config key, e.g. `--set ppo.lr=1e-4 --set run.envs=16` (repeatable; VALUE is a
-    /// TOML value), checked as the file is; the run's config.toml records the result.
+    /// TOML value), checked as the file is; each run's config.toml records the result.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
 }
@@ -60,12 +68,12 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         let group = super::train_group::Request {
             seeds: spec.clone(),
             jobs: a.jobs,
-            threads: a.threads,
-            config: a.config.clone(),
-            sets: a.set.clone(),
+            threads: a.run.threads,
+            config: a.run.config.clone(),
+            sets: a.run.set.clone(),
             overrides: config::Overrides {
-                total_steps: a.steps,
-                out: a.out.clone(),
+                total_steps: a.run.steps,
+                out: a.run.out.clone(),
                 name: a.name.clone(),
                 model: a.model.clone(),
                 ..config::Overrides::default()
@@ -154,15 +162,15 @@ type Prepared = (
 fn prepare(a: &Args) -> anyhow::Result<Prepared> {
     let overrides = config::Overrides {
         seed: a.seed,
-        threads: a.threads,
-        total_steps: a.steps,
-        out: a.out.clone(),
+        threads: a.run.threads,
+        total_steps: a.run.steps,
+        out: a.run.out.clone(),
         name: a.name.clone(),
         model: a.model.clone(),
     };
     let (plan, model, resume) = match &a.resume {
         Some(ckpt) => {
-            if a.seed.is_some() || a.out.is_some() || a.name.is_some() || a.model.is_some() {
+            if a.seed.is_some() || a.run.out.is_some() || a.name.is_some() || a.model.is_some() {
                 return Err(UsageError(format!(
                     "--resume continues the checkpoint's own run: only --steps, --threads and \
                      --set of {} may change",
@@ -172,6 +180,7 @@ fn prepare(a: &Args) -> anyhow::Result<Prepared> {
             }
             // A changed key is refused before the checkpoint is read if it cannot change.
             let changes = a
+                .run
                 .set
                 .iter()
                 .map(|s| config::Flag::set(s))
@@ -192,8 +201,8 @@ fn prepare(a: &Args) -> anyhow::Result<Prepared> {
         }
         None => {
             // `--set` is applied as the text is parsed; errors about a key a flag set blame it.
-            let source = super::config::source(a.config.as_deref())?
-                .with_sets(&a.set)?
+            let source = super::config::source(a.run.config.as_deref())?
+                .with_sets(&a.run.set)?
                 .overridden(&overrides);
             let cfg = source.parse()?.with(&overrides);
             let (plan, model) = config::prepare(cfg, &source, config::RunHome::Fresh)?;
