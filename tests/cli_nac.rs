@@ -1,7 +1,7 @@
 //! The Natural Actor-Critic through the real binary: each variant trains, steps by its KL rule,
 //! resumes exactly and gives the same bits on one thread or two.
 
-use crate::support::{assert_same_run, tensors, Walker};
+use crate::support::{assert_same_run, tensors, trained, Walker};
 
 /// NAC-CG on a small MLP: 2 envs × 128 steps per update, FVPs on the whole batch so the step's
 /// measured KL can be compared with its target.
@@ -71,16 +71,9 @@ kl_target = 0.002
 episodes = 120
 "#;
 
-/// Trains `cfg` and returns the walker.
-fn train(cfg: &str, extra: &[&str]) -> Walker {
-    let mut args = vec!["train", "--config", "c.toml"];
-    args.extend_from_slice(extra);
-    Walker::new(&args).file("c.toml", cfg).status(0).0
-}
-
 #[test]
 fn nac_cg_trains_steps_to_its_kl_target_and_evaluates() {
-    let w = train(TINY_CG, &[]);
+    let w = trained(TINY_CG, &[]);
     let run = w.path("runs/tiny");
     for f in [
         "config.toml",
@@ -117,7 +110,7 @@ fn nac_cg_options_train() {
             "fvp_subsample = 0.5\nfisher = \"sampled\"\ncritic = \"lstd\"",
         )
         + "[nac.basis]\nkind = \"quadratic\"\n";
-    let w = train(&cfg, &[]);
+    let w = trained(&cfg, &[]);
     let kl = w.metrics_column("kl");
     // Backtracking keeps every step within 1.5 δ (or at the last halving).
     assert!(kl.iter().all(|&k| k > 0.0 && k <= 1.5 * 0.05), "{kl:?}");
@@ -129,7 +122,7 @@ fn nac_cg_options_train() {
 
 #[test]
 fn nac_lstd_trains_the_linear_policy() {
-    let w = train(TINY_LSTD, &[]);
+    let w = trained(TINY_LSTD, &[]);
     let kl = w.metrics_column("kl");
     assert_eq!(kl.len(), 4);
     for k in &kl {
@@ -210,7 +203,7 @@ fn nac_lstd_angle_updates_wait_for_agreement_or_the_cap() {
         "[nac.lstdq]\nupdate = \"angle\"\nangle_deg = 1.0\ncheck_every = 64\n\
          max_steps_between_updates = 512\n[nac.basis]",
     );
-    let w = train(&cfg, &[]);
+    let w = trained(&cfg, &[]);
     let lr = w.metrics_column("step_size");
     // 1° is strict: the cap (every second rollout of 256 steps) decides.
     assert_eq!(lr.len(), 4);
@@ -222,7 +215,7 @@ fn nac_lstd_angle_updates_wait_for_agreement_or_the_cap() {
 
 #[test]
 fn nac_episodic_collects_episodes_then_steps() {
-    let w = train(TINY_EPISODIC, &[]);
+    let w = trained(TINY_EPISODIC, &[]);
     let lr = w.metrics_column("step_size");
     let kl = w.metrics_column("kl");
     assert_eq!(lr.len(), 8);
@@ -239,8 +232,8 @@ fn nac_episodic_collects_episodes_then_steps() {
 #[test]
 fn nac_one_and_two_threads_train_identical_bits() {
     for cfg in [TINY_CG, TINY_LSTD, TINY_EPISODIC] {
-        let a = train(cfg, &["--threads", "1"]);
-        let b = train(cfg, &["--threads", "2"]);
+        let a = trained(cfg, &["--threads", "1"]);
+        let b = trained(cfg, &["--threads", "2"]);
         assert_same_run(&a, &b);
     }
 }
@@ -255,8 +248,8 @@ fn nac_resume_continues_exactly() {
         (lstd_forget.as_str(), "512", "1024"),
         (TINY_EPISODIC, "4096", "8192"),
     ] {
-        let once = train(cfg, &["--steps", full]);
-        let split = train(cfg, &["--steps", half]);
+        let once = trained(cfg, &["--steps", full]);
+        let split = trained(cfg, &["--steps", half]);
         let ckpt = tensors(&split.path("runs/tiny/checkpoints/final.safetensors"));
         if cfg.contains("forget = 0.5") {
             assert!(
@@ -276,7 +269,7 @@ fn nac_resume_continues_exactly() {
 #[test]
 fn ppo_trains_the_linear_policy() {
     let cfg = crate::support::TINY.replace("[policy]", "[policy]\nkind = \"linear\"");
-    let w = train(&cfg, &[]);
+    let w = trained(&cfg, &[]);
     let t = tensors(&w.path("runs/tiny/checkpoints/final.safetensors"));
     assert!(t.iter().any(|(n, _)| n == "policy.l0.weight"));
     assert!(!t.iter().any(|(n, _)| n == "policy.l1.weight"));

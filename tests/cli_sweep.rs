@@ -2,7 +2,7 @@
 //! trial is the run trained straight through; a killed sweep resumes to the same record; bad
 //! spaces and objectives are refused before anything trains.
 
-use crate::support::{deterministic_metrics, tensors, Walker};
+use crate::support::{deterministic_metrics, json, tensors, wait_for_lines, Walker};
 
 /// A tiny base config: 2 envs × 64 steps per update (128 steps), 8 updates.
 pub(crate) const BASE: &str = r#"
@@ -41,10 +41,6 @@ reduction_factor = 2
 "policy.log_std_init" = { uniform = [-1.0, 0.0] }
 "ppo.minibatches" = { choice = [2, 4] }
 "#;
-
-fn json(w: &Walker, path: &str) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(w.path(path)).unwrap()).unwrap()
-}
 
 /// `--jobs 1` and `--jobs 2` write the same sweep.json and best.toml; rungs promote ⌊n/η⌋
 /// of the trials; best.toml trained straight through is the best trial's run, bit for bit
@@ -187,14 +183,7 @@ fn a_killed_sweep_resumes_to_the_same_record() {
         .spawn()
         .unwrap();
     let metrics = w.path("sw/s/trial-002/metrics.csv");
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
-    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) < 3 {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the sweep never got to trial 2"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    wait_for_lines(&metrics, 3, 120, "the sweep never got to trial 2");
     child.kill().unwrap();
     child.wait().unwrap();
     assert!(

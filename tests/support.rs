@@ -73,15 +73,7 @@ impl Walker {
             .stderr(std::process::Stdio::piped())
             .spawn()
             .expect("spawn walker");
-        let metrics = self.path(metrics);
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
-        while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) < 2 {
-            assert!(
-                std::time::Instant::now() < deadline,
-                "training never started"
-            );
-            std::thread::sleep(std::time::Duration::from_millis(50));
-        }
+        wait_for_lines(&self.path(metrics), 2, 60, "training never started");
         let status = Command::new("kill")
             .args(["-INT", &child.id().to_string()])
             .status()
@@ -122,6 +114,30 @@ impl Walker {
             self.args
         );
         (self, stdout, stderr)
+    }
+}
+
+/// A run of `config` (written to `c.toml`) trained with `walker train --config c.toml` and
+/// `extra` flags in a fresh temp dir; asserts that it succeeded.
+pub(crate) fn trained(config: &str, extra: &[&str]) -> Walker {
+    let mut args = vec!["train", "--config", "c.toml"];
+    args.extend_from_slice(extra);
+    Walker::new(&args).file("c.toml", config).status(0).0
+}
+
+/// The JSON file at `path` in `w`'s temp dir.
+pub(crate) fn json(w: &Walker, path: &str) -> serde_json::Value {
+    let text = std::fs::read_to_string(w.path(path)).expect("read JSON file");
+    serde_json::from_str(&text).expect("parse JSON file")
+}
+
+/// Waits until the file at `path` has at least `lines` lines, failing after `secs` seconds
+/// with `what`.
+pub(crate) fn wait_for_lines(path: &Path, lines: usize, secs: u64, what: &str) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);
+    while std::fs::read_to_string(path).map_or(0, |t| t.lines().count()) < lines {
+        assert!(std::time::Instant::now() < deadline, "{what}");
+        std::thread::sleep(std::time::Duration::from_millis(20));
     }
 }
 
