@@ -793,7 +793,8 @@ fn a_sigterm_to_walker_mpirun_stops_the_job_cleanly_with_130() {
     let ckpt = run_dir.join("checkpoints/interrupted.safetensors");
     let bag = walker::checkpoint::TensorBag::load(&ckpt).expect("interrupted checkpoint loads");
     let steps = bag.meta_num::<u64>("env_steps").unwrap();
-    assert!((1024..4096).contains(&steps), "stopped at {steps} steps");
+    // At 512 when a rank heard it before its first update's end.
+    assert!((512..4096).contains(&steps), "stopped at {steps} steps");
     assert_eq!(
         steps,
         512 * rows(&run_dir) as u64,
@@ -923,23 +924,26 @@ fn a_sigterm_during_a_seed_group_checkpoints_each_running_seed_at_once() {
     signal("TERM", child.id());
     let (code, err) = ended(child, 120);
     assert_eq!(code, Some(1), "mpirun's own code after a SIGTERM:\n{err}");
+    let mut cut = 0;
     for s in [1, 2] {
         let run = seed(s);
-        assert_eq!(
-            rows(&run),
-            done[s as usize - 1],
-            "seed {s}: the update ended"
-        );
         let ckpt = run.join("checkpoints/interrupted.safetensors");
-        let bag = walker::checkpoint::TensorBag::load(&ckpt).expect("seed's checkpoint loads");
+        let bag = walker::checkpoint::TensorBag::load(&ckpt)
+            .unwrap_or_else(|e| panic!("seed {s}: {e}\n{err}"));
         let steps = bag.meta_num::<u64>("env_steps").unwrap();
-        assert_eq!(steps, 512 * done[s as usize - 1] as u64, "seed {s}");
+        // The last completed update: the one in progress at the signal, if it ended within
+        // mpirun's second (a seed that started earlier may be near its end), else the one
+        // before it.
+        assert_eq!(steps, 512 * rows(&run) as u64, "seed {s}");
         assert_eq!(
             tensors(&ckpt),
             tensors(&run.join(format!("checkpoints/step-{steps:012}.safetensors"))),
             "seed {s}: the interrupted checkpoint is the last completed update's"
         );
+        cut += (rows(&run) == done[s as usize - 1]) as usize;
     }
+    // Written at once: without the kept update, a seed cut mid-update leaves no checkpoint.
+    assert!(cut >= 1, "no seed was stopped mid-update: {done:?}");
     let (code, err) = run(&mut launcher(&w, 2, &args));
     assert_eq!(code, Some(0), "{err}");
     assert!(err.contains("seed 1: resuming from"), "{err}");

@@ -16,6 +16,20 @@ pub(super) fn standby() -> &'static Standby {
     &STANDBY
 }
 
+/// The checkpoints the ranks of `--seeds` under MPI keep, one for each seed a rank is
+/// training: every rank writes its own. When one rank exits, `mpirun` kills the others at
+/// once, maybe before they have written theirs (measured under load: a rank killed 80 ms
+/// after its SIGTERM). So a rank that has written waits [`SEEDS_GRACE`] before it exits,
+/// holding the lock (no metrics row is begun), and `mpirun`'s SIGKILL, a second after its
+/// SIGTERM, normally ends it first.
+pub(super) fn seeds_standby() -> &'static Standby {
+    static SEEDS: Standby = Standby::new();
+    &SEEDS
+}
+
+/// How long a rank of a group waits, its seeds' checkpoints written, before it exits itself.
+const SEEDS_GRACE: std::time::Duration = std::time::Duration::from_secs(3);
+
 /// Set by Ctrl-C; the training loop checkpoints and stops when it sees it.
 pub(super) fn flag() -> Arc<AtomicBool> {
     static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
@@ -26,16 +40,18 @@ pub(super) fn flag() -> Arc<AtomicBool> {
         // checkpoints still bound the loss.
         let _ = ctrlc::set_handler(move || {
             f.store(true, Ordering::SeqCst);
-            standby().write_then(write_now);
+            standby().write_then(|w| write_now(w, std::time::Duration::ZERO));
+            seeds_standby().write_then(|w| write_now(w, SEEDS_GRACE));
         });
         flag
     })
     .clone()
 }
 
-/// Ends the process once every standby checkpoint is on disk; if one could not be written,
-/// says so and leaves the stop to the loops (the flag is set).
-fn write_now(written: &[(&std::path::Path, std::io::Result<()>)]) {
+/// Ends the process `linger` after every standby checkpoint is on disk (the caller holds the
+/// standby's lock throughout); if one could not be written, says so and leaves the stop to
+/// the loops (the flag is set).
+fn write_now(written: &[(&std::path::Path, std::io::Result<()>)], linger: std::time::Duration) {
     use std::io::Write;
     let mut text = String::new();
     for (path, result) in written {
@@ -67,6 +83,7 @@ fn write_now(written: &[(&std::path::Path, std::io::Result<()>)]) {
     // One write, so that the line is not torn among other ranks' output (`print_error`).
     let _ = std::io::stderr().lock().write_all(text.as_bytes());
     if ok {
+        std::thread::sleep(linger);
         std::process::exit(130);
     }
 }

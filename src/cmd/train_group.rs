@@ -202,7 +202,7 @@ pub(super) fn run(a: Request, team: &Team) -> anyhow::Result<()> {
     } else {
         // Under a launcher, a signal may be followed by SIGKILL before a seed's update ends:
         // each running seed keeps its last completed update ready to write (`train::run`).
-        let standby = (ranks > 1).then(super::interrupt::standby);
+        let standby = (ranks > 1).then(super::interrupt::seeds_standby);
         side_by_side(todo, jobs, &stop, ranks == 1, standby)
     };
     if ranks > 1 {
