@@ -336,10 +336,14 @@ fn issue_27_tour_rounding_note_fits_80_columns() {
         ),
         "{err}"
     );
-    // But for the lines that name a seed's checkpoint by its path.
-    for line in err.lines().filter(|l| !l.contains("safetensors")) {
+    // Every line, the seeds' `done` lines too: their paths go below them (they were 94).
+    for line in err.lines() {
         assert!(line.chars().count() <= 80, "{line}");
     }
+    assert!(
+        err.contains("; final checkpoint:\n  runs/g/seed-1/checkpoints/final.safetensors\n"),
+        "{err}"
+    );
 }
 
 /// A run directory where a checkpoint file is wanted (`render`, `export`, `train --resume`)
@@ -352,17 +356,8 @@ fn issue_27_tour_run_directories_flags_and_confirmations() {
         .status(0);
     let want = "a directory, not a checkpoint file; give one of its checkpoints, e.g. \
                 runs/tiny/checkpoints/final.safetensors";
-    let cases: [&[&str]; 3] = [
-        &["render", "runs/tiny", "-o", "v.gif"],
-        &["export", "runs/tiny", "-o", "p.onnx"],
-        &["train", "--resume", "runs/tiny"],
-    ];
-    let mut w = w;
-    for args in cases {
-        let (w2, _, err) = w.again(args).status(2);
-        assert!(err.contains(want), "{args:?}: {err}");
-        w = w2;
-    }
+    let (w, _, err) = w.again(&["train", "--resume", "runs/tiny"]).status(2);
+    assert!(err.contains(want), "{err}");
     std::fs::create_dir(w.path("junk")).unwrap();
     std::fs::write(w.path("junk/notes.txt"), "mine").unwrap();
     let ckpt = "runs/tiny/checkpoints/final.safetensors";
@@ -460,4 +455,141 @@ fn issue_27_tour_commands_page_lists_every_flag() {
             );
         }
     }
+}
+
+/// `walker eval`'s table fits 80 columns: each checkpoint is named as its box is, and the full
+/// paths follow, one a line (the table was 97 to 110 columns of paths); `--json` keeps them.
+#[test]
+fn issue_27_tour_eval_table_fits_80_columns() {
+    let w = two_runs();
+    let (w, out, _) = w
+        .again(&["eval", "runs/tiny", "runs/other", "-n", "1"])
+        .status(0);
+    for line in out.lines() {
+        assert!(line.chars().count() <= 80, "{line}");
+    }
+    let rows: Vec<&str> = out.lines().skip(2).take(2).collect();
+    assert!(rows[0].starts_with("tiny · final (512) "), "{out}");
+    assert!(rows[1].starts_with("other · final (512) "), "{out}");
+    assert!(
+        out.contains(
+            "files, in the table's order:\n  runs/tiny/checkpoints/final.safetensors\n  \
+             runs/other/checkpoints/final.safetensors\n"
+        ),
+        "{out}"
+    );
+    let (w, out, _) = w.again(&["eval", "runs/tiny", "-n", "1"]).status(0);
+    assert!(out
+        .lines()
+        .nth(2)
+        .unwrap()
+        .starts_with("tiny · final (512) "));
+    assert!(out.ends_with("file:\n  runs/tiny/checkpoints/final.safetensors\n"));
+    let (_, out, _) = w
+        .again(&["eval", "runs/tiny", "-n", "1", "--json"])
+        .status(0);
+    let json: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(
+        json[0]["checkpoint"],
+        "runs/tiny/checkpoints/final.safetensors"
+    );
+}
+
+/// A run's opening and closing lines fit 80 columns for a longer run name: its directory, and
+/// the command to evaluate it, go on a line of their own, whole, when they would pass (they
+/// were 87 and 82).
+#[test]
+fn issue_27_tour_evaluate_line_fits_80_columns() {
+    let tiny = TINY.replace("name = \"tiny\"", "name = \"walker2d-ppo-tour\"");
+    let (w, _, err) = Walker::new(&["train", "--config", "tiny.toml"])
+        .file("tiny.toml", &tiny)
+        .status(0);
+    for line in err.lines() {
+        assert!(line.chars().count() <= 80, "{line}");
+    }
+    assert!(
+        err.starts_with(
+            "training ppo for 4 updates of 128 steps (2 envs, 1 thread) into\n  \
+             runs/walker2d-ppo-tour\n"
+        ),
+        "{err}"
+    );
+    assert!(
+        err.ends_with(
+            "evaluate it with:\n  walker eval runs/walker2d-ppo-tour/checkpoints/final.safetensors\n"
+        ),
+        "{err}"
+    );
+    // Its gait, too, paths and all.
+    let (_, out, _) = w
+        .again(&["gait", "runs/walker2d-ppo-tour", "-n", "1"])
+        .status(0);
+    assert!(out.contains("\n  runs/walker2d-ppo-tour/checkpoints/final.safetensors\n"));
+    for line in out.lines() {
+        assert!(line.chars().count() <= 80, "{line}");
+    }
+}
+
+/// `walker render` and `walker export` take a run directory as `eval`, `gait` and `watch` do:
+/// its final checkpoint, else its newest, said on stderr; a run with none is refused (they
+/// refused every directory).
+#[test]
+fn issue_27_tour_render_and_export_take_a_run_directory() {
+    let (w, _, _) = Walker::new(&["train", "--config", "tiny.toml"])
+        .file("tiny.toml", TINY)
+        .status(0);
+    let used = "using the final checkpoint of runs/tiny: runs/tiny/checkpoints/final.safetensors\n";
+    let (w, out, err) = w
+        .again(&[
+            "render",
+            "runs/tiny",
+            "-o",
+            "v.gif",
+            "--steps",
+            "2",
+            "--width",
+            "32",
+        ])
+        .status(0);
+    assert!(err.starts_with(used), "{err}");
+    assert!(out.contains("  tiny final (512): episode 1"), "{out}");
+    let (w, _, err) = w
+        .again(&["export", "runs/tiny", "-o", "run.onnx"])
+        .status(0);
+    assert!(err.starts_with(used), "{err}");
+    let final_ckpt = "runs/tiny/checkpoints/final.safetensors";
+    let (w, _, _) = w
+        .again(&["export", final_ckpt, "-o", "file.onnx"])
+        .status(0);
+    // ONNX, whose bytes are the same every time (a .safetensors export's metadata order
+    // is not).
+    let bytes = |w: &Walker, f: &str| std::fs::read(w.path(f)).unwrap();
+    assert!(bytes(&w, "run.onnx") == bytes(&w, "file.onnx"));
+    // A run stopped before its end: its newest checkpoint (the most env steps), not `best`.
+    std::fs::remove_file(w.path(final_ckpt)).unwrap();
+    let step = "runs/tiny/checkpoints/step-000000000256.safetensors";
+    let (w, _, err) = w
+        .again(&["export", "runs/tiny", "-o", "newest.onnx"])
+        .status(0);
+    assert!(
+        err.starts_with(&format!(
+            "using the newest checkpoint of runs/tiny (it has no final one yet):\n  {step}\n"
+        )),
+        "{err}"
+    );
+    let (w, _, _) = w.again(&["export", step, "-o", "step.onnx"]).status(0);
+    assert_eq!(bytes(&w, "newest.onnx"), bytes(&w, "step.onnx"));
+    // A run with no checkpoint yet, and a directory that is no run.
+    std::fs::create_dir_all(w.path("fresh")).unwrap();
+    std::fs::write(w.path("fresh/metrics.csv"), "env_steps,return_mean\n").unwrap();
+    let (w, _, err) = w.again(&["export", "fresh", "-o", "f.onnx"]).status(2);
+    assert!(err.contains("fresh has no checkpoints yet"), "{err}");
+    std::fs::create_dir_all(w.path("junk")).unwrap();
+    let (_, _, err) = w.again(&["render", "junk", "-o", "j.gif"]).status(2);
+    assert!(err.contains("a directory, not a checkpoint file"), "{err}");
+    let (_, help, _) = Walker::new(&["export", "--help"]).status(0);
+    assert!(
+        help.contains("<CKPT|RUNDIR>") && help.contains("run directory"),
+        "{help}"
+    );
 }

@@ -63,7 +63,11 @@ fn issue_14_eval_table_aligns_long_paths() {
         .again(&["eval", short, &ckpt, "-n", "2", "--plot", "box.svg"])
         .status(0);
     let lines: Vec<&str> = out.lines().skip(1).take(3).collect();
-    let end = |l: &str, word: &str| l.find(word).map(|i| i + word.len());
+    // In columns, not bytes: the rows name checkpoints as `tiny · final (512)`.
+    let end = |l: &str, word: &str| {
+        l.find(word)
+            .map(|i| (l[..i].to_owned() + word).chars().count())
+    };
     let header_end = end(lines[0], "env steps").unwrap();
     for row in &lines[1..] {
         assert_eq!(end(row, " 512"), Some(header_end), "{out}");

@@ -399,9 +399,9 @@ mod fault {
     }
 }
 
-/// What to say when a directory is given where a checkpoint file is wanted (`walker render`,
-/// `export` and `train --resume` take a file; `eval`, `gait` and `watch` also take a run
-/// directory): name the file to give instead when there is one (issue 27).
+/// What to say when a directory is given where a checkpoint file is wanted (`train --resume`
+/// takes a file; the other commands also take a run directory, but not any other directory):
+/// name the file to give instead when there is one (issue 27).
 fn directory_hint(dir: &Path) -> String {
     let finals = [
         dir.join("checkpoints/final.safetensors"),

@@ -101,7 +101,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     }
     // One checkpoint draws one box (issue 27 #2: --plot was silently ignored).
     if let Some(path) = &a.plot {
-        let (caption, boxes) = box_labels(&results);
+        let (caption, boxes) = box_labels(&results, false);
         let figure = Boxes {
             boxes: &boxes,
             caption: &caption,
@@ -132,29 +132,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         "{} episodes per checkpoint, {mode} actions, seed {}",
         a.episodes, a.seed
     );
-    // As wide as the longest path, so long paths keep the columns aligned.
-    let w = results
-        .iter()
-        .map(|r| r.checkpoint.display().to_string().chars().count())
-        .chain(std::iter::once("checkpoint".len()))
-        .max()
-        .unwrap_or(0);
-    println!(
-        "{:<w$} {:>10} {:>9} {:>8} {:>9} {:>9} {:>7}",
-        "checkpoint", "env steps", "mean", "std", "min", "max", "length"
-    );
-    for r in &results {
-        println!(
-            "{:<w$} {:>10} {:>9.1} {:>8.1} {:>9.1} {:>9.1} {:>7.0}",
-            r.checkpoint.display().to_string(),
-            r.env_steps,
-            r.mean,
-            r.std,
-            r.min,
-            r.max,
-            r.mean_length
-        );
-    }
+    print!("{}", table(&results));
     if let Some(p) = &a.plot {
         let n = results.len();
         println!(
@@ -166,10 +144,51 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The table of checkpoints, each named by run and checkpoint as the boxes of several runs
+/// are (`tiny · final (512)`), then their
+/// files in the table's order, each on its own line: full paths made the table 97 to 110
+/// columns wide (issue 27); now it fits 80 for run names of up to a dozen characters.
+fn table(results: &[EvalResult]) -> String {
+    use std::fmt::Write;
+    let (_, boxes) = box_labels(results, true);
+    let w = boxes
+        .iter()
+        .map(|b| b.label.chars().count())
+        .chain(std::iter::once("checkpoint".len()))
+        .max()
+        .unwrap_or(0);
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:<w$} {:>9} {:>8} {:>7} {:>8} {:>8} {:>6}",
+        "checkpoint", "env steps", "mean", "std", "min", "max", "length"
+    );
+    for (r, b) in results.iter().zip(&boxes) {
+        let _ = writeln!(
+            s,
+            "{:<w$} {:>9} {:>8.1} {:>7.1} {:>8.1} {:>8.1} {:>6.0}",
+            b.label, r.env_steps, r.mean, r.std, r.min, r.max, r.mean_length
+        );
+    }
+    let _ = writeln!(
+        s,
+        "{}",
+        if results.len() == 1 {
+            "file:"
+        } else {
+            "files, in the table's order:"
+        }
+    );
+    for r in results {
+        let _ = writeln!(s, "  {}", r.checkpoint.display());
+    }
+    s
+}
+
 /// The box plot's caption and its boxes, each labelled by its checkpoint (`final (100k)`,
 /// `40k`) and, when the checkpoints come from several runs, by its run (issue 27 #1: the boxes
-/// were labelled by raw step counts alone).
-fn box_labels(results: &[EvalResult]) -> (String, Vec<BoxData>) {
+/// were labelled by raw step counts alone), or always by its run `with_run` (the table).
+fn box_labels(results: &[EvalResult], with_run: bool) -> (String, Vec<BoxData>) {
     let run_of = |r: &EvalResult| {
         let dir = r.checkpoint.parent().unwrap_or(std::path::Path::new(""));
         let run = if dir.file_name().is_some_and(|n| n == "checkpoints") {
@@ -192,7 +211,7 @@ fn box_labels(results: &[EvalResult]) -> (String, Vec<BoxData>) {
                 .unwrap_or_default();
             let checkpoint = crate::metrics::checkpoint_label(&stem, r.env_steps);
             BoxData {
-                label: if one_run {
+                label: if one_run && !with_run {
                     checkpoint
                 } else {
                     format!("{run} · {checkpoint}")

@@ -9,7 +9,9 @@ use crate::export::{mean_actions, PolicyExport};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The checkpoint whose policy to export.
+    /// The checkpoint whose policy to export, or a run directory (its final checkpoint, else
+    /// its newest).
+    #[arg(value_name = "CKPT|RUNDIR")]
     pub checkpoint: PathBuf,
     /// The output: `.safetensors` (weights, normaliser, action bounds, metadata) or `.onnx`
     /// (float32 `obs` [N, obs_dim] -> `action` [N, act_dim], clipped to the control range).
@@ -22,7 +24,8 @@ pub struct Args {
     pub mean_actions: Option<PathBuf>,
 }
 
-pub(crate) fn run(a: Args) -> anyhow::Result<()> {
+pub(crate) fn run(mut a: Args) -> anyhow::Result<()> {
+    a.checkpoint = super::render::checkpoint_of(&a.checkpoint)?;
     let mut inputs = vec![a.checkpoint.as_path()];
     inputs.extend(a.mean_actions.as_deref());
     crate::checkpoint::refuse_clobber(&a.output, "--output", &inputs)?;

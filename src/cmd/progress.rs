@@ -71,10 +71,14 @@ pub(super) fn start_lines(plan: &Plan, start_steps: u64, ranks: usize) -> Vec<St
     } else {
         format!("{} envs, {}", run.envs, threads(plan.threads))
     };
-    let mut lines = vec![format!(
-        "training {} {length}{from} ({width}) into {}",
-        plan.config.algo_name(),
-        plan.run_dir.display()
+    // The run directory goes below when the line would pass 80 columns, as the closing line's
+    // checkpoint does.
+    let mut lines = vec![beside_or_below(
+        &format!(
+            "training {} {length}{from} ({width}) into",
+            plan.config.algo_name()
+        ),
+        &plan.run_dir.display().to_string(),
     )];
     if run.eval_every > 0 {
         let (every, n) = (run.eval_every, run.eval_episodes);
@@ -148,11 +152,25 @@ pub(super) fn done_lines(summary: &crate::train::TrainSummary) -> Vec<String> {
     if let Some(line) = &summary.learner_summary {
         lines.push(format!("note: {line}"));
     }
-    lines.push(format!(
-        "evaluate it with: walker eval {}",
-        summary.final_checkpoint.display()
+    lines.push(beside_or_below(
+        "evaluate it with:",
+        &format!("walker eval {}", summary.final_checkpoint.display()),
     ));
     lines
+}
+
+/// The columns a line walker prints should fit.
+pub(super) const COLUMNS: usize = 80;
+
+/// `head tail` on one line if it fits [`COLUMNS`], else `tail` (a path, or a command naming
+/// one) on its own indented line below `head`, whole, so it can still be copied (issue 27:
+/// these lines passed 80 columns for a run named `walker-ppo`).
+pub(super) fn beside_or_below(head: &str, tail: &str) -> String {
+    if head.chars().count() + 1 + tail.chars().count() <= COLUMNS {
+        format!("{head} {tail}")
+    } else {
+        format!("{head}\n  {tail}")
+    }
 }
 
 pub(super) struct ProgressReporter {

@@ -11,8 +11,9 @@ use crate::render::{render, CameraKind, RenderJob, RenderReport};
 #[derive(Debug, clap::Args)]
 #[command(allow_negative_numbers = true)]
 pub struct Args {
-    /// Checkpoints to render; several play side by side in one video, each labelled.
-    #[arg(required = true)]
+    /// Checkpoints to render, or run directories (each its final checkpoint, else its newest);
+    /// several play side by side in one video, each labelled.
+    #[arg(required = true, value_name = "CKPT|RUNDIR")]
     pub checkpoints: Vec<PathBuf>,
     /// Output: OUT.mp4 (H.264), OUT.gif, or a directory for numbered PNGs.
     #[arg(long = "output", short, alias = "out", value_name = "OUT")]
@@ -135,8 +136,12 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         None => a.episode.steps,
     };
     let (camera, quality, gl) = a.look.resolve()?;
+    let mut checkpoints = Vec::new();
+    for p in &a.checkpoints {
+        checkpoints.push(checkpoint_of(p)?);
+    }
     let job = RenderJob {
-        checkpoints: a.checkpoints,
+        checkpoints,
         out: a.out,
         episodes: a.episodes,
         seed: a.episode.seed,
@@ -155,6 +160,44 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     let report = render(&job)?;
     print_report(&report);
     Ok(())
+}
+
+/// The checkpoint a path given to `walker render` or `walker export` stands for: a run
+/// directory its final checkpoint, or, before it has one, its newest (the most env steps, by
+/// the scan a group resumes with), said on stderr; anything else itself, for the checkpoint's
+/// loader to check. They took only files, where `eval`, `gait` and `watch` took a run too
+/// (issue 27).
+pub(super) fn checkpoint_of(path: &Path) -> anyhow::Result<PathBuf> {
+    use crate::experiment::group::{self, Progress};
+    if !path.is_dir() || !group::is_run(path) {
+        return Ok(path.to_path_buf());
+    }
+    let (head, file) = match group::progress(path)? {
+        Progress::Finished(f) => (
+            format!("using the final checkpoint of {}:", path.display()),
+            f,
+        ),
+        Progress::Stopped(f) => (
+            format!(
+                "using the newest checkpoint of {} (it has no final one yet):",
+                path.display()
+            ),
+            f,
+        ),
+        Progress::Fresh => {
+            return Err(UsageError(format!(
+                "{} has no checkpoints yet (nothing in {}): a run writes them as it trains",
+                path.display(),
+                crate::train::checkpoint_dir(path).display()
+            ))
+            .into())
+        }
+    };
+    eprintln!(
+        "{}",
+        super::progress::beside_or_below(&head, &file.display().to_string())
+    );
+    Ok(file)
 }
 
 /// The summary `walker render` prints.

@@ -282,11 +282,12 @@ fn settle_ranks(
             seed: *seed,
             rank: team.rank(),
             end: match r {
-                Ok(s) => SeedEnd::Done(format!(
-                    "done, recent return {:.1}; final checkpoint {}",
-                    s.rows.last().map_or(f64::NAN, |r| r.return_mean),
-                    s.final_checkpoint.display()
-                )),
+                Ok(s) => {
+                    // Fitted to the line rank 0 prints it on, `seed N (rank R): done, …`.
+                    let prefix = format!("seed {seed} (rank {}): ", team.rank());
+                    let line = done_line(&prefix, s);
+                    SeedEnd::Done(line.strip_prefix(&prefix).unwrap_or(&line).to_string())
+                }
                 Err(e) if e.downcast_ref::<Interrupted>().is_some() => SeedEnd::Stopped,
                 Err(e) => SeedEnd::Failed {
                     exit_code: super::exit_code(e),
@@ -361,15 +362,22 @@ fn check_same_experiment(plan: &Plan, existing: &[PathBuf]) -> anyhow::Result<()
 
 type SeedResult = (u64, anyhow::Result<TrainSummary>);
 
+/// A finished seed's line after `prefix` (`seed 1: `), its final checkpoint's path on a line
+/// of its own when the whole would pass 80 columns (it was 94 for `runs/g/seed-1/…`).
+fn done_line(prefix: &str, s: &TrainSummary) -> String {
+    let head = format!(
+        "{prefix}done, recent return {:.1}; final checkpoint:",
+        s.rows.last().map_or(f64::NAN, |r| r.return_mean)
+    );
+    let path = s.final_checkpoint.display().to_string();
+    super::progress::beside_or_below(&head, &path)
+}
+
 /// Says how a seed ended, as it ends (issue 27 #4: "seed 1: done" came after seed 2 had
 /// ended). A stopped seed is said with the group's resume line.
 fn say_outcome(seed: u64, r: &anyhow::Result<TrainSummary>) {
     match r {
-        Ok(s) => eprintln!(
-            "seed {seed}: done, recent return {:.1}; final checkpoint {}",
-            s.rows.last().map_or(f64::NAN, |r| r.return_mean),
-            s.final_checkpoint.display()
-        ),
+        Ok(s) => eprintln!("{}", done_line(&format!("seed {seed}: "), s)),
         Err(e) if e.downcast_ref::<Interrupted>().is_some() => {}
         Err(e) => eprintln!("seed {seed}: failed: {e:#}"),
     }
