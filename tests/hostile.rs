@@ -750,7 +750,12 @@ fn cli_cases() -> Vec<Case> {
             2,
             &["--seconds"],
         ),
-        case("render no checkpoint", &["render"], 2, &["CHECKPOINT"]),
+        case(
+            "render no checkpoint",
+            &["render"],
+            2,
+            &["<CKPT|RUNDIR>..."],
+        ),
         case(
             "plot into a missing directory",
             &["plot", "runs/r", "-o", "missing/dir/p.svg"],
