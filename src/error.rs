@@ -21,9 +21,13 @@ pub struct Quiet(pub u8);
 /// processes sharing a pipe (`mpirun` gathers every rank's stderr and adds its own) is never
 /// torn apart by another's; `eprintln!` writes its pieces one by one on unbuffered stderr.
 pub fn print_error(message: impl std::fmt::Display) {
+    print_line(format_args!("error: {message}"));
+}
+
+/// Prints one line on stderr; nothing better to do if stderr itself is gone (`src/say.rs`).
+pub fn print_line(line: impl std::fmt::Display) {
     use std::io::Write;
-    let line = format!("error: {message}\n");
-    // Nothing better to do if stderr itself is gone.
+    let line = format!("{line}\n");
     let _ = std::io::stderr().lock().write_all(line.as_bytes());
 }
 

@@ -55,7 +55,7 @@ pub(crate) fn load_policy(path: &Path) -> anyhow::Result<LoadedPolicy> {
     let (plan, model) = crate::config::from_checkpoint(&bag, &Overrides::default(), home)?;
     let (st, _) = TrainState::load(&bag, &plan, plan.obs_dim, plan.act_dim)?;
     for note in &plan.notes {
-        eprintln!("{note}");
+        errln!("{note}");
     }
     Ok(LoadedPolicy {
         config: plan.config,

@@ -10,6 +10,9 @@
 //! the seeded random streams ([`rng`]). Everything else is `pub(crate)`, so the compiler sees
 //! dead code, and the `unreachable_pub` lint keeps it so.
 
+#[macro_use]
+mod say;
+
 mod algo;
 mod bench;
 mod budget;

@@ -7,7 +7,7 @@ fn main() -> ExitCode {
         Err(e) => {
             if let Some(walker::error::Interrupted(what)) = e.downcast_ref() {
                 // A stop the user asked for is no error (issue 27 #18).
-                eprintln!("stopped by Ctrl-C: {what}");
+                walker::error::print_line(format_args!("stopped by Ctrl-C: {what}"));
             } else if e.downcast_ref::<walker::error::Quiet>().is_none() {
                 walker::error::print_error(format_args!("{e:#}"));
             }

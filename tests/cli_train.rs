@@ -1,6 +1,6 @@
 //! Training, evaluation, resume and determinism through the real binary.
 
-use crate::support::{assert_same_run, deterministic_metrics, tensors, Walker, TINY};
+use crate::support::{assert_same_run, deterministic_metrics, tensors, trained, Walker, TINY};
 
 #[test]
 fn train_writes_a_complete_run_directory() {
@@ -386,4 +386,35 @@ fn shared_network_trains_resumes_and_evaluates() {
         ])
         .status(0);
     assert!(w.path("p.onnx").is_file());
+}
+
+/// `walker train … 2>&1 | head -1`: once the reader of the pipe is gone, every line walker
+/// prints meets a closed pipe. The run must still finish (exit 0) as the same run, bit for bit,
+/// as one whose output was read (`src/say.rs`). Here the pipe's reader is closed before walker
+/// starts, so every write fails, whatever the timing.
+#[test]
+fn a_closed_output_pipe_does_not_end_the_run() {
+    let closed = || {
+        let (reader, writer) = std::io::pipe().expect("pipe");
+        drop(reader);
+        std::process::Stdio::from(writer)
+    };
+    let w = Walker::new(&["train", "--config", "c.toml"]).file("c.toml", TINY);
+    let status = w
+        .command()
+        .stdout(closed())
+        .stderr(closed())
+        .status()
+        .expect("run walker");
+    assert_eq!(status.code(), Some(0), "{status:?}");
+    assert_same_run(&w, &trained(TINY, &[]));
+    // A command whose output is the product (`walker config show ppo | head -1`) ends cleanly
+    // too.
+    let status = Walker::new(&["config", "show", "ppo"])
+        .command()
+        .stdout(closed())
+        .stderr(closed())
+        .status()
+        .expect("run walker");
+    assert_eq!(status.code(), Some(0), "{status:?}");
 }

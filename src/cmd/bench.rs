@@ -57,9 +57,9 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         };
         if team.is_root() {
             if a.json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
+                outln!("{}", serde_json::to_string_pretty(&report)?);
             } else {
-                println!("{report}");
+                outln!("{report}");
             }
         }
         return Ok(());
@@ -79,13 +79,13 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     let quiet = a.json;
     let report = crate::bench::run(&opts, |what| {
         if !quiet {
-            eprintln!("measuring {what} ...");
+            errln!("measuring {what} ...");
         }
     })?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!("{report}");
+        outln!("{report}");
     }
     Ok(())
 }

@@ -28,12 +28,12 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     match a.action {
         Action::List => {
             for (name, text) in BUILTIN {
-                println!("{}", list_line(name, text, 100));
+                outln!("{}", list_line(name, text, 100));
             }
         }
         Action::Show { name } => {
             let (_, text) = builtin_configs::get(&name).ok_or_else(|| unknown(&name))?;
-            print!("{text}");
+            out!("{text}");
         }
     }
     Ok(())
@@ -131,7 +131,7 @@ pub(crate) fn read(path: &Path) -> anyhow::Result<(String, String)> {
             builtin_configs::names()
         ))
     })?;
-    eprintln!("{arg} is not a file here: using the built-in config `{name}` (see `walker config show {name}`)");
+    errln!("{arg} is not a file here: using the built-in config `{name}` (see `walker config show {name}`)");
     Ok((text.to_string(), builtin_configs::label(name)))
 }
 

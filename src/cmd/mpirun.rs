@@ -91,7 +91,7 @@ pub(crate) fn run(a: Args, cli: clap::Command) -> anyhow::Result<()> {
     // microseconds since the spawn ends this launcher alone, as it would have without it.)
     match Relayed::block() {
         Ok(signals) => signals.relay_to(job.clone()),
-        Err(e) => eprintln!("walker mpirun: warning: {e:#}; a signal ends this launcher alone"),
+        Err(e) => errln!("walker mpirun: warning: {e:#}; a signal ends this launcher alone"),
     }
     let (status, hard) = wait(&job)?;
     match exit_code(status, hard) {
@@ -188,7 +188,7 @@ impl Relayed {
                 let pid = nix::unistd::Pid::from_raw(job.child.id() as i32);
                 // mpirun may have ended a moment ago; then there is no one left to tell.
                 let _ = nix::sys::signal::kill(pid, sent);
-                eprintln!("walker mpirun: {}", relay_line(signal, sent));
+                errln!("walker mpirun: {}", relay_line(signal, sent));
             }
         });
     }

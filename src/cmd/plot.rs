@@ -97,7 +97,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     } else {
         runs_plot(&a)?
     };
-    println!("wrote {}: {what}", a.out.display());
+    outln!("wrote {}: {what}", a.out.display());
     Ok(())
 }
 

@@ -220,7 +220,7 @@ impl Reporter for ProgressReporter {
         let due = |every| self.last_line.is_none_or(|t| t.elapsed() >= every);
         if self.lines.is_some_and(|e| self.bar.is_hidden() && due(e)) {
             self.last_line = Some(std::time::Instant::now());
-            eprintln!(
+            errln!(
                 "update {}: {}/{} steps, {}, return {:.1}{diverged}",
                 row.update,
                 row.env_steps,
@@ -234,7 +234,7 @@ impl Reporter for ProgressReporter {
     fn warn(&mut self, message: &str) {
         // Above the bar when it draws; straight to stderr when it is hidden.
         if self.bar.is_hidden() {
-            eprintln!("{message}");
+            errln!("{message}");
         } else {
             self.bar.println(message);
         }

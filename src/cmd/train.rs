@@ -232,24 +232,24 @@ fn train(
         .and_then(|b| b.meta_num::<u64>("env_steps").ok())
         .unwrap_or(0);
     for note in &plan.notes {
-        eprintln!("{note}");
+        errln!("{note}");
     }
     for line in super::progress::start_lines(plan, start, team.size()) {
-        eprintln!("{line}");
+        errln!("{line}");
     }
     let mut bar = ProgressReporter::new(plan, start);
     if team.size() > 1 {
         // mpirun hands rank 0's stderr on through a pipe, where no bar draws.
         bar = bar.with_lines(std::time::Duration::from_secs(10));
         if let Some(note) = shards_note(plan, team) {
-            eprintln!("{note}");
+            errln!("{note}");
         }
     }
     let result = crate::train::run(plan, model, resume, &mut bar, &stop, team, standby);
     bar.finish();
     let summary = result?;
     for line in super::progress::done_lines(&summary) {
-        eprintln!("{line}");
+        errln!("{line}");
     }
     Ok(())
 }

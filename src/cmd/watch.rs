@@ -51,14 +51,14 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     let mut episodes = 0usize;
     let end = watch(&job, &mut |line: &str| {
         episodes += line.starts_with("episode ") as usize;
-        println!("{line}");
+        outln!("{line}");
     })?;
     let why = match end {
         WatchEnd::Done => "done",
         WatchEnd::Closed => "window closed",
         WatchEnd::Stopped => "stopped (Ctrl-C)",
     };
-    println!(
+    outln!(
         "{why} after {episodes} episode{}",
         if episodes == 1 { "" } else { "s" }
     );
