@@ -150,13 +150,29 @@ impl Record {
     }
 
     /// The ranked table: rank, trial, objective at its furthest rung, that rung's steps, and
-    /// every key's value; markdown or aligned plain text.
+    /// every key's value. Plain text is short enough for a terminal: each key named by its last
+    /// part where no other key shares it, values to three significant digits, a return to one
+    /// decimal. Markdown is the complete table: full key names and [`number`]'s four digits.
     pub(crate) fn table(&self, markdown: bool) -> String {
         let keys: Vec<&String> = self
             .trials
             .first()
             .map(|t| t.params.keys().collect())
             .unwrap_or_default();
+        let names: Vec<String> = if markdown {
+            keys.iter().map(|k| k.to_string()).collect()
+        } else {
+            short_names(&keys)
+        };
+        let objective = |x: f64| match markdown {
+            true => number(x),
+            false if self.objective.contains("return") && x.is_finite() => format!("{x:.1}"),
+            false => short_number(x),
+        };
+        let value = |v: &toml::Value| match (markdown, v) {
+            (false, toml::Value::Float(x)) => short_number(*x),
+            _ => value_text(v),
+        };
         let mut rows = vec![{
             let mut h = vec![
                 "rank".to_string(),
@@ -164,7 +180,7 @@ impl Record {
                 self.objective.clone(),
                 "steps".to_string(),
             ];
-            h.extend(keys.iter().map(|k| k.to_string()));
+            h.extend(names);
             h
         }];
         for (rank, &i) in self.ranking.iter().enumerate() {
@@ -173,10 +189,10 @@ impl Record {
             let mut r = vec![
                 (rank + 1).to_string(),
                 t.dir.clone(),
-                number(s.objective),
+                objective(s.objective),
                 s.steps.to_string(),
             ];
-            r.extend(keys.iter().map(|k| value_text(&t.params[*k])));
+            r.extend(keys.iter().map(|k| value(&t.params[*k])));
             rows.push(r);
         }
         let widths: Vec<usize> = (0..rows[0].len())
@@ -201,6 +217,45 @@ impl Record {
             }
         }
         out
+    }
+}
+
+/// Each key by the part after its last `.` (`ppo.lr` is `lr`), or whole where another key
+/// ends the same way (`ppo.lr` and `nac.lr` stay so).
+fn short_names(keys: &[&String]) -> Vec<String> {
+    let last = |k: &str| k.rsplit('.').next().unwrap_or(k).to_string();
+    keys.iter()
+        .map(|k| {
+            let l = last(k);
+            let shared = keys.iter().filter(|o| last(o) == l).count() > 1;
+            if shared {
+                k.to_string()
+            } else {
+                l
+            }
+        })
+        .collect()
+}
+
+/// A number for the plain table: three significant digits, scientific when small or large.
+fn short_number(x: f64) -> String {
+    if !x.is_finite() {
+        return "–".into();
+    }
+    if x != 0.0 && (x.abs() < 1e-2 || x.abs() >= 1e5) {
+        return format!("{x:.2e}");
+    }
+    let magnitude = if x == 0.0 {
+        0
+    } else {
+        x.abs().log10().floor() as i32
+    };
+    let decimals = (2 - magnitude).max(0) as usize;
+    let s = format!("{x:.decimals$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
     }
 }
 
@@ -275,5 +330,87 @@ mod tests {
         assert!(md.lines().nth(1).unwrap().starts_with("| ----"), "{md}");
         assert_eq!(md.lines().count(), 6);
         assert!(r.to_json().contains("\"objective\": null"));
+    }
+
+    /// A typical space of four keys fits 100 columns in plain text: keys by their last part,
+    /// values to three digits, the return to one decimal; markdown keeps every name and digit.
+    /// Keys that end alike keep their whole names.
+    #[test]
+    fn the_plain_table_is_short_and_the_markdown_complete() {
+        let mut r = Record::new("s", &Settings::default(), vec![1], vec![1_000_000]);
+        let params = |lr: f64, clip: f64| -> Params {
+            [
+                ("ppo.lr", toml::Value::Float(lr)),
+                ("ppo.clip", toml::Value::Float(clip)),
+                ("policy.log_std_init", toml::Value::Float(-0.123456)),
+                ("ppo.minibatches", toml::Value::Integer(32)),
+            ]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect()
+        };
+        r.trials = (0..12)
+            .map(|i| {
+                let mut t = trial(i, &[(1_000_000, 1234.56789 - i as f64 * 7.8846)]);
+                t.params = params(3.16227766e-4 * (i + 1) as f64, 0.123456 + i as f64 * 0.01);
+                t
+            })
+            .collect();
+        r.rank();
+        let plain = r.table(false);
+        assert!(plain.lines().all(|l| l.chars().count() <= 100), "{plain}");
+        let head: Vec<&str> = plain.lines().next().unwrap().split_whitespace().collect();
+        assert_eq!(
+            head,
+            [
+                "rank",
+                "trial",
+                "return_mean",
+                "steps",
+                "log_std_init",
+                "clip",
+                "lr",
+                "minibatches"
+            ]
+        );
+        let first: Vec<&str> = plain.lines().nth(1).unwrap().split_whitespace().collect();
+        assert_eq!(
+            first,
+            [
+                "1",
+                "trial-000",
+                "1234.6",
+                "1000000",
+                "-0.123",
+                "0.123",
+                "3.16e-4",
+                "32"
+            ]
+        );
+        let md = r.table(true);
+        let md_head = md.lines().next().unwrap();
+        for key in [
+            "ppo.clip",
+            "ppo.lr",
+            "ppo.minibatches",
+            "policy.log_std_init",
+        ] {
+            assert!(md_head.contains(key), "{md}");
+        }
+        assert!(md.lines().nth(2).unwrap().contains("| 1234.5679 "), "{md}");
+        assert!(md.lines().nth(2).unwrap().contains("| 3.162e-4 "), "{md}");
+
+        r.trials[0]
+            .params
+            .insert("nac.lr".into(), toml::Value::Float(0.5));
+        for t in &mut r.trials[1..] {
+            t.params.insert("nac.lr".into(), toml::Value::Float(0.5));
+        }
+        let head = r.table(false).lines().next().unwrap().to_string();
+        assert!(
+            head.contains(" nac.lr ") && head.contains(" ppo.lr "),
+            "{head}"
+        );
+        assert!(head.contains(" clip "), "{head}");
     }
 }
