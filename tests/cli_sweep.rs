@@ -255,7 +255,7 @@ fn bad_spaces_are_refused_before_training() {
 
 /// Population-based training (issue 31): four members, generations of 256 steps (two updates)
 /// of a 512-step budget (`--steps 512`), so two generations and one copy at 256 steps.
-const PBT: &str = r#"
+pub(crate) const PBT: &str = r#"
 [sweep]
 sampler = "random"
 scheduler = "pbt"
@@ -268,7 +268,7 @@ interval = 256
 "ppo.ent_coef" = { choice = [0.0, 0.01] }
 "#;
 
-const PBT_ARGS: [&str; 9] = [
+pub(crate) const PBT_ARGS: [&str; 9] = [
     "sweep",
     "-c",
     "base.toml",

@@ -460,6 +460,30 @@ fn a_sweep_over_two_ranks_is_the_sweep_of_one() {
     assert_eq!(read(&w, "runs/s/best.toml"), read(&one, "runs/s/best.toml"));
 }
 
+/// Population-based training over two ranks: each rank trains every other member of a
+/// generation, rank 0 makes the copies, and both train on from them, so the population, its
+/// copies and its best are those of one process.
+#[test]
+fn a_pbt_sweep_over_two_ranks_is_the_sweep_of_one() {
+    if !mpi_built() {
+        return;
+    }
+    use crate::cli_sweep::{BASE, PBT, PBT_ARGS};
+    let mut args = PBT_ARGS.to_vec();
+    args.extend(["--threads", "1"]);
+    let (one, _, _) = Walker::new(&args)
+        .file("base.toml", BASE)
+        .file("p.toml", PBT)
+        .status(0);
+    let w = Walker::new(&[]).file("base.toml", BASE).file("p.toml", PBT);
+    let (code, err) = run(&mut mpirun(&w, 2, &args));
+    assert_eq!(code, Some(0), "{err}");
+    assert!(err.contains("generation 0 (256 steps): trial "), "{err}");
+    let read = |w: &Walker, p: &str| std::fs::read_to_string(w.path(p)).unwrap();
+    assert_eq!(read(&w, "sw/p/sweep.json"), read(&one, "sw/p/sweep.json"));
+    assert_eq!(read(&w, "sw/p/best.toml"), read(&one, "sw/p/best.toml"));
+}
+
 /// Ctrl-C on `mpirun` (it sends every rank SIGTERM, then SIGKILL a second later): the ranks
 /// stop at the same update, rank 0 writes `interrupted.safetensors` and says so, and the
 /// checkpoint resumes.
