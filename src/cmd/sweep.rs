@@ -301,7 +301,7 @@ fn search(sw: &Sweep, team: &Team, a: &Args) -> anyhow::Result<()> {
         let path = sw.dir.join("inputs.toml");
         crate::checkpoint::write_atomic(&path, sw.inputs.as_bytes())
             .with_context(|| format!("cannot write {}", path.display()))?;
-        eprintln!(
+        errln!(
             "sweep {}: {} trials ({} sampler, {}), {} seed{} each, into {}",
             sw.name,
             sw.trials,
@@ -346,10 +346,10 @@ fn search(sw: &Sweep, team: &Team, a: &Args) -> anyhow::Result<()> {
     let best = record.best.expect("a finished sweep has a best trial");
     let best_path = crate::sweep::best::write(sw, &record.trials[best], &record)?;
     let plots = crate::sweep::plot::write_all(&record, &sw.space, &sw.dir.join("plots"), &a.plots)?;
-    print!("{}", record.table(a.markdown));
+    out!("{}", record.table(a.markdown));
     let b = &record.trials[best];
     let last = b.scores.last().expect("scored");
-    eprintln!(
+    errln!(
         "best: {} ({} = {} at {} steps); its config: {}",
         b.dir,
         record.objective,
@@ -357,13 +357,13 @@ fn search(sw: &Sweep, team: &Team, a: &Args) -> anyhow::Result<()> {
         last.steps,
         best_path.display()
     );
-    eprintln!(
+    errln!(
         "record: {}; plots: {} in {}",
         sw.dir.join("sweep.json").display(),
         plots.len(),
         sw.dir.join("plots").display()
     );
-    eprintln!(
+    errln!(
         "judge it on fresh seeds: walker train -c {} --seeds 101-110, then walker eval",
         best_path.display()
     );

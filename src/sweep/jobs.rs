@@ -110,7 +110,7 @@ struct Lines(String);
 impl Reporter for Lines {
     fn update(&mut self, _: &MetricsRow, _: &Plan) {}
     fn warn(&mut self, message: &str) {
-        eprintln!("{}: {message}", self.0);
+        errln!("{}: {message}", self.0);
     }
 }
 
@@ -137,7 +137,7 @@ pub(crate) fn run_jobs(
                     break;
                 };
                 let who = format!("trial {} seed {}", job.trial, job.seed);
-                eprintln!(
+                errln!(
                     "{who}: training to {} steps in {}",
                     job.plan.step_budget,
                     job.plan.run_dir.display()
@@ -154,7 +154,7 @@ pub(crate) fn run_jobs(
                 .map(|_| ());
                 if let (true, Err(e)) = (say, &r) {
                     if e.downcast_ref::<Interrupted>().is_none() {
-                        eprintln!("{who}: failed: {e:#}");
+                        errln!("{who}: failed: {e:#}");
                     }
                 }
                 results

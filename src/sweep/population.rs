@@ -95,7 +95,7 @@ pub(crate) fn generations(t: &Trainings, record: &mut Record) -> anyhow::Result<
                     .iter()
                     .map(|(k, v)| format!("{k} = {}", crate::sweep::record::value_text(v)))
                     .collect();
-                eprintln!(
+                errln!(
                     "generation {g} ({budget} steps): trial {} copies trial {}, then {}",
                     m.member,
                     m.from,

@@ -61,7 +61,7 @@ pub(crate) fn trials_and_rungs(t: &Trainings, record: &mut Record) -> anyhow::Re
             promoted: promoted.clone(),
         });
         if root {
-            eprintln!(
+            errln!(
                 "rung {} ({} steps): trial{} {} of {} go{} on to {} steps",
                 k - 1,
                 sw.budgets[k - 1],
