@@ -408,13 +408,31 @@ fn a_closed_output_pipe_does_not_end_the_run() {
         .expect("run walker");
     assert_eq!(status.code(), Some(0), "{status:?}");
     assert_same_run(&w, &trained(TINY, &[]));
-    // A command whose output is the product (`walker config show ppo | head -1`) ends cleanly
-    // too.
-    let status = Walker::new(&["config", "show", "ppo"])
-        .command()
-        .stdout(closed())
-        .stderr(closed())
-        .status()
-        .expect("run walker");
-    assert_eq!(status.code(), Some(0), "{status:?}");
+    // Commands whose output is the product (`walker eval runs/tiny | head -1`) end cleanly too,
+    // and still write what they write.
+    for args in [
+        &["config", "show", "ppo"][..],
+        &["eval", "runs/tiny", "-n", "2"],
+        &[
+            "eval",
+            "runs/tiny",
+            "--checkpoints",
+            "-n",
+            "1",
+            "--plot",
+            "box.svg",
+        ],
+        &["gait", "runs/tiny", "-n", "1"],
+        &["export", "runs/tiny", "-o", "p.onnx"],
+    ] {
+        let status = Walker::new(args)
+            .command()
+            .current_dir(w.dir.path())
+            .stdout(closed())
+            .stderr(closed())
+            .status()
+            .expect("run walker");
+        assert_eq!(status.code(), Some(0), "{args:?}: {status:?}");
+    }
+    assert!(w.path("box.svg").is_file() && w.path("p.onnx").is_file());
 }

@@ -706,3 +706,32 @@ fn names_are_followed_through_a_face() {
     );
     assert!(!problems[0].contains("src/high/mod.rs"), "{problems:?}");
 }
+
+/// Non-test code prints through `src/say.rs`'s `outln!`/`out!`/`errln!`, which drop a line
+/// when the stream is closed (`walker train | head -1`), never through `println!` and its
+/// kin, which panic there and would end a run mid-update.
+#[test]
+fn nothing_prints_through_a_panicking_macro() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let files = read_crate(&src);
+    assert!(files.len() > 50, "the scanner found {} files", files.len());
+    let mut found = Vec::new();
+    for f in files.iter().filter(|f| f.rel != "say.rs") {
+        for name in ["println", "eprintln", "print", "eprint"] {
+            let call = format!("{name}!");
+            for (at, _) in f.code.match_indices(&call) {
+                let before = f.code[..at].chars().next_back();
+                if before.is_some_and(|c| c.is_alphanumeric() || c == '_') {
+                    continue; // `eprintln!` inside a search for `println!`, or `my_print!`
+                }
+                let line = f.code[..at].matches('\n').count() + 1;
+                found.push(format!("src/{}:{line}: {call}", f.rel));
+            }
+        }
+    }
+    assert!(
+        found.is_empty(),
+        "use outln!/out!/errln! instead:\n{}",
+        found.join("\n")
+    );
+}

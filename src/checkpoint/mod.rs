@@ -392,7 +392,7 @@ mod fault {
     impl Armed {
         pub(super) fn at(&self, p: Point) {
             if self.0 == Some(p) {
-                eprintln!("WALKER_FAULT: aborting at {p:?}");
+                errln!("WALKER_FAULT: aborting at {p:?}");
                 std::process::abort();
             }
         }

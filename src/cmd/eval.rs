@@ -112,7 +112,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     if let Some(dir) = &a.video {
         for c in &checkpoints {
             let out = super::render::eval_video(c, dir, a.seed, a.stochastic)?;
-            eprintln!(
+            errln!(
                 "wrote {}: the first episode of {}",
                 out.display(),
                 c.display()
@@ -120,7 +120,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         }
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&results)?);
+        outln!("{}", serde_json::to_string_pretty(&results)?);
         return Ok(());
     }
     let mode = if a.stochastic {
@@ -128,14 +128,15 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     } else {
         "deterministic"
     };
-    println!(
+    outln!(
         "{} episodes per checkpoint, {mode} actions, seed {}",
-        a.episodes, a.seed
+        a.episodes,
+        a.seed
     );
-    print!("{}", table(&results));
+    out!("{}", table(&results));
     if let Some(p) = &a.plot {
         let n = results.len();
-        println!(
+        outln!(
             "wrote {}: box plot of {n} checkpoint{}",
             p.display(),
             if n == 1 { "" } else { "s" }
@@ -272,7 +273,7 @@ fn run_groups(a: &Args, targets: Vec<Target>, threads: usize) -> anyhow::Result<
                 unfinished,
             } => {
                 for u in unfinished {
-                    eprintln!("{}: not finished, left out", u.display());
+                    errln!("{}: not finished, left out", u.display());
                 }
                 (dir, finals)
             }
@@ -300,23 +301,24 @@ fn run_groups(a: &Args, targets: Vec<Target>, threads: usize) -> anyhow::Result<
             .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        outln!("{}", serde_json::to_string_pretty(&r)?);
     } else if a.markdown {
-        print!("{}", r.markdown());
+        out!("{}", r.markdown());
     } else {
         let mode = if a.stochastic {
             "stochastic"
         } else {
             "deterministic"
         };
-        println!(
+        outln!(
             "{} episodes per run, {mode} actions, seed {}",
-            a.episodes, a.seed
+            a.episodes,
+            a.seed
         );
-        print!("{}", r.text());
+        out!("{}", r.text());
         match &a.profile {
-            Some(p) => println!("wrote {}: performance profiles", p.display()),
-            None => println!("(--profile FILE.svg or FILE.png draws the performance profiles)"),
+            Some(p) => outln!("wrote {}: performance profiles", p.display()),
+            None => outln!("(--profile FILE.svg or FILE.png draws the performance profiles)"),
         }
     }
     Ok(())

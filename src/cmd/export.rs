@@ -57,7 +57,7 @@ pub(crate) fn run(mut a: Args) -> anyhow::Result<()> {
         .with_context(|| format!("cannot write {}", a.output.display()))?;
     let layers: Vec<String> = export.layers.iter().map(|l| l.n_out.to_string()).collect();
     // Worded as the other commands' confirmations, and short (issue 27 #10 and #18).
-    eprintln!(
+    errln!(
         "wrote {}: the {} -> {} policy, {} bytes",
         a.output.display(),
         export.obs_dim(),

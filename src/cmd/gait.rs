@@ -53,7 +53,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
                 finals, unfinished, ..
             } => {
                 for u in unfinished {
-                    eprintln!("{}: not finished, left out", u.display());
+                    errln!("{}: not finished, left out", u.display());
                 }
                 checkpoints.extend(finals);
             }
@@ -67,21 +67,22 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         plot(&results, path)?;
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&results)?);
+        outln!("{}", serde_json::to_string_pretty(&results)?);
         return Ok(());
     }
     // Every line fits 80 columns but the checkpoint's own path (issue 27 #10).
-    println!(
+    outln!(
         "{} deterministic episodes per checkpoint, seed {}\n\
          SI: symmetry index (0 symmetric, 2 one-sided); docs/gait.md defines each figure",
-        a.episodes, a.seed
+        a.episodes,
+        a.seed
     );
     for r in &results {
-        print!("{}", block(r));
+        out!("{}", block(r));
     }
     if let Some(p) = &a.plot {
         let n = results.len();
-        println!(
+        outln!(
             "wrote {}: contact fraction and weight share per leg over {n} checkpoint{}",
             p.display(),
             if n == 1 { "" } else { "s" }

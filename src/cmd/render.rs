@@ -193,7 +193,7 @@ pub(super) fn checkpoint_of(path: &Path) -> anyhow::Result<PathBuf> {
             .into())
         }
     };
-    eprintln!(
+    errln!(
         "{}",
         super::progress::beside_or_below(&head, &file.display().to_string())
     );
@@ -204,13 +204,13 @@ pub(super) fn checkpoint_of(path: &Path) -> anyhow::Result<PathBuf> {
 pub(super) fn print_report(r: &RenderReport) {
     let t = &r.timing;
     if r.replaced_frames > 0 {
-        println!(
+        outln!(
             "replaced the {} frames of an earlier render in {}",
             r.replaced_frames,
             r.out.display()
         );
     }
-    println!(
+    outln!(
         "wrote {}: {} frames of {}×{} at {} fps ({:.2} s of video) with {}",
         r.out.display(),
         r.frames,
@@ -222,7 +222,7 @@ pub(super) fn print_report(r: &RenderReport) {
     );
     for tile in &r.tiles {
         for (e, (ret, len)) in tile.returns.iter().zip(&tile.lengths).enumerate() {
-            println!(
+            outln!(
                 "  {}: episode {} return {:.1} over {} steps",
                 tile.label,
                 e + 1,
@@ -232,7 +232,7 @@ pub(super) fn print_report(r: &RenderReport) {
         }
     }
     // Three short lines, not one of 150 columns (issue 27 #10).
-    println!(
+    outln!(
         "speed: {:.0} frames/s ({} frames in {:.2} s; setup {:.2} s)\n  \
          physics+policy {:.2} s, render {:.2} s, readback {:.2} s\n  \
          encode {:.2} s, on its own thread beside them",

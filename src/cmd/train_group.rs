@@ -34,7 +34,7 @@ struct SeedLines(u64);
 impl Reporter for SeedLines {
     fn update(&mut self, _: &MetricsRow, _: &Plan) {}
     fn warn(&mut self, message: &str) {
-        eprintln!("seed {}: {message}", self.0);
+        errln!("seed {}: {message}", self.0);
     }
 }
 
@@ -87,7 +87,7 @@ fn plan_group(a: &Request, cores: Option<usize>) -> anyhow::Result<Group> {
         let dir = group::seed_dir(&group_dir, seed);
         match group::progress(&dir)? {
             Progress::Finished(last) => {
-                eprintln!("seed {seed}: finished ({}), skipped", last.display());
+                errln!("seed {seed}: finished ({}), skipped", last.display());
             }
             // Finished ones never get here.
             p => progress.push((seed, dir, p)),
@@ -112,7 +112,7 @@ fn plan_group(a: &Request, cores: Option<usize>) -> anyhow::Result<Group> {
                 };
                 let src = src.overridden(&o);
                 let (plan, model) = config::prepare(cfg.with(&o), &src, RunHome::Existing(dir))?;
-                eprintln!("seed {seed}: resuming from {}", ckpt.display());
+                errln!("seed {seed}: resuming from {}", ckpt.display());
                 todo.push(Job {
                     seed,
                     plan,
@@ -184,7 +184,7 @@ pub(super) fn run(a: Request, team: &Team) -> anyhow::Result<()> {
             String::new()
         };
         // Two short lines, and the note a single run prints (issue 27 #10 and #12).
-        eprintln!(
+        errln!(
             "training {} seed{} of {} into {}, {} at a time{ranks_note}\n\
              each seed trains {}, on {} thread{}",
             total,
@@ -197,7 +197,7 @@ pub(super) fn run(a: Request, team: &Team) -> anyhow::Result<()> {
             if j.plan.threads == 1 { "" } else { "s" },
         );
         if let Some(note) = super::progress::rounding_note(&j.plan) {
-            eprintln!("{note}");
+            errln!("{note}");
         }
     }
     let stop = super::interrupt::flag();
@@ -241,8 +241,8 @@ fn settle_alone(
         return Err(Interrupted(stopped_line(&stopped, group_dir)).into());
     }
     let summary = group::write_summary(group_dir, algo)?;
-    eprintln!("group summary: {}", summary.display());
-    eprintln!(
+    errln!("group summary: {}", summary.display());
+    errln!(
         "evaluate the group with: walker eval {}",
         group_dir.display()
     );
@@ -310,10 +310,10 @@ fn settle_ranks(
     for o in &all {
         let (seed, rank) = (o.seed, o.rank);
         match &o.end {
-            SeedEnd::Done(line) => eprintln!("seed {seed} (rank {rank}): {line}"),
-            SeedEnd::Stopped => eprintln!("seed {seed} (rank {rank}): stopped and checkpointed"),
+            SeedEnd::Done(line) => errln!("seed {seed} (rank {rank}): {line}"),
+            SeedEnd::Stopped => errln!("seed {seed} (rank {rank}): stopped and checkpointed"),
             SeedEnd::Failed { message, .. } => {
-                eprintln!("seed {seed} (rank {rank}): failed: {message}")
+                errln!("seed {seed} (rank {rank}): failed: {message}")
             }
         }
     }
@@ -329,8 +329,8 @@ fn settle_ranks(
         }
         Some(SeedEnd::Done(_)) | None => {
             let summary = group::write_summary(group_dir, algo)?;
-            eprintln!("group summary: {}", summary.display());
-            eprintln!(
+            errln!("group summary: {}", summary.display());
+            errln!(
                 "evaluate the group with: walker eval {}",
                 group_dir.display()
             );
@@ -377,9 +377,9 @@ fn done_line(prefix: &str, s: &TrainSummary) -> String {
 /// ended). A stopped seed is said with the group's resume line.
 fn say_outcome(seed: u64, r: &anyhow::Result<TrainSummary>) {
     match r {
-        Ok(s) => eprintln!("{}", done_line(&format!("seed {seed}: "), s)),
+        Ok(s) => errln!("{}", done_line(&format!("seed {seed}: "), s)),
         Err(e) if e.downcast_ref::<Interrupted>().is_some() => {}
-        Err(e) => eprintln!("seed {seed}: failed: {e:#}"),
+        Err(e) => errln!("seed {seed}: failed: {e:#}"),
     }
 }
 
@@ -391,7 +391,7 @@ fn one_after_another(todo: Vec<Job>, stop: &AtomicBool) -> Vec<SeedResult> {
         if stop.load(std::sync::atomic::Ordering::SeqCst) {
             break;
         }
-        eprintln!(
+        errln!(
             "seed {}: training in {}",
             job.seed,
             job.plan.run_dir.display()
@@ -444,7 +444,7 @@ fn side_by_side(
                 let Some(job) = queue.lock().expect("queue lock").pop_front() else {
                     break;
                 };
-                eprintln!(
+                errln!(
                     "seed {}: training in {}",
                     job.seed,
                     job.plan.run_dir.display()
