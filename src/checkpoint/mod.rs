@@ -154,7 +154,9 @@ impl TensorBag {
                 (name.clone(), view)
             })
             .collect();
-        safetensors::serialize(views, Some(self.meta.clone())).expect("a well-formed tensor bag")
+        let bytes = safetensors::serialize(views, Some(self.meta.clone()))
+            .expect("a well-formed tensor bag");
+        sorted_header(bytes)
     }
 
     /// Parses a file's bytes; `origin` names it in errors.
@@ -418,8 +420,60 @@ fn directory_hint(dir: &Path) -> String {
     }
 }
 
+/// safetensors writes the metadata from a `HashMap`, whose order changes from one process to
+/// the next, so two saves of the same bag had the same contents but not the same bytes (a
+/// `sha256sum` of two identical runs' checkpoints differed). This rewrites the header with its
+/// entries and the metadata's keys sorted: the same JSON text, so the same length and the same
+/// data offsets, in one order.
+fn sorted_header(mut bytes: Vec<u8>) -> Vec<u8> {
+    type Header = BTreeMap<String, serde_json::Value>;
+    let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes of header length")) as usize;
+    let mut header: Header =
+        serde_json::from_slice(&bytes[8..8 + n]).expect("safetensors wrote a JSON header");
+    if let Some(meta) = header.get_mut("__metadata__") {
+        let sorted: BTreeMap<String, String> =
+            serde_json::from_value(meta.take()).expect("metadata is strings");
+        *meta = serde_json::to_value(sorted).expect("strings serialise");
+    }
+    let text = serde_json::to_string(&header).expect("a JSON header serialises");
+    assert!(
+        text.len() <= n,
+        "the sorted header is the same text, so no longer"
+    );
+    bytes[8..8 + text.len()].copy_from_slice(text.as_bytes());
+    bytes[8 + text.len()..8 + n].fill(b' ');
+    bytes
+}
+
 #[cfg(test)]
 mod tests {
+
+    /// The same bag gives the same bytes in every process: the header's metadata keys are
+    /// written sorted, whatever order the `HashMap` holds them in (20 keys: a map's random
+    /// order is sorted by chance once in 20! times).
+    #[test]
+    fn the_same_bag_always_gives_the_same_bytes() {
+        let make = || {
+            let mut b = TensorBag::default();
+            b.put_f64("w", &[2], &[1.0, 2.0]);
+            for k in (0..20).rev() {
+                b.set_meta(&format!("key{k:02}"), k);
+            }
+            b.set_meta("format", FORMAT);
+            b.set_meta("format_version", FORMAT_VERSION);
+            b
+        };
+        let (a, b) = (make().to_bytes(), make().to_bytes());
+        assert_eq!(a, b);
+        let n = u64::from_le_bytes(a[..8].try_into().unwrap()) as usize;
+        let header = std::str::from_utf8(&a[8..8 + n]).unwrap();
+        let at: Vec<usize> = (0..20)
+            .map(|k| header.find(&format!("\"key{k:02}\"")).unwrap())
+            .collect();
+        assert!(at.windows(2).all(|w| w[0] < w[1]), "{header}");
+        let back = TensorBag::from_bytes(&a, Path::new("x")).unwrap();
+        assert_eq!((back.tensors, back.meta), (make().tensors, make().meta));
+    }
     use super::*;
 
     fn bag() -> TensorBag {
