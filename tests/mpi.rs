@@ -584,13 +584,15 @@ fn a_failing_rank_ends_the_job_with_one_message() {
     assert!(err.contains("cannot write checkpoint"), "{err}");
 }
 
-/// A NAC-CG config whose update takes seconds (the value network's 300 epochs over the
-/// batch: 2–3 s on a quiet 2-core machine), so that a signal finds the ranks in the middle of
-/// one; 512 steps per update, a step checkpoint after every update.
+/// A NAC-CG config whose update takes seconds (the value network's 1000 epochs over the
+/// batch: about 3.4 s on a quiet 2-core machine), so that a signal finds the ranks in the middle
+/// of one even after mpirun's 1 s before it passes SIGTERM on; 512 steps per update, a step
+/// checkpoint after every update. (With 300 epochs an update took 1.0 s on a quiet machine and
+/// ended before the ranks saw the signal: the tests passed only under load.)
 const SLOW_NAC: &str = "algo = \"nac\"\n[env]\nmax_episode_steps = 120\n[run]\nname = \"one\"\n\
     seed = 7\nenvs = 2\ntotal_steps = 10000000\ncheckpoint_every = 1\nreturn_window = 5\n\
     [policy]\nhidden = [16]\nvalue_hidden = [256, 256]\n[nac]\nvariant = \"cg\"\n\
-    steps_per_env = 256\nkl_target = 0.002\n[nac.cg]\nvalue_epochs = 300\nvalue_minibatches = 2\n";
+    steps_per_env = 256\nkl_target = 0.002\n[nac.cg]\nvalue_epochs = 1000\nvalue_minibatches = 2\n";
 
 /// Rows in a run's metrics.csv.
 fn rows(run_dir: &Path) -> usize {
@@ -794,7 +796,7 @@ fn a_sigterm_to_walker_mpirun_stops_the_job_cleanly_with_130() {
     // Short NAC-CG updates of 512 steps, a checkpoint after each.
     let config = SLOW_NAC
         .replace("value_hidden = [256, 256]", "value_hidden = [16]")
-        .replace("value_epochs = 300\n", "");
+        .replace("value_epochs = 1000\n", "");
     let (w, _, _) = Walker::new(&["train", "-c", "c.toml", "--name", "ref", "--steps", "4096"])
         .file("c.toml", &config)
         .status(0);
