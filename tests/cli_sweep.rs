@@ -67,15 +67,7 @@ fn jobs_do_not_change_a_sweep() {
         .file("base.toml", BASE)
         .file("s.toml", SPACE)
         .status(0);
-    let record = std::fs::read_to_string(one.path("sw/s/sweep.json")).unwrap();
-    assert_eq!(
-        record,
-        std::fs::read_to_string(two.path("sw/s/sweep.json")).unwrap()
-    );
-    assert_eq!(
-        std::fs::read_to_string(one.path("sw/s/best.toml")).unwrap(),
-        std::fs::read_to_string(two.path("sw/s/best.toml")).unwrap()
-    );
+    let record = same_sweep(&one, &two, "sw/s");
     let r = json(&one, "sw/s/sweep.json");
     assert_eq!(r["status"], "done");
     assert_eq!(r["budgets"], serde_json::json!([256, 512, 1024]));
@@ -317,15 +309,7 @@ fn pbt_jobs_do_not_change_the_population_and_a_copy_is_an_exact_resume() {
         .file("base.toml", BASE)
         .file("p.toml", PBT)
         .status(0);
-    let record = std::fs::read_to_string(one.path("sw/p/sweep.json")).unwrap();
-    assert_eq!(
-        record,
-        std::fs::read_to_string(two.path("sw/p/sweep.json")).unwrap()
-    );
-    assert_eq!(
-        std::fs::read_to_string(one.path("sw/p/best.toml")).unwrap(),
-        std::fs::read_to_string(two.path("sw/p/best.toml")).unwrap()
-    );
+    let record = same_sweep(&one, &two, "sw/p");
     let r = json(&one, "sw/p/sweep.json");
     assert_eq!(r["status"], "done");
     assert_eq!(r["budgets"], serde_json::json!([256, 512]));
@@ -693,4 +677,15 @@ fn hostile_sweep_inputs_are_refused_cleanly() {
         );
     }
     assert_all_handled(&cases);
+}
+
+/// Asserts that two sweeps wrote the same `sweep.json` and `best.toml` under `dir`, byte for
+/// byte, and returns the record.
+fn same_sweep(one: &Walker, two: &Walker, dir: &str) -> String {
+    let read =
+        |w: &Walker, f: &str| std::fs::read_to_string(w.path(&format!("{dir}/{f}"))).unwrap();
+    let record = read(one, "sweep.json");
+    assert_eq!(record, read(two, "sweep.json"));
+    assert_eq!(read(one, "best.toml"), read(two, "best.toml"));
+    record
 }
