@@ -138,6 +138,9 @@ pub(crate) fn compare(groups: &[Group], boot: Bootstrap, target: f64) -> Result<
     })
 }
 
+/// One column of the text report: which of a group's estimates it shows.
+type Statistic = fn(&GroupFigures) -> &Estimate;
+
 impl Report {
     /// The caption under the tables: what the numbers are.
     fn caption(&self) -> String {
@@ -175,22 +178,30 @@ impl Report {
             self.episodes, self.target, self.resamples, self.seed
         )
         .expect("writing to a String");
-        let head = format!(
-            "{:<w$} {:>4}  {:<cw$}  {:<cw$}  {:<cw$}  {:<cw$}",
-            "group", "runs", "IQM", "mean", "median", "optimality gap"
-        );
-        writeln!(out, "{}", head.trim_end()).expect("writing to a String");
-        for g in &self.groups {
-            let line = format!(
-                "{:<w$} {:>4}  {:<cw$}  {:<cw$}  {:<cw$}  {:<cw$}",
-                g.group,
-                g.runs.len(),
-                cell(&g.iqm),
-                cell(&g.mean),
-                cell(&g.median),
-                cell(&g.optimality_gap)
-            );
-            writeln!(out, "{}", line.trim_end()).expect("writing to a String");
+        // The four statistics side by side when they fit 80 columns, else two tables of two.
+        let stats: [(&str, Statistic); 4] = [
+            ("IQM", |g| &g.iqm),
+            ("mean", |g| &g.mean),
+            ("median", |g| &g.median),
+            ("optimality gap", |g| &g.optimality_gap),
+        ];
+        let per_table = if w + 5 + 4 * (cw + 2) <= 80 { 4 } else { 2 };
+        for (t, stats) in stats.chunks(per_table).enumerate() {
+            if t > 0 {
+                out.push('\n');
+            }
+            let mut head = format!("{:<w$} {:>4}", "group", "runs");
+            for (name, _) in stats {
+                head.push_str(&format!("  {name:<cw$}"));
+            }
+            writeln!(out, "{}", head.trim_end()).expect("writing to a String");
+            for g in &self.groups {
+                let mut line = format!("{:<w$} {:>4}", g.group, g.runs.len());
+                for (_, stat) in stats {
+                    line.push_str(&format!("  {:<cw$}", cell(stat(g))));
+                }
+                writeln!(out, "{}", line.trim_end()).expect("writing to a String");
+            }
         }
         if !self.improvement.is_empty() {
             writeln!(out, "\nprobability of improvement [95% CI]:").expect("writing to a String");
@@ -343,6 +354,60 @@ mod tests {
             .profile(Format::Png)
             .unwrap()
             .starts_with(b"\x89PNG\r\n\x1a\n"));
+    }
+
+    /// Walker2d-sized returns make each cell 23 characters: the table then splits into two
+    /// of two statistics, every line within 80 columns and every group in both.
+    #[test]
+    fn a_wide_table_splits_in_two_under_80_columns() {
+        let group = |name: &str, base: f64| Group {
+            name: name.into(),
+            dir: format!("runs/{name}").into(),
+            runs: (0..5)
+                .map(|i| run(&[base + 100.0 * i as f64, base + 37.5 * i as f64]))
+                .collect(),
+        };
+        let groups = [group("ppo-best", 3817.25), group("ppo-default", 4133.5)];
+        let boot = Bootstrap {
+            resamples: 100,
+            seed: 0,
+        };
+        let text = compare(&groups, boot, 5000.0).unwrap().text();
+        for line in text.lines() {
+            assert!(
+                line.chars().count() <= 80,
+                "{} columns: {line}",
+                line.chars().count()
+            );
+        }
+        let heads: Vec<&str> = text.lines().filter(|l| l.starts_with("group")).collect();
+        assert_eq!(heads.len(), 2, "{text}");
+        assert!(
+            heads[0].contains("IQM") && heads[0].contains("mean"),
+            "{text}"
+        );
+        assert!(
+            heads[1].contains("median") && heads[1].contains("optimality gap"),
+            "{text}"
+        );
+        assert_eq!(
+            text.lines()
+                .filter(|l| l.starts_with("ppo-default "))
+                .count(),
+            2
+        );
+        // The same report with small numbers stays one table (a_better_group_reads_as_better).
+        let small = [("a", 1.0), ("b", 2.0)].map(|(name, x)| Group {
+            name: name.into(),
+            dir: name.into(),
+            runs: vec![run(&[x, x + 1.0]), run(&[x + 0.5, x])],
+        });
+        let text = compare(&small, boot, 5.0).unwrap().text();
+        assert_eq!(
+            text.lines().filter(|l| l.starts_with("group")).count(),
+            1,
+            "{text}"
+        );
     }
 
     #[test]
