@@ -25,6 +25,23 @@ pub(crate) const LEGEND: u32 = 19;
 /// The height of one legend row.
 const ROW: u32 = 26;
 
+/// Series colours: Okabe and Ito's colour-blind-safe set without its yellow, which is hard to
+/// read as a thin line on white (plotters' `Palette99` puts yellow third).
+const SERIES: [RGBColor; 7] = [
+    RGBColor(0, 114, 178),
+    RGBColor(213, 94, 0),
+    RGBColor(0, 158, 115),
+    RGBColor(204, 121, 167),
+    RGBColor(86, 180, 233),
+    RGBColor(230, 159, 0),
+    RGBColor(0, 0, 0),
+];
+
+/// The colour of series `i`, the same in every walker figure (cycling after seven).
+pub(crate) fn series_color(i: usize) -> RGBAColor {
+    SERIES[i % SERIES.len()].to_rgba()
+}
+
 /// A picture file format.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Format {
@@ -215,7 +232,7 @@ impl Figure for Lines<'_> {
             .map_err(err)?;
         let mut entries = Vec::new();
         for (i, (name, pts)) in self.series.iter().enumerate() {
-            let color = Palette99::pick(i).to_rgba();
+            let color = series_color(i);
             chart
                 .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))
                 .map_err(err)?;
@@ -228,6 +245,29 @@ impl Figure for Lines<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every series colour reads on white (relative luminance well below white's and
+    /// yellow's, about 0.75), and the first seven differ.
+    #[test]
+    fn series_colors_read_on_white() {
+        let lin = |c: u8| {
+            let c = c as f64 / 255.0;
+            if c <= 0.04045 {
+                c / 12.92
+            } else {
+                ((c + 0.055) / 1.055).powf(2.4)
+            }
+        };
+        let mut seen = Vec::new();
+        for i in 0..SERIES.len() {
+            let RGBAColor(r, g, b, _) = series_color(i);
+            let y = 0.2126 * lin(r) + 0.7152 * lin(g) + 0.0722 * lin(b);
+            assert!(y < 0.5, "series {i}: ({r}, {g}, {b}) has luminance {y:.2}");
+            assert!(!seen.contains(&(r, g, b)), "series {i} repeats a colour");
+            seen.push((r, g, b));
+        }
+        assert_eq!(series_color(SERIES.len()), series_color(0));
+    }
 
     fn lines() -> Lines<'static> {
         const A: &[(f64, f64)] = &[(0.0, 1.0), (5e4, 30.0), (1e5, 80.0)];

@@ -76,7 +76,7 @@ impl Figure for Bands<'_> {
             .map_err(err)?;
         let mut entries = Vec::new();
         for (i, b) in self.bands.iter().enumerate() {
-            let color = Palette99::pick(i).to_rgba();
+            let color = crate::figure::series_color(i);
             let outline: Vec<(f64, f64)> = b
                 .points
                 .iter()

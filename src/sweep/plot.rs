@@ -71,7 +71,7 @@ impl Figure for Chart {
             let color = if hot {
                 RGBColor(200, 40, 40).to_rgba()
             } else {
-                Palette99::pick(i).to_rgba().mix(0.7)
+                crate::figure::series_color(i).mix(0.7)
             };
             let s: Vec<(f64, f64)> = s.iter().copied().filter(|p| p.1.is_finite()).collect();
             if self.lines {
@@ -315,7 +315,7 @@ impl Figure for Lineage {
             .y_desc("member")
             .draw()
             .map_err(err)?;
-        let colour = |m: usize| Palette99::pick(m).to_rgba();
+        let colour = crate::figure::series_color;
         for (k, row) in self.carries.iter().enumerate() {
             for (m, &from) in row.iter().enumerate() {
                 let (x0, x1, y) = (k as f64, k as f64 + 1.0, m as f64);
