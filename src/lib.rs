@@ -7,11 +7,11 @@
 //! The library's API is what a program reading walker's files or driving its env needs: the
 //! command line ([`cmd::Cli`], [`run`], [`cmd::exit_code`]), checkpoints
 //! ([`checkpoint::TensorBag`]), the Walker2d env and its MuJoCo model ([`env`], [`mujoco`]) and
-//! the seeded random streams ([`rng`]). Everything else is `pub(crate)`, so the compiler sees
+//! the seeded random streams ([`rng`]), and the printing of failures that `main` shares ([`say`]). Everything else is `pub(crate)`, so the compiler sees
 //! dead code, and the `unreachable_pub` lint keeps it so.
 
 #[macro_use]
-mod say;
+pub mod say;
 
 mod algo;
 mod bench;

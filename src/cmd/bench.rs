@@ -50,7 +50,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
         let report = match report {
             Ok(r) => r,
             Err(e) if team.size() > 1 => {
-                crate::error::print_error(format_args!("{}: {e:#}", team.who()));
+                crate::say::print_error(format_args!("{}: {e:#}", team.who()));
                 team.abort(super::exit_code(&e))
             }
             Err(e) => return Err(e),

@@ -60,7 +60,7 @@ pub(crate) fn run(a: Args) -> anyhow::Result<()> {
     if team.size() > 1 {
         if let Err(e) = &result {
             if e.downcast_ref::<Quiet>().is_none() && team.is_root() {
-                crate::error::print_error(format_args!("{e:#}"));
+                crate::say::print_error(format_args!("{e:#}"));
             }
             return Err(Quiet(super::exit_code(e)).into());
         }

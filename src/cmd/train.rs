@@ -144,11 +144,11 @@ fn settle(team: &Team, result: anyhow::Result<()>) -> anyhow::Result<()> {
         // Said now, before MPI is finalised: when the launcher is ending the job (Ctrl-C on
         // mpirun), finalising may never return before its SIGKILL.
         if team.is_root() {
-            crate::error::print_error(format_args!("{e:#}"));
+            crate::say::print_error(format_args!("{e:#}"));
         }
         return Err(Quiet(super::exit_code(&e)).into());
     }
-    crate::error::print_error(format_args!("{}: {e:#}", team.who()));
+    crate::say::print_error(format_args!("{}: {e:#}", team.who()));
     team.abort(super::exit_code(&e))
 }
 

@@ -324,7 +324,7 @@ fn settle_ranks(
         ))
         .into()),
         Some(SeedEnd::Failed { exit_code, .. }) => {
-            crate::error::print_error("some seeds failed (above)");
+            crate::say::print_error("some seeds failed (above)");
             Err(Quiet(*exit_code).into())
         }
         Some(SeedEnd::Done(_)) | None => {

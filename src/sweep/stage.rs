@@ -112,7 +112,7 @@ impl Trainings<'_> {
             (_, Some(e)) if code == worst && team.size() == 1 => Err(e),
             (c, _) => {
                 if team.is_root() {
-                    crate::error::print_error(format_args!(
+                    crate::say::print_error(format_args!(
                         "a training of the sweep failed (above); fix it and {resume}"
                     ));
                 }

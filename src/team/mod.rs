@@ -199,7 +199,7 @@ impl Team {
     /// first, and mpirun, ending the job, could kill the reporting rank before its line.
     fn refuse(&self, said: Option<anyhow::Error>, code: u8) -> anyhow::Error {
         if let Some(e) = said {
-            crate::error::print_error(format_args!("{e:#}"));
+            crate::say::print_error(format_args!("{e:#}"));
         }
         self.wait_for_all();
         Quiet(code).into()
