@@ -447,6 +447,7 @@ fn sorted_header(mut bytes: Vec<u8>) -> Vec<u8> {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
 
     /// The same bag gives the same bytes in every process: the header's metadata keys are
     /// written sorted, whatever order the `HashMap` holds them in (20 keys: a map's random
@@ -474,7 +475,6 @@ mod tests {
         let back = TensorBag::from_bytes(&a, Path::new("x")).unwrap();
         assert_eq!((back.tensors, back.meta), (make().tensors, make().meta));
     }
-    use super::*;
 
     fn bag() -> TensorBag {
         let mut b = TensorBag::new();
